@@ -1,0 +1,88 @@
+"""One exception hierarchy for the package.
+
+Every error the package raises on purpose derives from :class:`AdaptiveCtrlError`. Errors about
+bad input also derive from the matching builtin (``ValueError``, ``TypeError``, ``ImportError``),
+so that generic handlers keep working. Messages say what was wrong and what would be right.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+class AdaptiveCtrlError(Exception):
+    """Base class of every error raised by adaptive_ctrl."""
+
+
+class RobotLoadError(AdaptiveCtrlError, ValueError):
+    """A robot description could not be found, parsed or accepted."""
+
+
+class UnsupportedJointError(RobotLoadError):
+    """The robot has a joint that is not a 1-DOF revolute, continuous or prismatic joint."""
+
+
+class InertiaError(RobotLoadError):
+    """A moving body has a non-physical mass or rotational inertia."""
+
+
+class ShapeError(AdaptiveCtrlError, ValueError):
+    """An array has the wrong shape for the arm or signal it describes."""
+
+
+class ParameterError(AdaptiveCtrlError, ValueError):
+    """A dynamic-parameter name or selection is unknown or inconsistent."""
+
+
+class ActuatorError(AdaptiveCtrlError, ValueError):
+    """An actuator model is invalid (A not Hurwitz, D singular, bad sizes)."""
+
+
+class GainError(AdaptiveCtrlError, ValueError):
+    """A controller or observer gain violates the design's conditions."""
+
+
+class TrajectoryError(AdaptiveCtrlError, ValueError):
+    """A reference trajectory is invalid or lacks a derivative that a controller needs."""
+
+
+class SensorError(AdaptiveCtrlError, ValueError):
+    """A sensor model is invalid, or a signal is requested that no sensor provides."""
+
+
+class SimulationError(AdaptiveCtrlError, ValueError):
+    """The settings of a simulation are invalid (durations, periods, initial state)."""
+
+
+class SimulationDiverged(AdaptiveCtrlError, RuntimeError):
+    """A simulation produced a non-finite or exploding state.
+
+    Attributes:
+        time: simulation time at which divergence was detected [s].
+        signal: name of the signal that diverged (e.g. ``"q_dot"``).
+        last_state: the last finite plant state (``None`` if there was none).
+        result: the partial :class:`~adaptive_ctrl.results.Result` up to the last finite sample.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        time: float,
+        signal: str,
+        last_state: Any = None,
+        result: Any = None,
+    ) -> None:
+        super().__init__(message)
+        self.time = time
+        self.signal = signal
+        self.last_state = last_state
+        self.result = result
+
+
+class StudyError(AdaptiveCtrlError, ValueError):
+    """A study description (e.g. a TOML file) has a bad key or value."""
+
+
+class MissingExtraError(AdaptiveCtrlError, ImportError):
+    """An optional dependency is needed but not installed."""
