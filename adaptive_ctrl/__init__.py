@@ -1,0 +1,1 @@
+"""adaptive_ctrl: adaptive backstepping control of robot arms through actuator dynamics."""

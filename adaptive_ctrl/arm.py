@@ -238,7 +238,9 @@ class Arm:
         self.end_frame = end_frame or self._default_end_frame()
         if not model.existFrame(self.end_frame):
             names = sorted({f.name for f in model.frames})
-            raise RobotLoadError(f"end frame '{self.end_frame}' is not a frame of '{name}': {names}")
+            raise RobotLoadError(
+                f"end frame '{self.end_frame}' is not a frame of '{name}': {names}"
+            )
         idx_q = np.array([model.joints[j].idx_q for j in range(1, model.njoints)])
         nqs = np.array([model.joints[j].nq for j in range(1, model.njoints)])
         continuous = nqs == 2

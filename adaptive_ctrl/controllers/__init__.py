@@ -1,0 +1,1 @@
+"""The controllers: the paper's observer-based backstepping designs and the baselines."""
