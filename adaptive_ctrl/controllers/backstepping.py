@@ -1,0 +1,447 @@
+r"""The paper's controllers: adaptive backstepping through the actuator dynamics.
+
+Controller (a), :class:`ObserverBacksteppingController`, estimates the joint torque with an
+adaptive observer and never reads a torque sensor. Controller (b),
+:class:`TorqueSensingBacksteppingController`, is the paper's comparison: the same structure with
+the measured torque in place of the estimate. Both follow the design note
+(``derivation.md``, sections 4 to 7), which restates the paper's equations with its typos fixed.
+
+Notation (all computed from the measured q, q_dot and the desired q_d and its derivatives)::
+
+    e_q = q - q_d,  q_dot_r = q_dot_d - K_L e_q,  v = J q_dot,  v_r = J q_dot_r,  s = v - v_r  (14)
+    q_t = q - q_hat,  v_t = v - v_hat
+
+Controller (a) has the state (q_hat, v_hat, tau_hat, theta_hat) and evaluates, in this order,
+
+    q_hat_dot = J+ v_hat + K_o1 q_t                                                     (19)
+    rho       = J_dot(q, q_hat_dot) q_dot_r + J (q_ddot_d - K_L (q_hat_dot - q_dot_d))
+    f_d       = M_hat rho + g_hat - K_s (v_hat - v_r),   tau_d = J^T f_d                (16)
+    M_hat v_hat_dot = -g_hat + J+^T tau_hat + J+^T K_q q_t + K_o2 v_t + K_s^T s         (17)
+    theta_hat_dot   = -Gamma1 (Y(rho)^T s + Y(v_hat_dot)^T v_t)                         (20)
+    z1 = tau_hat - tau_d                                                                (15)
+    u  = D_hat^-1 (-A tau_hat - h_hat - P^-1 J+ (s + v_t) - J+ s + tau_d_dot - c1 z1)   (23)
+    tau_hat_dot = A tau_hat + D_hat u + h_hat + P^-1 J+ (s + v_t)                       (18)
+
+with the exact tau_d_dot of the design note (section 5), which needs the third derivative of q_d
+and no acceleration measurement.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..actuators import Actuator
+from ..exceptions import GainError, ShapeError
+from ..gains import BacksteppingGains, ResolvedGains
+from ..nonminimal import BlockDiagonal, NonMinimalModel
+from ..sensors import Measurement
+from .base import Controller, Reference
+
+__all__ = [
+    "ObserverBacksteppingController",
+    "ObserverInitialState",
+    "TorqueSensingBacksteppingController",
+]
+
+
+@dataclass(frozen=True)
+class ObserverInitialState:
+    """Initial values of the controller states; ``None`` picks a default from the measurements.
+
+    Attributes:
+        q_hat: (n,), default the measured q(0).
+        v_hat: (dim,) or a scalar for all rows, default J(q(0)) q_dot(0).
+        tau_hat: (n,), default zero (controller (a) only).
+        theta_hat: (p,) for the adapted parameters, default their nominal values.
+    """
+
+    q_hat: Any = None
+    v_hat: Any = None
+    tau_hat: Any = None
+    theta_hat: Any = None
+
+    @classmethod
+    def paper(cls) -> ObserverInitialState:
+        """The paper's Section V: q_hat = [2, 2], v_hat = 1 (all rows), tau_hat = [-10, 5], theta_hat = [1.5, 1.3]."""  # noqa: E501
+        return cls(q_hat=[2.0, 2.0], v_hat=1.0, tau_hat=[-10.0, 5.0], theta_hat=[1.5, 1.3])
+
+
+class _BacksteppingBase(Controller):
+    """What controllers (a) and (b) share: references, observer (17), (19), adaptation (20),
+    desired torque (16) and its exact derivative."""
+
+    reference_order = 3
+
+    def __init__(
+        self,
+        model: NonMinimalModel,
+        actuator: Actuator,
+        gains: BacksteppingGains | None = None,
+        *,
+        adapted: str | Sequence[str] = "masses",
+        theta_nominal: np.ndarray | None = None,
+        initial: ObserverInitialState | None = None,
+        rho_velocity: str = "observer",
+        gyroscopic: bool = False,
+        discretization: str = "semi-implicit",
+    ) -> None:
+        super().__init__()
+        if actuator.n != model.n:
+            raise ShapeError(f"the actuator drives {actuator.n} joints but the arm has {model.n}.")
+        if rho_velocity not in ("observer", "measured"):
+            raise GainError(
+                f"rho_velocity must be 'observer' (the design's choice, exact tau_d_dot) or "
+                f"'measured' (approximate tau_d_dot); got {rho_velocity!r}."
+            )
+        if discretization not in ("semi-implicit", "euler"):
+            raise GainError(
+                f"discretization must be 'semi-implicit' or 'euler'; got {discretization!r}."
+            )
+        self.model = model
+        self.actuator = actuator
+        self.n = n = model.n
+        self.dim = dim = model.dim
+        self.gains = gains if gains is not None else BacksteppingGains()
+        self.adapted_index = model.select(adapted)
+        self.adapted_names = tuple(model.parameter_names[i] for i in self.adapted_index)
+        p = len(self.adapted_index)
+        self.g: ResolvedGains = self.gains.resolve(n, dim, p, actuator.A)
+        nominal = model.true_parameters() if theta_nominal is None else theta_nominal
+        self.theta_nominal = model.check_parameters(nominal, "theta_nominal").copy()
+        self.initial = initial if initial is not None else ObserverInitialState()
+        self.rho_velocity = rho_velocity
+        self.gyroscopic = gyroscopic
+        self.discretization = discretization
+        self._A = np.asarray(actuator.A, dtype=float)
+        self._K_o2_blocks = BlockDiagonal.from_dense(self.g.K_o2, 2 * n)
+        # Slices of the controller state.
+        self._layout = self._state_layout()
+
+    # -- state ----------------------------------------------------------------------------------
+    def _state_layout(self) -> dict[str, slice]:
+        sizes = [("q_hat", self.n), ("v_hat", self.dim)]
+        if self._has_torque_observer:
+            sizes.append(("tau_hat", self.n))
+        sizes.append(("theta_hat", len(self.adapted_index)))
+        layout, start = {}, 0
+        for name, size in sizes:
+            layout[name] = slice(start, start + size)
+            start += size
+        return layout
+
+    _has_torque_observer = True
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """Names of the parts of the state, in order."""
+        return tuple(self._layout)
+
+    def split_state(self, x_c: np.ndarray) -> dict[str, np.ndarray]:
+        """The parts of a state vector, by name."""
+        return {name: x_c[sl] for name, sl in self._layout.items()}
+
+    def initial_state(self, t0: float, meas: Measurement, ref: Reference) -> np.ndarray:
+        """x_c(0) from :attr:`initial`, defaults taken from the measurements."""
+        init = self.initial
+        q = np.asarray(meas.q, dtype=float)
+        parts: dict[str, np.ndarray] = {}
+        parts["q_hat"] = self._vector(init.q_hat, q, self.n, "q_hat")
+        J = self.model.jacobian(q)
+        v0 = J @ np.asarray(meas.q_dot, dtype=float)
+        if init.v_hat is not None and np.ndim(init.v_hat) == 0:
+            parts["v_hat"] = np.full(self.dim, float(init.v_hat))
+        else:
+            parts["v_hat"] = self._vector(init.v_hat, v0, self.dim, "v_hat")
+        if self._has_torque_observer:
+            parts["tau_hat"] = self._vector(init.tau_hat, np.zeros(self.n), self.n, "tau_hat")
+        nominal = self.theta_nominal[self.adapted_index]
+        parts["theta_hat"] = self._vector(
+            init.theta_hat, nominal, len(self.adapted_index), "theta_hat"
+        )
+        return np.concatenate([parts[name] for name in self._layout])
+
+    @staticmethod
+    def _vector(value: Any, default: np.ndarray, size: int, name: str) -> np.ndarray:
+        if value is None:
+            return np.array(default, dtype=float)
+        arr = np.asarray(value, dtype=float)
+        if arr.shape != (size,):
+            raise ShapeError(f"initial {name} has shape {arr.shape}; it must have shape ({size},).")
+        return arr.copy()
+
+    # -- the shared computation -----------------------------------------------------------------
+    def _core(
+        self,
+        t: float,
+        q_hat: np.ndarray,
+        v_hat: np.ndarray,
+        tau_obs: np.ndarray,
+        theta_hat: np.ndarray,
+        meas: Measurement,
+        ref: Reference,
+        dt: float | None,
+    ) -> dict[str, Any]:
+        """Everything up to tau_d and tau_d_dot; ``tau_obs`` is tau_hat (a) or tau_m (b).
+
+        With ``dt`` given, v_hat_dot is the semi-implicit increment of the digital update
+        (design note, section 5): (M_hat + dt K_o2) v_hat_next = M_hat v_hat + dt (...).
+        """
+        model, g = self.model, self.g
+        K_L = g.K_L
+        q = meas.q
+        q_dot = meas.q_dot
+        q_d, q_dot_d, q_ddot_d, q_dddot_d = ref.q, ref.q_dot, ref.q_ddot, ref.q_dddot
+        idx = self.adapted_index
+
+        J, Jd_q = model.kinematics(q, q_dot)  # J(q), J_dot(q, q_dot)
+        JtJ = J.T @ J
+        Jp = np.linalg.solve(JtJ, J.T)  # J+ = (J^T J)^-1 J^T, Property 1
+        v = J @ q_dot
+        e_q = q - q_d
+        e_q_dot = q_dot - q_dot_d
+        q_dot_r = q_dot_d - K_L @ e_q
+        q_ddot_r = q_ddot_d - K_L @ e_q_dot
+        v_r = J @ q_dot_r
+        s = v - v_r  # (14)
+        v_r_dot = Jd_q @ q_dot_r + J @ q_ddot_r
+        q_t = q - q_hat
+        v_t = v - v_hat
+
+        theta = self.theta_nominal.copy()
+        theta[idx] = theta_hat
+        M_hat = model.inertia(theta)
+        g_hat = model.gravity_vector(theta)
+
+        q_hat_dot = Jp @ v_hat + g.K_o1 @ q_t  # (19)
+        # rho: v_r_dot with q_dot replaced by q_hat_dot where it multiplies d/dq (design note,
+        # section 5; the paper's (16) prints q_dot there, but its (30), (31), (36) need q_hat_dot).
+        x_rho = q_hat_dot if self.rho_velocity == "observer" else q_dot
+        Jd_h = model.jacobian_derivative(q, x_rho)
+        rho_tail = q_ddot_d - K_L @ (x_rho - q_dot_d)
+        rho = Jd_h @ q_dot_r + J @ rho_tail
+
+        # Observer (17): M_hat v_hat_dot = -g_hat + J+^T tau + J+^T K_q q_t + K_o2 v_t + K_s^T s.
+        rhs = -g_hat + Jp.T @ (tau_obs + g.K_q @ q_t) + g.K_s.T @ s
+        if self.gyroscopic:
+            # Section 7: M_hat v_hat_dot + C_hat(w) w_hat + g_hat = ...
+            rhs = rhs - model.gyroscopic(theta, v, v_hat)
+        if dt is None or self.discretization == "euler":
+            v_hat_dot = M_hat.solve(rhs + g.K_o2 @ v_t)
+        else:
+            # Semi-implicit in the stiff K_o2 v_t term.
+            b = M_hat.dot(v_hat) + dt * (rhs + g.K_o2 @ v)
+            if self._K_o2_blocks is not None:
+                v_next = (M_hat + self._K_o2_blocks.scaled(dt)).solve(b)
+            else:
+                v_next = np.linalg.solve(M_hat.dense() + dt * g.K_o2, b)
+            v_hat_dot = (v_next - v_hat) / dt
+
+        # Adaptation (20), with Y(v_hat_dot) (the paper prints Y(v_hat); design note, section 5).
+        Y_rho = model.regressor(rho)[:, idx]
+        Y_vd = model.regressor(v_hat_dot)[:, idx]
+        grad = Y_rho.T @ s + Y_vd.T @ v_t
+        if self.gyroscopic:
+            grad = (
+                grad
+                + model.gyroscopic_regressor(v_hat, v_r)[:, idx].T @ s
+                + model.gyroscopic_regressor(v, v_hat)[:, idx].T @ v_t
+            )
+        theta_hat_dot = -g.Gamma1 @ grad
+
+        f_d = M_hat.dot(rho) + g_hat - g.K_s @ (v_hat - v_r)  # (16)
+        if self.gyroscopic:
+            f_d = f_d + model.gyroscopic(theta, v_hat, v_r)
+        tau_d = J.T @ f_d
+
+        # tau_d_dot, exactly (design note, section 5).
+        Jp_dot = np.linalg.solve(JtJ, Jd_q.T - (Jd_q.T @ J + J.T @ Jd_q) @ Jp)
+        if self.rho_velocity == "observer":
+            q_hat_ddot = Jp_dot @ v_hat + Jp @ v_hat_dot + g.K_o1 @ (q_dot - q_hat_dot)
+            x_rho_dot = q_hat_ddot
+        else:
+            # q_ddot is not measured: estimate it as J+ (v_hat_dot - J_dot q_dot). The resulting
+            # tau_d_dot is approximate (design note, section 5).
+            x_rho_dot = Jp @ (v_hat_dot - Jd_q @ q_dot)
+            q_hat_ddot = Jp_dot @ v_hat + Jp @ v_hat_dot + g.K_o1 @ (q_dot - q_hat_dot)
+        rho_dot = (
+            model.jacobian_derivative(q, x_rho_dot) @ q_dot_r
+            + model.second_order(q, q_dot, x_rho, q_dot_r)
+            + Jd_h @ q_ddot_r
+            + Jd_q @ rho_tail
+            + J @ (q_dddot_d - K_L @ (x_rho_dot - q_ddot_d))
+        )
+        f_d_dot = Y_rho @ theta_hat_dot + M_hat.dot(rho_dot) - g.K_s @ (v_hat_dot - v_r_dot)
+        if self.gyroscopic:
+            theta_dot_full = np.zeros_like(theta)
+            theta_dot_full[idx] = theta_hat_dot
+            f_d_dot = (
+                f_d_dot
+                + model.gyroscopic(theta, v_hat_dot, v_r)
+                + model.gyroscopic(theta, v_hat, v_r_dot)
+                + model.gyroscopic(theta_dot_full, v_hat, v_r)
+            )
+        tau_d_dot = Jd_q.T @ f_d + J.T @ f_d_dot
+
+        return {
+            "J": J,
+            "Jp": Jp,
+            "v": v,
+            "s": s,
+            "e_q": e_q,
+            "q_t": q_t,
+            "v_t": v_t,
+            "v_r": v_r,
+            "v_r_dot": v_r_dot,
+            "rho": rho,
+            "M_hat": M_hat,
+            "theta": theta,
+            "q_hat_dot": q_hat_dot,
+            "q_hat_ddot": q_hat_ddot,
+            "v_hat_dot": v_hat_dot,
+            "theta_hat_dot": theta_hat_dot,
+            "f_d": f_d,
+            "tau_d": tau_d,
+            "tau_d_dot": tau_d_dot,
+        }
+
+    def _publish(self, c: dict[str, Any], extra: dict[str, np.ndarray]) -> None:
+        """Expose the internal signals of this evaluation (for logging)."""
+        m = c["M_hat"]
+        self.signals = {
+            "e_q": c["e_q"],
+            "s": c["s"],
+            "q_hat": c["q_hat"],
+            "v_hat": c["v_hat"],
+            "q_t": c["q_t"],
+            "v_t": c["v_t"],
+            "theta_hat": c["theta_hat"],
+            "tau_d": c["tau_d"],
+            "tau_d_dot": c["tau_d_dot"],
+            "v_hat_dot": c["v_hat_dot"],
+            # The cross term s^T M_hat d/dq(v_d - Lambda e_q) q_t_dot of the Lyapunov derivative
+            # (design note, section 7): d/dq(v_r) q_t_dot = v_r_dot - rho.
+            "cross_rho": np.array([c["s"] @ m.dot(c["v_r_dot"] - c["rho"])]),
+            "cross_eq_s": np.array([c["e_q"] @ (c["Jp"] @ c["s"])]),
+            **extra,
+        }
+
+
+class ObserverBacksteppingController(_BacksteppingBase):
+    """Controller (a): adaptive backstepping with a torque observer, no torque sensor.
+
+    Args:
+        model: the non-minimal model of the arm.
+        actuator: the actuator model the controller believes (A, D_hat, h_hat); A must be the true
+            one (the design assumes A known), D_hat and h_hat are nominal values.
+        gains: the gains (see :class:`~adaptive_ctrl.gains.BacksteppingGains`); default values
+            as the paper's, sized to the arm.
+        adapted: the adapted subset of theta (``"masses"`` as in the paper, ``"all"``, or
+            parameter names); the rest is held at ``theta_nominal``.
+        theta_nominal: the parameters the controller believes for the non-adapted part (and the
+            default initial estimate), shape (n_parameters,); default the true ones.
+        initial: initial states (see :class:`ObserverInitialState`).
+        rho_velocity: ``"observer"`` (the design: q_hat_dot in rho, exact tau_d_dot) or
+            ``"measured"`` (q_dot in rho; tau_d_dot then uses an estimated q_ddot).
+        gyroscopic: include the gyroscopic term (design note, section 7) for 3-D arms.
+        discretization: ``"semi-implicit"`` (stable at 1 kHz with the paper's gains) or
+            ``"euler"`` (forward Euler, for comparison: it diverges at 1 kHz on the paper's example).
+
+    Raises:
+        GainError: a gain violates the design's conditions.
+        ShapeError: sizes do not match the arm.
+    """
+
+    name = "observer_backstepping"
+    needs_torque = False
+
+    def evaluate(
+        self, t: float, x_c: np.ndarray, meas: Measurement, ref: Reference
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Continuous-time form: u and the state derivative (eqs. (17)-(20), (23))."""
+        u, x_dot = self._evaluate(t, x_c, meas, ref, None)
+        return u, x_dot
+
+    def _evaluate(
+        self, t: float, x_c: np.ndarray, meas: Measurement, ref: Reference, dt: float | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        self.check_reference(ref)
+        L = self._layout
+        q_hat, v_hat = x_c[L["q_hat"]], x_c[L["v_hat"]]
+        tau_hat, theta_hat = x_c[L["tau_hat"]], x_c[L["theta_hat"]]
+        c = self._core(t, q_hat, v_hat, tau_hat, theta_hat, meas, ref, dt)
+        g, act = self.g, self.actuator
+        Jp, s, v_t = c["Jp"], c["s"], c["v_t"]
+        injection = g.P_inv @ (Jp @ (s + v_t))  # P^-1 J+ (s + v_t), (18)
+        z1 = tau_hat - c["tau_d"]  # (15)
+        h_hat = act.h_at(meas.q, meas.q_dot, t)
+        rate = -self._A @ tau_hat - h_hat - injection - Jp @ s + c["tau_d_dot"] - g.c1 @ z1
+        u = act.solve_input(rate, meas.q, meas.q_dot, t)  # (23)
+        u_applied = act.saturate(u)
+        tau_hat_dot = act.tau_dot(tau_hat, u_applied, meas.q, meas.q_dot, t) + injection  # (18)
+        x_dot = np.concatenate((c["q_hat_dot"], c["v_hat_dot"], tau_hat_dot, c["theta_hat_dot"]))
+        c.update(q_hat=q_hat, v_hat=v_hat, theta_hat=theta_hat)
+        self._publish(c, {"tau_hat": tau_hat, "z1": z1, "u": u})
+        return u, x_dot
+
+    def step(self, t: float, meas: Measurement, ref: Reference, dt: float) -> np.ndarray:
+        """Digital form at period dt [s]: semi-implicit in the stiff observer term (section 5)."""
+        u, x_dot = self._evaluate(t, self.state, meas, ref, dt)
+        self.state = self.state + dt * x_dot
+        return u
+
+
+class TorqueSensingBacksteppingController(_BacksteppingBase):
+    """Controller (b): the same structure with the measured torque tau_m (design note, section 6).
+
+    The observer (17) uses tau_m in place of tau_hat, there is no torque observer (18), and
+
+        z1 = tau_m - tau_d,    u = D_hat^-1 (-A tau_m - h_hat - J+ s + tau_d_dot - c1 z1).
+
+    Arguments are those of :class:`ObserverBacksteppingController` (``initial.tau_hat`` is
+    unused). It reads ``Measurement.tau``, so a study must fit a torque sensor.
+    """
+
+    name = "torque_sensing_backstepping"
+    needs_torque = True
+    _has_torque_observer = False
+
+    def evaluate(
+        self, t: float, x_c: np.ndarray, meas: Measurement, ref: Reference
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Continuous-time form: u and the state derivative."""
+        return self._evaluate(t, x_c, meas, ref, None)
+
+    def _evaluate(
+        self, t: float, x_c: np.ndarray, meas: Measurement, ref: Reference, dt: float | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        self.check_reference(ref)
+        if meas.tau is None:
+            from ..exceptions import SensorError
+
+            raise SensorError(
+                f"{self.name} reads the joint torque, but the measurement has no torque: fit a "
+                "torque sensor (Sensors(tau=Channel(...)))."
+            )
+        L = self._layout
+        q_hat, v_hat, theta_hat = x_c[L["q_hat"]], x_c[L["v_hat"]], x_c[L["theta_hat"]]
+        tau_m = np.asarray(meas.tau, dtype=float)
+        c = self._core(t, q_hat, v_hat, tau_m, theta_hat, meas, ref, dt)
+        g, act = self.g, self.actuator
+        z1 = tau_m - c["tau_d"]
+        h_hat = act.h_at(meas.q, meas.q_dot, t)
+        rate = -self._A @ tau_m - h_hat - c["Jp"] @ c["s"] + c["tau_d_dot"] - g.c1 @ z1
+        u = act.solve_input(rate, meas.q, meas.q_dot, t)
+        x_dot = np.concatenate((c["q_hat_dot"], c["v_hat_dot"], c["theta_hat_dot"]))
+        c.update(q_hat=q_hat, v_hat=v_hat, theta_hat=theta_hat)
+        self._publish(c, {"tau_m": tau_m, "z1": z1, "u": u})
+        return u, x_dot
+
+    def step(self, t: float, meas: Measurement, ref: Reference, dt: float) -> np.ndarray:
+        """Digital form at period dt [s]: semi-implicit in the stiff observer term."""
+        u, x_dot = self._evaluate(t, self.state, meas, ref, dt)
+        self.state = self.state + dt * x_dot
+        return u

@@ -1,0 +1,205 @@
+"""Validated gain sets of the observer-based backstepping controllers.
+
+A gain may be given as a scalar (meaning scalar times the identity), a vector (a diagonal) or a
+full matrix. :meth:`BacksteppingGains.resolve` turns them into matrices of the right sizes for an
+arm and checks every condition the design needs; a violation raises :class:`GainError` naming the
+gain, what was wrong and what would be right.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+from .exceptions import GainError
+
+__all__ = ["BacksteppingGains", "ResolvedGains", "as_gain_matrix"]
+
+GainLike = float | int | np.ndarray | list[float] | list[list[float]] | tuple[float, ...]
+
+
+def as_gain_matrix(
+    value: Any, size: int, name: str, *, symmetric: bool = True, definite: bool = True
+) -> np.ndarray:
+    """A gain as a (size, size) matrix, checked.
+
+    Args:
+        value: a scalar (times identity), a vector of length ``size`` (a diagonal) or a
+            (size, size) matrix.
+        size: the required size.
+        name: the gain's name, used in error messages.
+        symmetric: require a symmetric matrix.
+        definite: require a positive-definite matrix (of its symmetric part if not symmetric).
+
+    Raises:
+        GainError: wrong size, non-finite entries, asymmetry or not positive definite.
+    """
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        mat = float(arr) * np.eye(size)
+    elif arr.ndim == 1:
+        if arr.shape != (size,):
+            raise GainError(
+                f"gain {name} has {arr.shape[0]} diagonal entries; it must be {size} x {size} "
+                f"(a scalar, {size} diagonal entries or a {size} x {size} matrix)."
+            )
+        mat = np.diag(arr)
+    elif arr.shape == (size, size):
+        mat = arr.copy()
+    else:
+        raise GainError(
+            f"gain {name} has shape {arr.shape}; it must be {size} x {size} "
+            f"(a scalar, {size} diagonal entries or a {size} x {size} matrix)."
+        )
+    if not np.all(np.isfinite(mat)):
+        raise GainError(f"gain {name} has non-finite entries.")
+    if symmetric and not np.allclose(mat, mat.T, rtol=1e-12, atol=1e-12 * np.abs(mat).max()):
+        raise GainError(
+            f"gain {name} must be symmetric; its largest asymmetry is "
+            f"{np.abs(mat - mat.T).max():.3g}."
+        )
+    if definite:
+        low = float(np.linalg.eigvalsh(0.5 * (mat + mat.T)).min()) if size else 1.0
+        if not low > 0.0:
+            raise GainError(
+                f"gain {name} must be positive definite; its smallest eigenvalue is {low:.6g}."
+            )
+    mat.setflags(write=False)
+    return mat
+
+
+@dataclass(frozen=True)
+class ResolvedGains:
+    """Gain matrices of the right sizes for one arm (n joints, dim = rows of J).
+
+    Attributes:
+        K_L: (n, n), K_Lambda of eq. (14).
+        K_s: (dim, dim), eq. (16).
+        c1: (n, n), eq. (23).
+        K_o1: (n, n), eq. (19).
+        K_o2: (dim, dim), eq. (17).
+        K_q: (n, n), eq. (17).
+        P: (n, n), eq. (18), with P A + A^T P = -Q negative definite.
+        Q: (n, n), -(P A + A^T P).
+        Gamma1: (p, p), eq. (20), p = number of adapted parameters.
+        Gamma2: (pa, pa) or None, eq. (21).
+        P_inv: inverse of P.
+    """
+
+    K_L: np.ndarray
+    K_s: np.ndarray
+    c1: np.ndarray
+    K_o1: np.ndarray
+    K_o2: np.ndarray
+    K_q: np.ndarray
+    P: np.ndarray
+    Q: np.ndarray
+    Gamma1: np.ndarray
+    Gamma2: np.ndarray | None
+    P_inv: np.ndarray
+
+
+@dataclass(frozen=True)
+class BacksteppingGains:
+    """The gains of controllers (a) and (b) (eqs. (14)-(23)).
+
+    Each gain is a scalar (times identity), a diagonal or a full matrix. Sizes: K_L, c1, K_o1,
+    K_q, P are n x n; K_s and K_o2 are dim x dim (dim = 6n, plus n rotor rows); Gamma1 is p x p
+    for the p adapted parameters; Gamma2 (actuator adaptation, eq. (21)) is only used where a
+    torque signal exists.
+
+    Attributes:
+        K_L: position-error gain of the composite error s = J (e_q_dot + K_L e_q) (14).
+        K_s: damping on v_hat - v_r in f_d (16).
+        c1: backstepping gain on z1 = tau_hat - tau_d (23).
+        K_o1: observer gain on q_tilde (19).
+        K_o2: observer gain on v_tilde (17).
+        K_q: observer coupling of q_tilde into (17).
+        P: torque observer weight (18); P A + A^T P must be negative definite.
+        Gamma1: adaptation gain of the rigid-body parameters (20).
+        Gamma2: adaptation gain of the actuator parameters (21).
+    """
+
+    K_L: Any = 150.0
+    K_s: Any = 5.0
+    c1: Any = 1.0
+    K_o1: Any = 0.1
+    K_o2: Any = 100.0
+    K_q: Any = 0.1
+    P: Any = 0.1
+    Gamma1: Any = 1e-3
+    Gamma2: Any = None
+    _tags: tuple[str, ...] = field(default=(), repr=False, compare=False)
+
+    @classmethod
+    def paper(cls) -> BacksteppingGains:
+        """The gains of the paper's Section V, with the sizes fixed (design note, section 8).
+
+        K_L = 150 I2, K_s = 5 I12, c1 = I2 (the paper prints I12), K_o1 = 0.1 I2,
+        K_o2 = 100 I12 (the paper prints I2), K_q = 0.1 I2, P = 0.1 I2, Gamma1 = 1e-3 diag(10, 5).
+        """
+        return cls(
+            K_L=150.0,
+            K_s=5.0,
+            c1=1.0,
+            K_o1=0.1,
+            K_o2=100.0,
+            K_q=0.1,
+            P=0.1,
+            Gamma1=1e-3 * np.array([10.0, 5.0]),
+            _tags=("paper",),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The gains as plain Python values (for saving a study's settings)."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            if f.name.startswith("_"):
+                continue
+            value = getattr(self, f.name)
+            out[f.name] = None if value is None else np.asarray(value, dtype=float).tolist()
+        return out
+
+    def resolve(
+        self, n: int, dim: int, n_adapted: int, A: np.ndarray, n_actuator_params: int = 0
+    ) -> ResolvedGains:
+        """Matrices of the right sizes, with every design condition checked.
+
+        Args:
+            n: number of joints.
+            dim: rows of the stacked Jacobian.
+            n_adapted: number of adapted rigid-body parameters (size of Gamma1).
+            A: the actuator's (Hurwitz) A matrix, for the condition on P.
+            n_actuator_params: size of Gamma2 when actuator parameters are adapted.
+
+        Raises:
+            GainError: a gain has the wrong size, is not symmetric positive definite where the
+                design needs it, or P A + A^T P is not negative definite.
+        """
+        K_L = as_gain_matrix(self.K_L, n, "K_L", symmetric=False)
+        K_s = as_gain_matrix(self.K_s, dim, "K_s")
+        c1 = as_gain_matrix(self.c1, n, "c1", symmetric=False)
+        K_o1 = as_gain_matrix(self.K_o1, n, "K_o1", symmetric=False)
+        K_o2 = as_gain_matrix(self.K_o2, dim, "K_o2", symmetric=False)
+        K_q = as_gain_matrix(self.K_q, n, "K_q")
+        P = as_gain_matrix(self.P, n, "P")
+        Gamma1 = as_gain_matrix(self.Gamma1, n_adapted, "Gamma1")
+        Gamma2 = None
+        if self.Gamma2 is not None and n_actuator_params:
+            Gamma2 = as_gain_matrix(self.Gamma2, n_actuator_params, "Gamma2")
+        A = np.asarray(A, dtype=float)
+        Q = -(P @ A + A.T @ P)
+        q_low = float(np.linalg.eigvalsh(0.5 * (Q + Q.T)).min())
+        if not q_low > 0.0:
+            raise GainError(
+                "gain P must make P A + A^T P negative definite (eq. (36): Q = -(P A + A^T P) > 0); "
+                f"the largest eigenvalue of P A + A^T P is {-q_low:.6g}. For a Hurwitz A, "
+                "P solving the Lyapunov equation P A + A^T P = -I works."
+            )
+        Q.setflags(write=False)
+        P_inv = scipy.linalg.inv(P)
+        P_inv.setflags(write=False)
+        return ResolvedGains(K_L, K_s, c1, K_o1, K_o2, K_q, P, Q, Gamma1, Gamma2, P_inv)
