@@ -195,7 +195,8 @@ class BacksteppingGains:
         q_low = float(np.linalg.eigvalsh(0.5 * (Q + Q.T)).min())
         if not q_low > 0.0:
             raise GainError(
-                "gain P must make P A + A^T P negative definite (eq. (36): Q = -(P A + A^T P) > 0); "
+                "gain P must make P A + A^T P negative definite "
+                "(eq. (36): Q = -(P A + A^T P) > 0); "
                 f"the largest eigenvalue of P A + A^T P is {-q_low:.6g}. For a Hurwitz A, "
                 "P solving the Lyapunov equation P A + A^T P = -I works."
             )

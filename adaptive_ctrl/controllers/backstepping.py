@@ -71,8 +71,11 @@ class ObserverInitialState:
 
 
 class _BacksteppingBase(Controller):
-    """What controllers (a) and (b) share: references, observer (17), (19), adaptation (20),
-    desired torque (16) and its exact derivative."""
+    """What controllers (a) and (b) share.
+
+    The references, the observer (17), (19), the adaptation (20), the desired torque (16) and its
+    exact derivative.
+    """
 
     reference_order = 3
 
@@ -348,7 +351,8 @@ class ObserverBacksteppingController(_BacksteppingBase):
             ``"measured"`` (q_dot in rho; tau_d_dot then uses an estimated q_ddot).
         gyroscopic: include the gyroscopic term (design note, section 7) for 3-D arms.
         discretization: ``"semi-implicit"`` (stable at 1 kHz with the paper's gains) or
-            ``"euler"`` (forward Euler, for comparison: it diverges at 1 kHz on the paper's example).
+            ``"euler"`` (forward Euler, for comparison: it diverges at 1 kHz on the paper's
+            example).
 
     Raises:
         GainError: a gain violates the design's conditions.
