@@ -1,0 +1,520 @@
+r"""The true system: the rigid-body arm driven through its actuators.
+
+The plant state is x = [q, q_dot, tau] (3n,): the joint coordinates q [rad or m] (the user's n
+coordinates, see :mod:`adaptive_ctrl.arm`), the joint velocities q_dot and the actuator torques
+tau [N m]. Its vector field is
+
+.. math::
+
+    \dot q = \dot q, \qquad
+    \ddot q = \mathrm{ABA}(q, \dot q, \tau_{net}), \qquad
+    \dot\tau = A \tau + D(q, \dot q, t) u + h(q, \dot q, t),
+
+    \tau_{net} = \tau - b \odot \dot q - f_c \odot \tanh(\dot q / v_c),
+
+with ABA Pinocchio's articulated-body algorithm (rotor inertia, ``model.armature``, included), b
+the viscous damping, f_c the Coulomb friction smoothed over the velocity scale v_c, and the
+actuator of :mod:`adaptive_ctrl.actuators`. Pinocchio's ABA ignores the URDF's ``<dynamics>``
+damping and friction; the plant applies them here.
+
+Integrating q with q_dot directly is manifold-correct for every supported joint: a continuous
+joint's coordinate is its angle, and Pinocchio sees (cos q, sin q) through
+:meth:`~adaptive_ctrl.arm.Arm.to_pinocchio`.
+
+A :class:`Payload` adds a mass to the last body from a given time on: the plant keeps two
+Pinocchio models, before and after, and picks one by t.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
+from scipy.linalg.blas import daxpy as _daxpy
+
+from .actuators import Actuator
+from .arm import Arm
+from .exceptions import ShapeError, SimulationError
+
+__all__ = ["Payload", "Plant", "rk4"]
+
+FloatArray = NDArray[np.float64]
+VectorField = Callable[[float, FloatArray], FloatArray]
+"""A right-hand side f(t, x) -> x_dot."""
+
+# Pinocchio's ABA gives the same joint accelerations in both conventions (to round-off); the
+# WORLD one is about 10 % faster on serial arms.
+_ABA_CONVENTION = pin.Convention.WORLD
+
+_DEFAULT_IVP_OPTIONS: dict[str, Any] = {"method": "DOP853", "rtol": 1e-10, "atol": 1e-12}
+
+
+def rk4(f: VectorField, t0: float, x0: ArrayLike, dt: float, steps: int) -> FloatArray:
+    """Integrate x_dot = f(t, x) by ``steps`` fixed steps of the classical Runge-Kutta method.
+
+    The stage sums use BLAS ``daxpy`` (about three times cheaper than numpy expressions on the
+    small vectors of an arm), so f must return a float64 vector of the state's size; it may be
+    a new array each call or the same buffer only if it is not reused across stages.
+
+    Args:
+        f: the right-hand side f(t, x) -> x_dot, a new float64 array of shape x.shape.
+        t0: initial time [s].
+        x0: initial state (1-D).
+        dt: step [s].
+        steps: number of steps.
+
+    Returns:
+        The state at t0 + steps * dt (a new array).
+    """
+    x = np.array(x0, dtype=np.float64)
+    half = 0.5 * dt
+    third = dt / 3.0
+    sixth = dt / 6.0
+    axpy = _daxpy  # y <- a x + y, in place on y
+    for i in range(steps):
+        t = t0 + i * dt
+        k1 = f(t, x)
+        k2 = f(t + half, axpy(k1, x.copy(), a=half))
+        k3 = f(t + half, axpy(k2, x.copy(), a=half))
+        k4 = f(t + dt, axpy(k3, x.copy(), a=dt))
+        axpy(k1, x, a=sixth)
+        axpy(k2, x, a=third)
+        axpy(k3, x, a=third)
+        axpy(k4, x, a=sixth)
+    return x
+
+
+@dataclass(frozen=True)
+class Payload:
+    """A rigid mass fixed to the arm's last body from a time on (a grasped object).
+
+    Attributes:
+        mass: its mass [kg], > 0.
+        com: its centre of mass in the frame of the last joint (the last body's frame) [m].
+        inertia: its rotational inertia about its CoM, in that frame [kg m^2]: ``None`` for a
+            point mass, a (3,) diagonal or a symmetric positive semi-definite (3, 3) matrix.
+        time: when it is attached [s]; 0 means from the start.
+
+    Raises:
+        SimulationError: a non-positive or non-finite mass, a non-finite time, or an inertia
+            that is not symmetric positive semi-definite.
+        ShapeError: com is not 3 numbers, or inertia is not (3,) or (3, 3).
+    """
+
+    mass: float
+    com: Sequence[float] = (0.0, 0.0, 0.0)
+    inertia: ArrayLike | None = None
+    time: float = 0.0
+
+    def __post_init__(self) -> None:
+        mass = float(self.mass)
+        if not (np.isfinite(mass) and mass > 0.0):
+            raise SimulationError(f"Payload.mass must be positive and finite [kg]; got {mass}.")
+        com = np.array(self.com, dtype=float)
+        if com.shape != (3,) or not np.all(np.isfinite(com)):
+            raise ShapeError(f"Payload.com must be 3 finite numbers [m]; got {self.com!r}.")
+        time = float(self.time)
+        if not np.isfinite(time):
+            raise SimulationError(f"Payload.time must be finite [s]; got {time}.")
+        inertia = np.zeros((3, 3)) if self.inertia is None else np.array(self.inertia, float)
+        if inertia.shape == (3,):
+            inertia = np.diag(inertia)
+        if inertia.shape != (3, 3):
+            raise ShapeError(
+                f"Payload.inertia must be None, (3,) or (3, 3) [kg m^2]; got shape {inertia.shape}."
+            )
+        if not np.all(np.isfinite(inertia)) or not np.allclose(inertia, inertia.T, atol=1e-12):
+            raise SimulationError(f"Payload.inertia must be finite and symmetric; got {inertia}.")
+        if np.linalg.eigvalsh(inertia).min() < -1e-12 * max(1.0, np.abs(inertia).max()):
+            raise SimulationError(
+                f"Payload.inertia must be positive semi-definite; eigenvalues "
+                f"{np.linalg.eigvalsh(inertia)}."
+            )
+        com.setflags(write=False)
+        inertia.setflags(write=False)
+        object.__setattr__(self, "mass", mass)
+        object.__setattr__(self, "com", com)
+        object.__setattr__(self, "inertia", inertia)
+        object.__setattr__(self, "time", time)
+
+    def spatial_inertia(self) -> pin.Inertia:
+        """The payload as a Pinocchio spatial inertia in the last body's frame."""
+        return pin.Inertia(self.mass, np.array(self.com), np.array(self.inertia))
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-serialisable description."""
+        return {
+            "mass": self.mass,
+            "com": [float(c) for c in np.asarray(self.com)],
+            "inertia": np.asarray(self.inertia).tolist(),
+            "time": self.time,
+        }
+
+
+def _per_joint(value: ArrayLike | None, default: np.ndarray, n: int, what: str) -> FloatArray:
+    arr = np.array(default if value is None else value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ShapeError(f"{what} has shape {arr.shape}; expected a scalar or shape ({n},).")
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0.0):
+        raise SimulationError(f"{what} must be finite and >= 0; got {arr}.")
+    arr.setflags(write=False)
+    return arr
+
+
+class Plant:
+    """The true arm (Pinocchio ABA) with its actuator states; see the module docstring.
+
+    Args:
+        arm: the arm.
+        actuator: the true actuator (n joints).
+        damping: viscous joint damping b [N m s/rad], a scalar or (n,); ``None`` uses the
+            URDF's ``<dynamics damping>`` (``arm.damping``).
+        friction: Coulomb joint friction f_c [N m], a scalar or (n,); ``None`` uses the URDF's
+            ``<dynamics friction>`` (``arm.friction``).
+        coulomb_velocity: velocity scale v_c of the smooth Coulomb law f_c tanh(q_dot / v_c)
+            [rad/s], > 0.
+        payload: a mass added to the last body from ``payload.time`` on, or ``None``.
+
+    Attributes:
+        arm: the arm.
+        actuator: the actuator.
+        n: number of joints.
+        damping: (n,) viscous damping [N m s/rad].
+        friction: (n,) Coulomb friction [N m].
+        coulomb_velocity: v_c [rad/s].
+        payload: the payload or ``None``.
+        model: the Pinocchio model before the payload (the arm's own model).
+        model_with_payload: the model after the payload is attached (``None`` without payload).
+
+    Raises:
+        ShapeError: the actuator's n differs from the arm's, or damping/friction has a bad shape.
+        SimulationError: negative damping or friction, or a non-positive coulomb_velocity.
+    """
+
+    def __init__(
+        self,
+        arm: Arm,
+        actuator: Actuator,
+        *,
+        damping: ArrayLike | None = None,
+        friction: ArrayLike | None = None,
+        coulomb_velocity: float = 1e-2,
+        payload: Payload | None = None,
+    ) -> None:
+        n = arm.n
+        if actuator.n != n:
+            raise ShapeError(
+                f"the actuator has n = {actuator.n} joints but arm '{arm.name}' has n = {n}."
+            )
+        self.arm = arm
+        self.actuator = actuator
+        self.n = n
+        self.damping = _per_joint(damping, arm.damping, n, "damping")
+        self.friction = _per_joint(friction, arm.friction, n, "friction")
+        v_c = float(coulomb_velocity)
+        if not (np.isfinite(v_c) and v_c > 0.0):
+            raise SimulationError(f"coulomb_velocity must be positive [rad/s]; got {v_c}.")
+        self.coulomb_velocity = v_c
+        if payload is not None and not isinstance(payload, Payload):
+            raise SimulationError(f"payload must be a Payload or None; got {payload!r}.")
+        self.payload = payload
+        self.model: pin.Model = pin.Model(arm.model)
+        self._data = self.model.createData()
+        self.model_with_payload: pin.Model | None = None
+        self._data_after: Any = None
+        self._t_payload = np.inf
+        if payload is not None:
+            after = pin.Model(arm.model)
+            last = after.njoints - 1
+            after.inertias[last] = after.inertias[last] + payload.spatial_inertia()
+            self.model_with_payload = after
+            self._data_after = after.createData()
+            self._t_payload = payload.time
+        self._has_damping = bool(np.any(self.damping))
+        self._has_friction = bool(np.any(self.friction))
+        self._identity_map = not bool(np.any(arm.continuous))
+        damping_arr = self.damping
+        uniform = bool(np.all(damping_arr == damping_arr[0]))
+        # Everything the hot path needs, unpacked once per held input (see held_input).
+        self._hot = (
+            n,
+            2 * n,
+            self.model,
+            self._data,
+            self.model_with_payload,
+            self._data_after,
+            self._t_payload,
+            self._has_damping,
+            -float(damping_arr[0]) if uniform else None,
+            damping_arr,
+            self._has_friction,
+            self.friction,
+            self.coulomb_velocity,
+            None if self._identity_map else arm.to_pinocchio,
+            _fast_actuator_terms(actuator),
+        )
+
+    # -- layout ---------------------------------------------------------------------------------
+    @property
+    def state_size(self) -> int:
+        """Size of the plant state x = [q, q_dot, tau]: 3n."""
+        return 3 * self.n
+
+    def split(self, x: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Views (q, q_dot, tau) of a plant state x (3n,)."""
+        x = np.asarray(x, dtype=float)
+        n = self.n
+        return x[:n], x[n : 2 * n], x[2 * n :]
+
+    def state(self, q: ArrayLike, q_dot: ArrayLike, tau: ArrayLike) -> FloatArray:
+        """The plant state x = [q, q_dot, tau] (3n,), checking shapes.
+
+        Raises:
+            ShapeError: a part is not (n,).
+        """
+        parts = []
+        for name, value in (("q", q), ("q_dot", q_dot), ("tau", tau)):
+            arr = np.asarray(value, dtype=float)
+            if arr.shape != (self.n,):
+                raise ShapeError(f"{name} has shape {arr.shape}; expected ({self.n},).")
+            parts.append(arr)
+        return np.concatenate(parts)
+
+    def model_at(self, t: float) -> pin.Model:
+        """The Pinocchio model in force at time t [s] (with the payload from its time on)."""
+        if t >= self._t_payload and self.model_with_payload is not None:
+            return self.model_with_payload
+        return self.model
+
+    # -- dynamics -------------------------------------------------------------------------------
+    def joint_torque(self, q_dot: FloatArray, tau: FloatArray) -> FloatArray:
+        """The net joint torque tau - b q_dot - f_c tanh(q_dot / v_c) [N m]."""
+        net = np.array(tau, dtype=float)
+        if self._has_damping:
+            net = net - self.damping * q_dot
+        if self._has_friction:
+            net = net - self.friction * np.tanh(q_dot / self.coulomb_velocity)
+        return net
+
+    def acceleration(
+        self, t: float, q: FloatArray, q_dot: FloatArray, tau: FloatArray
+    ) -> FloatArray:
+        """The joint accelerations q_ddot [rad/s^2] under actuator torques tau at time t."""
+        if t >= self._t_payload:
+            model, data = self.model_with_payload, self._data_after
+        else:
+            model, data = self.model, self._data
+        q_pin = q if self._identity_map else self.arm.to_pinocchio(q)
+        return pin.aba(model, data, q_pin, q_dot, self.joint_torque(q_dot, tau), _ABA_CONVENTION)
+
+    def derivative(self, t: float, x: FloatArray, u: FloatArray) -> FloatArray:
+        """The plant vector field x_dot = [q_dot, q_ddot, tau_dot] (3n,).
+
+        Args:
+            t: time [s].
+            x: state [q, q_dot, tau] (3n,).
+            u: actuator input (n,) [unit of u] (saturated by the actuator).
+
+        Returns:
+            x_dot (3n,), a new array.
+        """
+        n = self.n
+        q, q_dot, tau = x[:n], x[n : 2 * n], x[2 * n :]
+        q_ddot = self.acceleration(t, q, q_dot, tau)
+        tau_dot = self.actuator.tau_dot(tau, u, q, q_dot, t)
+        return np.concatenate((q_dot, q_ddot, tau_dot))
+
+    def held_input(self, u: ArrayLike) -> VectorField:
+        """The vector field f(t, x) with the input u held constant (zero-order hold).
+
+        This is the simulator's hot path: one ABA and a few numpy operations per call. For an
+        actuator whose D is constant and whose drift is h_0 + H_v q_dot, the input term
+        D sat(u) + h_0 is computed once here instead of at every call.
+
+        Args:
+            u: the held input (n,) [unit of u].
+
+        Returns:
+            f(t, x) -> x_dot (3n,), equal to :meth:`derivative` (t, x, u).
+        """
+        (
+            n,
+            n2,
+            model,
+            data,
+            after,
+            data_after,
+            t_payload,
+            has_damping,
+            d_scalar,
+            damping,
+            has_friction,
+            friction,
+            v_c,
+            to_pin,
+            fast,
+        ) = self._hot
+        aba = pin.aba
+        conv = _ABA_CONVENTION
+        axpy = _daxpy  # y <- a x + y in place: cheaper than numpy on short vectors
+        concatenate = np.concatenate
+        tanh = np.tanh
+        u = np.array(u, dtype=float)
+        tau_dot_fn = self.actuator.tau_dot
+        A: Any = None
+        a_diag = a_scalar = H_v = forcing = None
+        if fast is not None:
+            A, a_diag, a_scalar, D, h0, H_v, saturate = fast
+            forcing = D @ saturate(u)  # D sat(u) + h_0: constant while u is held
+            if h0 is not None:
+                forcing = forcing + h0
+
+        def f(t: float, x: FloatArray) -> FloatArray:
+            q = x[:n]
+            q_dot = x[n:n2]
+            tau = x[n2:]
+            net = tau
+            if has_damping:
+                if d_scalar is not None:
+                    net = axpy(q_dot, tau.copy(), a=d_scalar)
+                else:
+                    net = tau - damping * q_dot
+            if has_friction:
+                net = net - friction * tanh(q_dot / v_c)
+            q_pin = q if to_pin is None else to_pin(q)
+            if t >= t_payload:
+                q_ddot = aba(after, data_after, q_pin, q_dot, net, conv)
+            else:
+                q_ddot = aba(model, data, q_pin, q_dot, net, conv)
+            if forcing is None:
+                tau_dot = tau_dot_fn(tau, u, q, q_dot, t)
+            else:
+                if a_scalar is not None:
+                    tau_dot = axpy(tau, forcing.copy(), a=a_scalar)
+                elif a_diag is not None:
+                    tau_dot = a_diag * tau + forcing
+                else:
+                    tau_dot = A @ tau + forcing
+                if H_v is not None:
+                    tau_dot = tau_dot + H_v @ q_dot
+            return concatenate((q_dot, q_ddot, tau_dot))
+
+        return f
+
+    def integrate(
+        self,
+        t0: float,
+        x0: ArrayLike,
+        u: ArrayLike,
+        dt: float,
+        *,
+        steps: int = 1,
+        method: str = "rk4",
+        ivp_options: Mapping[str, Any] | None = None,
+    ) -> FloatArray:
+        """Advance the state over [t0, t0 + dt] with the input u held constant.
+
+        Args:
+            t0: initial time [s].
+            x0: initial state [q, q_dot, tau] (3n,).
+            u: the held input (n,).
+            dt: interval [s].
+            steps: number of fixed RK4 steps (``method="rk4"``).
+            method: ``"rk4"`` (fixed steps) or ``"solve_ivp"`` (SciPy, adaptive).
+            ivp_options: keyword arguments of ``scipy.integrate.solve_ivp`` (default
+                ``method="DOP853", rtol=1e-10, atol=1e-12``).
+
+        Returns:
+            The state at t0 + dt (3n,).
+
+        Raises:
+            SimulationError: an unknown method, or solve_ivp failed.
+        """
+        f = self.held_input(u)
+        if method == "rk4":
+            return rk4(f, t0, x0, dt / steps, steps)
+        if method == "solve_ivp":
+            return solve_ivp_step(f, t0, x0, dt, ivp_options)
+        raise SimulationError(f"unknown integrator '{method}': use 'rk4' or 'solve_ivp'.")
+
+    # -- energy ---------------------------------------------------------------------------------
+    def energy(self, q: ArrayLike, q_dot: ArrayLike, *, t: float = 0.0) -> float:
+        """Kinetic plus potential energy of the rigid body [J] (rotor inertia included).
+
+        Args:
+            q: joint coordinates (n,).
+            q_dot: joint velocities (n,).
+            t: time [s], which selects the model with or without the payload.
+        """
+        model = self.model_at(t)
+        data = self._data_after if model is self.model_with_payload else self._data
+        q_pin = self.arm.to_pinocchio(np.asarray(q, dtype=float))
+        v = np.asarray(q_dot, dtype=float)
+        kinetic = pin.computeKineticEnergy(model, data, q_pin, v)  # includes model.armature
+        potential = pin.computePotentialEnergy(model, data, q_pin)
+        return float(kinetic + potential)
+
+    def describe(self) -> dict[str, Any]:
+        """A JSON-serialisable description (for a Result's settings)."""
+        return {
+            "damping": self.damping.tolist(),
+            "friction": self.friction.tolist(),
+            "coulomb_velocity": self.coulomb_velocity,
+            "payload": None if self.payload is None else self.payload.to_dict(),
+        }
+
+    def __repr__(self) -> str:
+        payload = "" if self.payload is None else f", payload={self.payload.mass} kg"
+        return f"Plant({self.arm.name!r}, n={self.n}, actuator={self.actuator.name!r}{payload})"
+
+
+def solve_ivp_step(
+    f: VectorField, t0: float, x0: ArrayLike, dt: float, options: Mapping[str, Any] | None
+) -> FloatArray:
+    """Integrate x_dot = f(t, x) over [t0, t0 + dt] with ``scipy.integrate.solve_ivp``.
+
+    Raises:
+        SimulationError: the solver reported a failure.
+    """
+    from scipy.integrate import solve_ivp
+
+    kwargs = dict(_DEFAULT_IVP_OPTIONS)
+    if options:
+        kwargs.update(options)
+    sol = solve_ivp(f, (t0, t0 + dt), np.asarray(x0, dtype=float), **kwargs)
+    if not sol.success:
+        raise SimulationError(f"solve_ivp failed on [{t0}, {t0 + dt}] s: {sol.message}")
+    return np.array(sol.y[:, -1])
+
+
+def _fast_actuator_terms(actuator: Actuator) -> tuple[Any, ...] | None:
+    """Constants of the actuator when D is constant and h = h_0 + H_v q_dot, else ``None``.
+
+    Then D sat(u) + h_0 is constant while u is held. Returns (A, diag(A) or None, the common
+    diagonal entry or None, D, h_0 or None, H_v or None, saturate).
+    """
+    names = actuator.parameter_names
+    if actuator.D is None or "D_scale" in names or "h_scale" in names:
+        return None
+    A = np.array(actuator.A, dtype=float)
+    a_diag = np.diag(A).copy() if np.count_nonzero(A - np.diag(np.diag(A))) == 0 else None
+    a_scalar = None
+    if a_diag is not None and np.all(a_diag == a_diag[0]):
+        a_scalar = float(a_diag[0])
+    H_v = actuator.h_velocity
+    h0 = actuator.h0
+    return (
+        A,
+        a_diag,
+        a_scalar,
+        np.array(actuator.D, dtype=float),
+        None if h0 is None else np.array(h0, dtype=float),
+        None if H_v is None else np.array(H_v, dtype=float),
+        actuator.saturate,
+    )
