@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf, dpotrs
 
 from ..actuators import Actuator
 from ..exceptions import GainError, ShapeError
@@ -46,6 +47,17 @@ __all__ = [
     "ObserverInitialState",
     "TorqueSensingBacksteppingController",
 ]
+
+
+def _cholesky(matrix: np.ndarray) -> np.ndarray:
+    """Cholesky factor of J^T J (LAPACK directly: numpy's solve costs several times more)."""
+    factor, info = dpotrf(matrix)
+    if info != 0:
+        raise ArithmeticError(
+            "J^T J is not positive definite: the stacked Jacobian lost column rank (a joint "
+            "whose axis carries no inertia?)."
+        )
+    return factor
 
 
 @dataclass(frozen=True)
@@ -201,8 +213,8 @@ class _BacksteppingBase(Controller):
         idx = self.adapted_index
 
         J, Jd_q = model.kinematics(q, q_dot)  # J(q), J_dot(q, q_dot)
-        JtJ = J.T @ J
-        Jp = np.linalg.solve(JtJ, J.T)  # J+ = (J^T J)^-1 J^T, Property 1
+        chol = _cholesky(J.T @ J)
+        Jp = dpotrs(chol, J.T)[0]  # J+ = (J^T J)^-1 J^T, Property 1
         v = J @ q_dot
         e_q = q - q_d
         e_q_dot = q_dot - q_dot_d
@@ -261,7 +273,7 @@ class _BacksteppingBase(Controller):
         tau_d = J.T @ f_d
 
         # tau_d_dot, exactly (design note, section 5).
-        Jp_dot = np.linalg.solve(JtJ, Jd_q.T - (Jd_q.T @ J + J.T @ Jd_q) @ Jp)
+        Jp_dot = dpotrs(chol, Jd_q.T - (Jd_q.T @ J + J.T @ Jd_q) @ Jp)[0]
         if self.rho_velocity == "observer":
             q_hat_ddot = Jp_dot @ v_hat + Jp @ v_hat_dot + g.K_o1 @ (q_dot - q_hat_dot)
             x_rho_dot = q_hat_ddot
@@ -313,7 +325,6 @@ class _BacksteppingBase(Controller):
 
     def _publish(self, c: dict[str, Any], extra: dict[str, np.ndarray]) -> None:
         """Expose the internal signals of this evaluation (for logging)."""
-        m = c["M_hat"]
         self.signals = {
             "e_q": c["e_q"],
             "s": c["s"],
@@ -325,9 +336,9 @@ class _BacksteppingBase(Controller):
             "tau_d": c["tau_d"],
             "tau_d_dot": c["tau_d_dot"],
             "v_hat_dot": c["v_hat_dot"],
-            # The cross term s^T M_hat d/dq(v_d - Lambda e_q) q_t_dot of the Lyapunov derivative
-            # (design note, section 7): d/dq(v_r) q_t_dot = v_r_dot - rho.
-            "cross_rho": np.array([c["s"] @ m.dot(c["v_r_dot"] - c["rho"])]),
+            # d/dq(v_d - Lambda e_q) q_t_dot = v_r_dot - rho: it enters the Lyapunov derivative
+            # as the cross term -s^T M (v_r_dot - rho) (design note, section 7).
+            "d_rho": c["v_r_dot"] - c["rho"],
             "cross_eq_s": np.array([c["e_q"] @ (c["Jp"] @ c["s"])]),
             **extra,
         }
