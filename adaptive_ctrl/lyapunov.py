@@ -11,8 +11,9 @@ and every term of its derivative along the loop can be computed from a run:
 
 .. math::
 
-    \dot V = -s^T K_s s - z_1^T c_1 z_1 - \tilde q^T K_q K_{o1} \tilde q - \tilde v^T K_{o2} \tilde v
-             - \tfrac12 \tilde\tau^T Q \tilde\tau - e_q^T K_\Lambda e_q + e_q^T J^+ s
+    \dot V = -s^T K_s s - z_1^T c_1 z_1 - \tilde q^T K_q K_{o1} \tilde q
+             - \tilde v^T K_{o2} \tilde v - \tfrac12 \tilde\tau^T Q \tilde\tau
+             - e_q^T K_\Lambda e_q + e_q^T J^+ s
              - s^T M \tfrac{\partial}{\partial q}(v_d - \Lambda e_q) \dot{\tilde q}
              + \tilde v^T J_\perp f .
 
