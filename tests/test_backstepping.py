@@ -1,0 +1,256 @@
+"""Controllers (a) and (b): identities that would catch a wrong equation.
+
+The strongest checks are exact identities along the closed-loop vector field F(t, X) (plant plus
+controller state): the derivative of a logged signal along F, taken by a central directional
+difference, must equal what the design says it is. z1_dot = -c1 z1 - J+ s holds only if tau_d_dot
+is exact and u is (23); the Lyapunov derivative equals the sum of its terms only if the observer,
+the adaptation and the error equations are all right.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from adaptive_ctrl.actuators import Actuator
+from adaptive_ctrl.arm import load_arm
+from adaptive_ctrl.controllers.backstepping import (
+    ObserverBacksteppingController,
+    ObserverInitialState,
+    TorqueSensingBacksteppingController,
+)
+from adaptive_ctrl.controllers.base import Reference
+from adaptive_ctrl.exceptions import GainError, TrajectoryError
+from adaptive_ctrl.gains import BacksteppingGains
+from adaptive_ctrl.lyapunov import gain_condition, lyapunov_terms
+from adaptive_ctrl.nonminimal import NonMinimalModel
+from adaptive_ctrl.plant import Plant
+from adaptive_ctrl.sensors import Measurement
+from adaptive_ctrl.trajectories import FunctionTrajectory, PaperTrajectory, Sinusoids
+
+
+class ClosedLoop:
+    """The closed-loop vector field of a plant and a controller (exact measurements)."""
+
+    def __init__(self, arm, actuator, controller, trajectory):
+        self.arm, self.controller, self.trajectory = arm, controller, trajectory
+        self.plant = Plant(arm, actuator, damping=0.0, friction=0.0)
+        self.n = arm.n
+
+    def measurement(self, X):
+        n = self.n
+        tau = X[2 * n : 3 * n].copy() if self.controller.needs_torque else None
+        return Measurement(X[:n].copy(), X[n : 2 * n].copy(), tau)
+
+    def field(self, t, X):
+        n = self.n
+        ref = Reference.from_trajectory(self.trajectory, t, 3)
+        u, xc_dot = self.controller.evaluate(t, X[3 * n :], self.measurement(X), ref)
+        return np.concatenate((self.plant.derivative(t, X[: 3 * n], u), xc_dot))
+
+    def signal(self, t, X, name):
+        self.field(t, X)
+        return np.array(self.controller.signals[name], dtype=float)
+
+    def directional(self, t, X, fun, eps=1e-6):
+        """d/dt fun(t, X(t)) along the flow, by a central difference."""
+        F = self.field(t, X)
+        return (fun(t + eps, X + eps * F) - fun(t - eps, X - eps * F)) / (2 * eps)
+
+    def initial(self, q0, q_dot0=None, tau0=None):
+        n = self.n
+        q_dot0 = np.zeros(n) if q_dot0 is None else q_dot0
+        tau0 = np.zeros(n) if tau0 is None else tau0
+        x0 = np.concatenate((q0, q_dot0, tau0))
+        ref = Reference.from_trajectory(self.trajectory, 0.0, 3)
+        self.controller.reset(0.0, self.measurement(np.concatenate((x0, [0.0]))), ref)
+        return np.concatenate((x0, self.controller.state))
+
+
+def paper_loop(kind="a", **options):
+    arm = load_arm("paper_2dof")
+    model = NonMinimalModel(arm)
+    actuator = Actuator.paper()
+    cls = ObserverBacksteppingController if kind == "a" else TorqueSensingBacksteppingController
+    controller = cls(
+        model, actuator, BacksteppingGains.paper(), initial=ObserverInitialState.paper(), **options
+    )
+    loop = ClosedLoop(arm, actuator, controller, PaperTrajectory())
+    X0 = loop.initial(np.array([1.6 - np.pi / 4, 1 - np.pi / 6]))
+    return loop, X0
+
+
+def _perturbed(loop, X0, rng, scale=0.1):
+    X = X0.copy()
+    X += rng.normal(scale=scale, size=X.size)
+    return X
+
+
+@pytest.mark.parametrize("kind", ["a", "b"])
+def test_z1_dynamics_identity_paper(kind):
+    """Along the closed loop, z1_dot = -c1 z1 - J+ s (tau_d_dot exact, u from (23))."""
+    loop, X0 = paper_loop(kind)
+    ctrl = loop.controller
+    rng = np.random.default_rng(0)
+    for t in (0.0, 0.7, 3.1):
+        X = _perturbed(loop, X0, rng)
+        loop.field(t, X)
+        z1, s = ctrl.signals["z1"].copy(), ctrl.signals["s"].copy()
+        J = ctrl.model.jacobian(X[:2])
+        expected = -ctrl.g.c1 @ z1 - np.linalg.pinv(J) @ s
+        got = loop.directional(t, X, lambda tt, XX: loop.signal(tt, XX, "z1"))
+        assert np.abs(got - expected).max() <= 1e-6 * np.abs(expected).max()
+
+
+def test_tau_d_dot_is_the_derivative_of_tau_d():
+    """The logged tau_d_dot equals the derivative of tau_d along the closed loop."""
+    loop, X0 = paper_loop("a")
+    rng = np.random.default_rng(1)
+    for t in (0.2, 1.3):
+        X = _perturbed(loop, X0, rng)
+        logged = loop.signal(t, X, "tau_d_dot")
+        numeric = loop.directional(t, X, lambda tt, XX: loop.signal(tt, XX, "tau_d"))
+        np.testing.assert_allclose(numeric, logged, rtol=1e-6, atol=1e-6 * np.abs(logged).max())
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_z1_identity_3d_arm_full_adaptation_gyroscopic(name):
+    """On 3-D arms with all parameters adapted and the gyroscopic extension, tau_d_dot is exact."""
+    arm = load_arm(name)
+    model = NonMinimalModel(arm)
+    actuator = Actuator.torque_source(arm.n, 50.0)
+    rng = np.random.default_rng(2)
+    nominal = model.true_parameters() * 1.2
+    ctrl = ObserverBacksteppingController(
+        model,
+        actuator,
+        BacksteppingGains(K_L=20.0, Gamma1=1e-3),
+        adapted="all",
+        theta_nominal=nominal,
+        gyroscopic=True,
+    )
+    q0 = arm.random_configuration(rng)
+    trajectory = Sinusoids(q0, 0.2, 0.3)
+    loop = ClosedLoop(arm, actuator, ctrl, trajectory)
+    X0 = loop.initial(q0 + 0.05)
+    for t in (0.1, 0.9):
+        X = X0 + rng.normal(scale=0.05, size=X0.size)
+        loop.field(t, X)
+        z1, s = ctrl.signals["z1"].copy(), ctrl.signals["s"].copy()
+        expected = -ctrl.g.c1 @ z1 - np.linalg.pinv(model.jacobian(X[: arm.n])) @ s
+        got = loop.directional(t, X, lambda tt, XX: loop.signal(tt, XX, "z1"))
+        assert np.abs(got - expected).max() <= 1e-6 * np.abs(expected).max()
+
+
+def test_lyapunov_derivative_equals_its_terms():
+    """dV/dt along the loop equals the sum of the section-7 terms (planar arm, exact structure)."""
+    import types
+
+    loop, X0 = paper_loop("a")
+    ctrl = loop.controller
+    n = 2
+
+    def run_at(t, X):
+        loop.field(t, X)
+        signals = {k: np.atleast_1d(v)[None].copy() for k, v in ctrl.signals.items()}
+        return types.SimpleNamespace(
+            t=np.array([t]),
+            q=X[None, :n],
+            q_dot=X[None, n : 2 * n],
+            tau=X[None, 2 * n : 3 * n],
+            signals=signals,
+        )
+
+    rng = np.random.default_rng(3)
+    for t in (0.4, 2.2):
+        X = _perturbed(loop, X0, rng)
+        terms = lyapunov_terms(run_at(t, X), ctrl)
+        numeric = loop.directional(t, X, lambda tt, XX: lyapunov_terms(run_at(tt, XX), ctrl)["V"])
+        assert numeric[0] == pytest.approx(terms["V_dot"][0], rel=1e-6)
+        # The cross terms are not negligible: the identity is tested, not a trivial sum.
+        assert abs(terms["cross_rho"][0]) > 1.0
+
+
+def test_paper_gains_fail_the_sufficient_condition():
+    """The paper's example gains do not satisfy H1 > 0 (the loop converges anyway)."""
+    loop, _ = paper_loop("a")
+    report = gain_condition(loop.controller, PaperTrajectory(), samples=100)
+    assert not report.satisfied
+    assert report.attraction_bound == 0.0
+    assert report.H1.shape == (6, 6)
+    assert 0 < report.k_Jm < report.k_JM
+    assert "NOT satisfied" in report.describe()
+
+
+def test_large_gains_satisfy_the_condition():
+    """Gains chosen with K_q K_o1 and K_s large enough relative to F1 make H1 > 0."""
+    arm = load_arm("paper_2dof")
+    model = NonMinimalModel(arm)
+    gains = BacksteppingGains(K_L=2.0, K_s=400.0, c1=1.0, K_o1=1.0, K_o2=4000.0, K_q=800.0, P=0.1)
+    ctrl = ObserverBacksteppingController(model, Actuator.paper(), gains)
+    report = gain_condition(ctrl, PaperTrajectory(), samples=100)
+    assert report.satisfied, report.describe()
+    assert report.attraction_bound > 0.0
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"K_s": -1.0}, "gain K_s must be positive definite"),
+        ({"K_L": np.ones(3)}, "gain K_L has 3 diagonal entries; it must be 2 x 2"),
+        ({"K_o2": np.eye(2)}, "gain K_o2 has shape \\(2, 2\\); it must be 12 x 12"),
+        ({"K_q": np.array([[1.0, 0.5], [0.0, 1.0]])}, "gain K_q must be symmetric"),
+        ({"P": -0.1}, "gain P must be positive definite"),
+        ({"Gamma1": [1.0, 2.0, 3.0]}, "gain Gamma1 has 3 diagonal entries; it must be 2 x 2"),
+        ({"c1": 0.0}, "gain c1 must be positive definite"),
+        ({"K_o1": np.nan}, "gain K_o1 has non-finite entries"),
+    ],
+)
+def test_gain_violations_raise(changes, message):
+    """Each gain violation raises GainError naming the gain and what would be right."""
+    arm = load_arm("paper_2dof")
+    model = NonMinimalModel(arm)
+    values = BacksteppingGains.paper().to_dict()
+    values.update(changes)
+    with pytest.raises(GainError, match=message):
+        ObserverBacksteppingController(model, Actuator.paper(), BacksteppingGains(**values))
+
+
+def test_p_must_solve_a_lyapunov_inequality():
+    """P with P A + A^T P not negative definite is refused, naming P."""
+    arm = load_arm("paper_2dof")
+    model = NonMinimalModel(arm)
+    A = np.array([[-1.0, 10.0], [0.0, -1.0]])
+    actuator = Actuator(A, 100.0 * np.eye(2))
+    with pytest.raises(GainError, match="gain P must make P A \\+ A\\^T P negative definite"):
+        ObserverBacksteppingController(model, actuator, BacksteppingGains(P=1.0))
+
+
+def test_missing_third_derivative_is_refused():
+    """A trajectory without a third derivative is refused with a message that says so."""
+    loop, X0 = paper_loop("a")
+    traj = FunctionTrajectory(2, lambda t: np.ones(2), lambda t: np.zeros(2), lambda t: np.zeros(2))
+    ref = Reference.from_trajectory(traj, 0.0, 2)
+    meas = Measurement(X0[:2], X0[2:4])
+    with pytest.raises(TrajectoryError, match="needs the third derivative of q_d"):
+        loop.controller.reset(0.0, meas, ref)
+
+
+def test_torque_sensing_needs_a_torque_signal():
+    """Controller (b) without a torque measurement raises a SensorError that says what to fit."""
+    from adaptive_ctrl.exceptions import SensorError
+
+    loop, X0 = paper_loop("b")
+    ref = Reference.from_trajectory(PaperTrajectory(), 0.0, 3)
+    with pytest.raises(SensorError, match="fit a torque sensor"):
+        loop.controller.evaluate(0.0, X0[6:], Measurement(X0[:2], X0[2:4]), ref)
+
+
+def test_initial_state_of_the_paper():
+    """The paper's initial estimates land in the state: q_hat, v_hat = 1, tau_hat, theta_hat."""
+    loop, X0 = paper_loop("a")
+    parts = loop.controller.split_state(X0[6:])
+    np.testing.assert_allclose(parts["q_hat"], [2.0, 2.0])
+    np.testing.assert_allclose(parts["v_hat"], np.ones(12))
+    np.testing.assert_allclose(parts["tau_hat"], [-10.0, 5.0])
+    np.testing.assert_allclose(parts["theta_hat"], [1.5, 1.3])
