@@ -42,7 +42,7 @@ from .exceptions import ShapeError, SimulationError
 
 __all__ = ["Payload", "Plant", "rk4"]
 
-FloatArray = NDArray[np.float64]
+FloatArray = NDArray[np.floating[Any]]
 VectorField = Callable[[float, FloatArray], FloatArray]
 """A right-hand side f(t, x) -> x_dot."""
 

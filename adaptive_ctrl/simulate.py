@@ -1,0 +1,664 @@
+"""The closed loop: a controller driving the plant along a reference, sampled or continuous.
+
+:func:`simulate` runs one of two loops.
+
+Digital (``mode="digital"``), the sampled-data loop of a real robot. At each sample
+t_k = k T (k = 0, .., K with K = floor(duration / T)):
+
+1. the reference r_k = (q_d, q_d_dot, q_d_ddot[, q_d_dddot])(t_k) is evaluated,
+2. the sensors read y_k from the true (q, q_dot, tau)(t_k),
+3. the controller computes u_k = ``controller.step(t_k, y_k, r_k, T)`` (and advances its state),
+4. the actuator's saturation is applied and u_k is held (zero-order hold) while the plant is
+   integrated over [t_k, t_k+1] -- by ``substeps`` fixed RK4 steps, or by SciPy's
+   ``solve_ivp`` (DOP853 at rtol 1e-10, atol 1e-12 by default) restarted each period.
+
+Continuous (``mode="continuous"``), for checking theory: the controller's state x_c is integrated
+together with the plant, u = ``controller.evaluate(t, x_c, y, r)`` at every stage of fixed-step
+RK4 (step T / substeps) with exact measurements y = (q, q_dot[, tau]); the run is logged every
+control period T.
+
+Both log, at each sample, t, the true (q, q_dot, tau), the applied u, the reference (q_d,
+q_d_dot, q_d_ddot), the measurement, and a copy of every entry of ``controller.signals`` into a
+:class:`~adaptive_ctrl.results.Result`. The last sample, at t_K, is logged with the controller's
+output there (not applied).
+
+After each period the state must be finite and every |x_i| below ``max_state``; otherwise
+:class:`~adaptive_ctrl.exceptions.SimulationDiverged` says when, which signal, the last finite
+state, and carries the partial Result. Floating-point warnings (overflow, invalid) are silenced
+inside the loop because this check reports them, with more context.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from .actuators import Actuator
+from .arm import Arm
+from .controllers.base import Controller, Reference
+from .exceptions import (
+    SensorError,
+    ShapeError,
+    SimulationDiverged,
+    SimulationError,
+    TrajectoryError,
+)
+from .plant import Plant, rk4, solve_ivp_step
+from .results import Result
+from .sensors import Measurement, Sensors
+from .trajectories import Trajectory
+
+__all__ = ["simulate"]
+
+_INTEGRATORS = ("rk4", "solve_ivp")
+_MODES = ("digital", "continuous")
+
+
+def simulate(
+    arm: Arm,
+    actuator: Actuator,
+    controller: Controller,
+    trajectory: Trajectory,
+    *,
+    duration: float,
+    control_period: float = 1e-3,
+    sensors: Sensors | None = None,
+    initial_state: Mapping[str, Any] | np.ndarray | None = None,
+    seed: int | None = 0,
+    substeps: int = 4,
+    integrator: str = "rk4",
+    mode: str = "digital",
+    plant: Plant | None = None,
+    progress: bool | None = None,
+    max_state: float = 1e6,
+    ivp_options: Mapping[str, Any] | None = None,
+) -> Result:
+    """Simulate the closed loop (see the module docstring for the two loops).
+
+    Args:
+        arm: the arm.
+        actuator: the true actuator (the controller holds its own belief).
+        controller: the controller; it is reset at t = 0 and its state advances with the run.
+        trajectory: the reference; it must provide q_d_ddot, and q_d_dddot when
+            ``controller.reference_order`` is 3.
+        duration: length of the run [s], > 0.
+        control_period: the sampling period T [s], 0 < T <= duration.
+        sensors: the measurement model (digital mode); default exact sensors, with a torque
+            channel when ``controller.needs_torque``. Continuous mode takes exact measurements
+            and accepts only ideal sensors here.
+        initial_state: ``None`` (q = q_d(0), q_dot = q_d_dot(0), tau = 0), a mapping with any of
+            the keys ``"q"``, ``"q_dot"``, ``"tau"`` (the others take those defaults), or the
+            whole plant state [q, q_dot, tau] (3n,).
+        seed: the sensors' noise seed (``sensors.reset(seed)``); ``None`` keeps the sensors'
+            own seed.
+        substeps: RK4 steps per control period, >= 1.
+        integrator: ``"rk4"`` (fixed steps) or ``"solve_ivp"`` (SciPy, adaptive).
+        mode: ``"digital"`` or ``"continuous"``.
+        plant: the true plant; default ``Plant(arm, actuator)`` (URDF damping and friction, no
+            payload). Its actuator must be ``actuator``.
+        progress: a tqdm progress bar: ``None`` shows one when stderr is a terminal, ``True``
+            always, ``False`` never.
+        max_state: divergence threshold on every entry of the plant state, > 0.
+        ivp_options: keyword arguments for ``scipy.integrate.solve_ivp``.
+
+    Returns:
+        The :class:`~adaptive_ctrl.results.Result`, K + 1 samples at t_k = k T.
+
+    Raises:
+        SimulationError: bad duration, period, substeps, integrator, mode or max_state, an
+            unknown initial_state key, or a plant built for another actuator.
+        ShapeError: the trajectory, controller or actuator has another n than the arm, an
+            initial state part is not (n,), or the controller returns u of another shape.
+        TrajectoryError: the trajectory lacks a derivative the controller (or the log) needs.
+        SensorError: the controller needs a torque measurement the sensors do not provide.
+        SimulationDiverged: the state or the input went non-finite or past ``max_state``.
+    """
+    T, K, substeps = _check_timing(duration, control_period, substeps, max_state)
+    if integrator not in _INTEGRATORS:
+        raise SimulationError(f"unknown integrator '{integrator}': use one of {_INTEGRATORS}.")
+    if mode not in _MODES:
+        raise SimulationError(f"unknown mode '{mode}': use one of {_MODES}.")
+    n = arm.n
+    _check_sizes(arm, actuator, controller, trajectory)
+    order = _reference_order(controller, trajectory)
+    if plant is None:
+        plant = Plant(arm, actuator)
+    elif plant.actuator is not actuator or plant.n != n:
+        raise SimulationError(
+            "the plant was built for another actuator or arm: pass plant=Plant(arm, actuator, "
+            "...) with the same actuator as simulate()'s."
+        )
+    if mode == "digital":
+        sensors = _digital_sensors(sensors, controller, n)
+        if seed is not None:
+            sensors.reset(seed)
+        with_torque = sensors.has_torque_sensor
+    else:
+        with_torque = _continuous_sensors(sensors, controller)
+    x0 = _initial_state(initial_state, trajectory, n)
+    settings = _settings(
+        arm, actuator, controller, trajectory, plant, sensors if mode == "digital" else None,
+        duration=duration, T=T, substeps=substeps, integrator=integrator, mode=mode, seed=seed,
+        max_state=max_state, ivp_options=ivp_options,
+    )  # fmt: skip
+    log = _Log(K + 1, n, with_torque, arm.name, settings)
+    show = sys.stderr.isatty() if progress is None else bool(progress)
+    bar = _progress(K, show, controller)
+    try:
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            if mode == "digital":
+                assert sensors is not None
+                _run_digital(
+                    plant, controller, trajectory, sensors, x0, log, bar,
+                    T=T, K=K, order=order, substeps=substeps, integrator=integrator,
+                    ivp_options=ivp_options, max_state=max_state,
+                )  # fmt: skip
+            else:
+                _run_continuous(
+                    plant, controller, trajectory, x0, log, bar,
+                    T=T, K=K, order=order, substeps=substeps, integrator=integrator,
+                    ivp_options=ivp_options, max_state=max_state, with_torque=with_torque,
+                )  # fmt: skip
+    finally:
+        if bar is not None:
+            bar.close()
+    return log.result(K + 1)
+
+
+# -- the two loops ------------------------------------------------------------------------------
+def _run_digital(
+    plant: Plant,
+    controller: Controller,
+    trajectory: Trajectory,
+    sensors: Sensors,
+    x0: np.ndarray,
+    log: _Log,
+    bar: Any,
+    *,
+    T: float,
+    K: int,
+    order: int,
+    substeps: int,
+    integrator: str,
+    ivp_options: Mapping[str, Any] | None,
+    max_state: float,
+) -> None:
+    n = plant.n
+    n2 = 2 * n
+    h = T / substeps
+    limit_sq = max_state * max_state
+    # Locals for the hot loop.
+    evaluate = trajectory.evaluate
+    measure = sensors.measure
+    step = controller.step
+    saturate = plant.actuator.saturate
+    held_input = plant.held_input
+    use_rk4 = integrator == "rk4"
+    shape_n = (n,)
+    has_jerk = order >= 3
+    (L_t, L_q, L_qd, L_tau, L_u, L_qd_, L_qdd_, L_qddd_, L_mq, L_mqd, L_mtau) = log.columns()
+    log_signals = log.signals
+    chunk = max(1, K // 200)
+    x = x0
+    for k in range(K + 1):
+        t = k * T
+        q = x[:n]
+        q_dot = x[n:n2]
+        tau = x[n2:]
+        values = evaluate(t, order)
+        ref = Reference(values[0], values[1], values[2], values[3] if has_jerk else None)
+        meas = measure(t, q, q_dot, tau)
+        if k == 0:
+            controller.reset(t, meas, ref)
+        try:
+            u = saturate(step(t, meas, ref, T))
+        except np.linalg.LinAlgError as err:
+            log.fail(k, t, "u", x, f"the controller failed at t = {t:.6g} s: {err}", err)
+        if u.shape != shape_n:
+            raise ShapeError(
+                f"{controller.name} returned u of shape {u.shape} at t = {t:.6g} s; expected "
+                f"{shape_n}."
+            )
+        uu = u.dot(u)
+        if not uu < math.inf:  # non-finite (or overflowing) input
+            _check_input(log, controller, k, t, u, x)
+        L_t[k] = t
+        L_q[k] = q
+        L_qd[k] = q_dot
+        L_tau[k] = tau
+        L_u[k] = u
+        L_qd_[k] = values[0]
+        L_qdd_[k] = values[1]
+        L_qddd_[k] = values[2]
+        L_mq[k] = meas.q
+        L_mqd[k] = meas.q_dot
+        if L_mtau is not None:
+            L_mtau[k] = meas.tau
+        log_signals(k, controller.signals)
+        if k == K:
+            break
+        if use_rk4:
+            x_next = rk4(held_input(u), t, x, h, substeps)
+        else:
+            x_next = solve_ivp_step(held_input(u), t, x, T, ivp_options)
+        if not x_next.dot(x_next) < limit_sq:
+            _check_state(log, plant, k, (k + 1) * T, x_next, x, max_state)
+        x = x_next
+        if bar is not None and (k + 1) % chunk == 0:
+            bar.update(chunk)
+    if bar is not None:
+        bar.update(K - bar.n)
+
+
+def _run_continuous(
+    plant: Plant,
+    controller: Controller,
+    trajectory: Trajectory,
+    x0: np.ndarray,
+    log: _Log,
+    bar: Any,
+    *,
+    T: float,
+    K: int,
+    order: int,
+    substeps: int,
+    integrator: str,
+    ivp_options: Mapping[str, Any] | None,
+    max_state: float,
+    with_torque: bool,
+) -> None:
+    n = plant.n
+    n2, n3 = 2 * n, 3 * n
+    h = T / substeps
+    limit_sq = max_state * max_state
+    evaluate = trajectory.evaluate
+    has_jerk = order >= 3
+    derivative = plant.derivative
+    saturate = plant.actuator.saturate
+    control = controller.evaluate
+    concatenate = np.concatenate
+
+    def reference(t: float) -> tuple[tuple[np.ndarray, ...], Reference]:
+        values = evaluate(t, order)
+        return values, Reference(values[0], values[1], values[2], values[3] if has_jerk else None)
+
+    def measurement(x: np.ndarray) -> Measurement:
+        return Measurement(x[:n].copy(), x[n:n2].copy(), x[n2:n3].copy() if with_torque else None)
+
+    def closed_loop(t: float, z: np.ndarray) -> np.ndarray:
+        x = z[:n3]
+        u, x_c_dot = control(t, z[n3:], measurement(x), reference(t)[1])
+        return concatenate((derivative(t, x, saturate(u)), np.asarray(x_c_dot, dtype=float)))
+
+    values, ref = reference(0.0)
+    controller.reset(0.0, measurement(x0), ref)
+    z = concatenate((x0, np.asarray(controller.state, dtype=float)))
+    (L_t, L_q, L_qd, L_tau, L_u, L_qd_, L_qdd_, L_qddd_, L_mq, L_mqd, L_mtau) = log.columns()
+    chunk = max(1, K // 200)
+    for k in range(K + 1):
+        t = k * T
+        x = z[:n3]
+        values, ref = reference(t)
+        meas = measurement(x)
+        try:
+            u_raw, _ = control(t, z[n3:], meas, ref)
+        except np.linalg.LinAlgError as err:
+            log.fail(k, t, "u", x, f"the controller failed at t = {t:.6g} s: {err}", err)
+        u = saturate(u_raw)
+        if u.shape != (n,):
+            raise ShapeError(
+                f"{controller.name} returned u of shape {u.shape} at t = {t:.6g} s; expected "
+                f"({n},)."
+            )
+        if not u.dot(u) < math.inf:
+            _check_input(log, controller, k, t, u, x)
+        L_t[k] = t
+        L_q[k] = x[:n]
+        L_qd[k] = x[n:n2]
+        L_tau[k] = x[n2:n3]
+        L_u[k] = u
+        L_qd_[k] = values[0]
+        L_qdd_[k] = values[1]
+        L_qddd_[k] = values[2]
+        L_mq[k] = meas.q
+        L_mqd[k] = meas.q_dot
+        if L_mtau is not None:
+            L_mtau[k] = meas.tau
+        log.signals(k, controller.signals)
+        if k == K:
+            break
+        if integrator == "rk4":
+            z_next = rk4(closed_loop, t, z, h, substeps)
+        else:
+            z_next = solve_ivp_step(closed_loop, t, z, T, ivp_options)
+        x_next = z_next[:n3]
+        if not x_next.dot(x_next) < limit_sq:
+            _check_state(log, plant, k, (k + 1) * T, x_next, x, max_state)
+        x_c = z_next[n3:]
+        if x_c.size and not np.all(np.isfinite(x_c)):
+            log.fail(
+                k + 1,
+                (k + 1) * T,
+                "controller state",
+                x,
+                f"the state of {controller.name} became non-finite at t = {(k + 1) * T:.6g} s.",
+            )
+        z = z_next
+        controller.state = np.array(x_c)
+        if bar is not None and (k + 1) % chunk == 0:
+            bar.update(chunk)
+    controller.state = np.array(z[n3:])
+    if bar is not None:
+        bar.update(K - bar.n)
+
+
+# -- divergence ---------------------------------------------------------------------------------
+def _check_input(
+    log: _Log, controller: Controller, k: int, t: float, u: np.ndarray, x: np.ndarray
+) -> None:
+    """Raise SimulationDiverged if u is not finite, naming the first non-finite signal."""
+    if np.all(np.isfinite(u)):
+        return  # finite, only large: the plant check decides
+    culprit = "u"
+    for key, value in controller.signals.items():
+        arr = np.asarray(value, dtype=float)
+        if not np.all(np.isfinite(arr)):
+            culprit = key
+            break
+    else:
+        state = np.asarray(controller.state, dtype=float)
+        if state.size and not np.all(np.isfinite(state)):
+            culprit = "controller state"
+    detail = "" if culprit == "u" else f" (its signal/state '{culprit}' is non-finite)"
+    log.fail(
+        k,
+        t,
+        culprit,
+        x,
+        f"{controller.name} returned a non-finite input u = {u} at t = {t:.6g} s{detail}.",
+    )
+
+
+def _check_state(
+    log: _Log,
+    plant: Plant,
+    k: int,
+    t_bad: float,
+    x_bad: np.ndarray,
+    x_last: np.ndarray,
+    max_state: float,
+) -> None:
+    """Raise SimulationDiverged if x_bad has a non-finite entry or one past max_state."""
+    n = plant.n
+    parts = {"tau": x_bad[2 * n :], "q_dot": x_bad[n : 2 * n], "q": x_bad[:n]}
+    bad = []
+    for name, part in parts.items():  # causal order: u drives tau drives q_dot drives q
+        if not np.all(np.isfinite(part)):
+            bad.append((name, "non-finite"))
+        elif np.max(np.abs(part)) >= max_state:
+            bad.append((name, f"max |{name}| = {np.max(np.abs(part)):.3g} >= {max_state:.3g}"))
+    if not bad:
+        return
+    what = "; ".join(f"{name}: {reason}" for name, reason in bad)
+    log.fail(
+        k + 1,
+        t_bad,
+        bad[0][0],
+        x_last,
+        f"the simulation diverged at t = {t_bad:.6g} s ({what}); the last finite state, at "
+        f"t = {log.t[k]:.6g} s, is in .last_state and the run up to it in .result.",
+    )
+
+
+# -- the log ------------------------------------------------------------------------------------
+class _Log:
+    """Preallocated time-major arrays of one run, and the controller signals found on the way."""
+
+    def __init__(
+        self, N: int, n: int, with_torque: bool, arm_name: str, settings: dict[str, Any]
+    ) -> None:
+        self.N = N
+        self.t = np.zeros(N)
+        self.q, self.q_dot, self.tau, self.u = (np.zeros((N, n)) for _ in range(4))
+        self.q_d, self.q_d_dot, self.q_d_ddot = (np.zeros((N, n)) for _ in range(3))
+        self.meas_q, self.meas_q_dot = np.zeros((N, n)), np.zeros((N, n))
+        self.meas_tau = np.zeros((N, n)) if with_torque else None
+        self._signals: dict[str, np.ndarray] = {}
+        self.arm_name = arm_name
+        self.settings = settings
+
+    def columns(self) -> tuple[Any, ...]:
+        return (
+            self.t,
+            self.q,
+            self.q_dot,
+            self.tau,
+            self.u,
+            self.q_d,
+            self.q_d_dot,
+            self.q_d_ddot,
+            self.meas_q,
+            self.meas_q_dot,
+            self.meas_tau,
+        )
+
+    def signals(self, k: int, signals: Mapping[str, Any]) -> None:
+        """Copy every controller signal into row k (a new name gets NaN in earlier rows)."""
+        store = self._signals
+        for key, value in signals.items():
+            try:
+                store[key][k] = value
+            except KeyError:
+                arr = np.asarray(value, dtype=float)
+                buf = np.full((self.N, *arr.shape), np.nan)
+                buf[k] = arr
+                store[key] = buf
+            except ValueError as err:
+                raise ShapeError(
+                    f"controller signal '{key}' has shape {np.shape(value)} at sample {k}; it "
+                    f"had shape {store[key].shape[1:]} before."
+                ) from err
+
+    def result(self, rows: int) -> Result:
+        cut = slice(0, rows)
+        return Result(
+            t=self.t[cut].copy(),
+            q=self.q[cut].copy(),
+            q_dot=self.q_dot[cut].copy(),
+            tau=self.tau[cut].copy(),
+            u=self.u[cut].copy(),
+            q_d=self.q_d[cut].copy(),
+            q_d_dot=self.q_d_dot[cut].copy(),
+            q_d_ddot=self.q_d_ddot[cut].copy(),
+            meas_q=self.meas_q[cut].copy(),
+            meas_q_dot=self.meas_q_dot[cut].copy(),
+            meas_tau=None if self.meas_tau is None else self.meas_tau[cut].copy(),
+            signals={key: value[cut].copy() for key, value in self._signals.items()},
+            settings=self.settings,
+            arm_name=self.arm_name,
+        )
+
+    def fail(
+        self,
+        rows: int,
+        t: float,
+        signal: str,
+        last_state: np.ndarray,
+        message: str,
+        cause: BaseException | None = None,
+    ) -> None:
+        """Raise SimulationDiverged with the first ``rows`` samples as the partial Result."""
+        partial = self.result(rows)
+        partial.settings["diverged"] = {"time": float(t), "signal": signal}
+        error = SimulationDiverged(
+            message, time=float(t), signal=signal, last_state=np.array(last_state), result=partial
+        )
+        if cause is not None:
+            raise error from cause
+        raise error
+
+
+# -- validation ---------------------------------------------------------------------------------
+def _check_timing(
+    duration: float, control_period: float, substeps: int, max_state: float
+) -> tuple[float, int, int]:
+    duration = float(duration)
+    T = float(control_period)
+    if not (math.isfinite(duration) and duration > 0.0):
+        raise SimulationError(f"duration must be positive and finite [s]; got {duration}.")
+    if not (math.isfinite(T) and T > 0.0):
+        raise SimulationError(f"control_period must be positive and finite [s]; got {T}.")
+    if T > duration:
+        raise SimulationError(
+            f"control_period ({T} s) is longer than duration ({duration} s): the run would have "
+            "no control period; shorten the period or lengthen the run."
+        )
+    if isinstance(substeps, bool) or int(substeps) != substeps or substeps < 1:
+        raise SimulationError(f"substeps must be an integer >= 1; got {substeps!r}.")
+    if not (float(max_state) > 0.0):
+        raise SimulationError(f"max_state must be positive; got {max_state}.")
+    K = int(math.floor(duration / T + 1e-9))
+    return T, K, int(substeps)
+
+
+def _check_sizes(
+    arm: Arm, actuator: Actuator, controller: Controller, trajectory: Trajectory
+) -> None:
+    n = arm.n
+    for what, other in (
+        (f"the trajectory ({type(trajectory).__name__})", trajectory.n),
+        (f"the controller ({getattr(controller, 'name', type(controller).__name__)})",
+         getattr(controller, "n", n)),
+        (f"the actuator ({actuator.name})", actuator.n),
+    ):  # fmt: skip
+        if other != n:
+            raise ShapeError(
+                f"{what} has n = {other} joints but arm '{arm.name}' has n = {n} "
+                f"({list(arm.joint_names)})."
+            )
+
+
+def _reference_order(controller: Controller, trajectory: Trajectory) -> int:
+    """The derivative order to evaluate: the controller's, and at least 2 (q_d_ddot is logged)."""
+    order = max(2, int(controller.reference_order))
+    if trajectory.order < order:
+        try:
+            trajectory.evaluate(0.0, order)
+        except TrajectoryError as err:
+            why = (
+                f"{controller.name} needs derivatives of q_d up to order {order}"
+                if order == controller.reference_order
+                else f"the simulation logs q_d_ddot (order {order})"
+            )
+            raise TrajectoryError(f"{why}: {err}") from err
+    return order
+
+
+def _digital_sensors(sensors: Sensors | None, controller: Controller, n: int) -> Sensors:
+    if sensors is None:
+        return Sensors.ideal(with_torque=controller.needs_torque, n=n)
+    if not isinstance(sensors, Sensors):
+        raise SensorError(f"sensors must be a Sensors or None; got {sensors!r}.")
+    if controller.needs_torque and not sensors.has_torque_sensor:
+        raise SensorError(
+            f"{controller.name} reads the joint torque (needs_torque), but the sensors have no "
+            "torque channel: pass Sensors(..., tau=Channel(...)) or Sensors.ideal(with_torque="
+            "True)."
+        )
+    if sensors.n is not None and sensors.n != n:
+        raise SensorError(f"the sensors are set up for n = {sensors.n} joints; the arm has {n}.")
+    return sensors
+
+
+def _continuous_sensors(sensors: Sensors | None, controller: Controller) -> bool:
+    """Whether continuous mode measures tau; refuse sensors that are not ideal."""
+    if sensors is None:
+        return bool(controller.needs_torque)
+    channels = [sensors.q, sensors.q_dot] + ([sensors.tau] if sensors.tau is not None else [])
+    if not all(channel.is_ideal for channel in channels):
+        raise SimulationError(
+            "continuous mode uses exact measurements: pass sensors=None (or ideal sensors); "
+            "use mode='digital' to simulate noise, bias, quantisation or delay."
+        )
+    if controller.needs_torque and not sensors.has_torque_sensor:
+        raise SensorError(
+            f"{controller.name} reads the joint torque (needs_torque), but the sensors have no "
+            "torque channel."
+        )
+    return sensors.has_torque_sensor
+
+
+def _initial_state(
+    initial_state: Mapping[str, Any] | np.ndarray | None, trajectory: Trajectory, n: int
+) -> np.ndarray:
+    q_d, q_d_dot = trajectory.evaluate(0.0, 1)
+    parts = {"q": np.array(q_d, dtype=float), "q_dot": np.array(q_d_dot), "tau": np.zeros(n)}
+    if initial_state is None:
+        pass
+    elif isinstance(initial_state, Mapping):
+        unknown = sorted(set(initial_state) - set(parts))
+        if unknown:
+            raise SimulationError(
+                f"initial_state has unknown keys {unknown}; valid keys are 'q', 'q_dot', 'tau'."
+            )
+        for key, value in initial_state.items():
+            arr = np.asarray(value, dtype=float)
+            if arr.shape != (n,):
+                raise ShapeError(f"initial_state['{key}'] has shape {arr.shape}; expected ({n},).")
+            parts[key] = arr.copy()
+    else:
+        arr = np.asarray(initial_state, dtype=float)
+        if arr.shape != (3 * n,):
+            raise ShapeError(
+                f"initial_state has shape {arr.shape}; expected a mapping with keys 'q', "
+                f"'q_dot', 'tau' or the plant state [q, q_dot, tau] of shape ({3 * n},)."
+            )
+        parts = {"q": arr[:n], "q_dot": arr[n : 2 * n], "tau": arr[2 * n :]}
+    x0 = np.concatenate((parts["q"], parts["q_dot"], parts["tau"]))
+    if not np.all(np.isfinite(x0)):
+        raise ShapeError(f"initial_state has non-finite entries: {x0}.")
+    return x0
+
+
+def _settings(
+    arm: Arm,
+    actuator: Actuator,
+    controller: Controller,
+    trajectory: Trajectory,
+    plant: Plant,
+    sensors: Sensors | None,
+    **timing: Any,
+) -> dict[str, Any]:
+    T = timing["T"]
+    ivp = timing["ivp_options"]
+    return {
+        "robot": arm.name,
+        "n": arm.n,
+        "controller": controller.name,
+        "controller_repr": repr(controller),
+        "actuator": repr(actuator),
+        "trajectory": repr(trajectory),
+        "sensors": None if sensors is None else repr(sensors),
+        "plant": plant.describe(),
+        "duration": float(timing["duration"]),
+        "control_period": T,
+        "rate": 1.0 / T,
+        "substeps": timing["substeps"],
+        "integrator": timing["integrator"],
+        "ivp_options": None if ivp is None else {str(k): repr(v) for k, v in ivp.items()},
+        "seed": timing["seed"],
+        "mode": timing["mode"],
+        "max_state": float(timing["max_state"]),
+    }
+
+
+def _progress(K: int, show: bool, controller: Controller) -> Any:
+    if not show:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=K, unit="period", desc=f"simulate {controller.name}", leave=False)
