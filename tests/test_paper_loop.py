@@ -100,7 +100,7 @@ def test_digital_1khz_matches_the_continuous_loop(setup, continuous_run):
 
 
 def test_forward_euler_diverges_at_1khz(setup):
-    """A forward-Euler update of the observer diverges at 1 kHz (its stiff mode needs T < 0.74 ms)."""
+    """Forward Euler on the observer diverges at 1 kHz (its stiff mode needs T < 0.74 ms)."""
     with pytest.raises(SimulationDiverged) as err:
         _run(setup, _controller(setup, discretization="euler"), duration=0.5)
     assert err.value.time < 0.1
