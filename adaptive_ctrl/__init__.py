@@ -1,1 +1,99 @@
-"""adaptive_ctrl: adaptive backstepping control of robot arms through actuator dynamics."""
+"""adaptive_ctrl: adaptive backstepping control of robot arms through actuator dynamics.
+
+The public surface: load an arm, build its non-minimal model, pick an actuator, a controller and a
+trajectory, and :func:`simulate` the closed loop into a :class:`Result`. The meshcat viewer lives
+in :mod:`adaptive_ctrl.viewer` (optional extra ``viewer``) and is not imported here.
+"""
+
+from .actuators import Actuator
+from .arm import Arm, audit_inertia, bundled_robots, load_arm
+from .controllers.backstepping import (
+    ObserverBacksteppingController,
+    ObserverInitialState,
+    TorqueSensingBacksteppingController,
+)
+from .controllers.base import Controller, Reference
+from .controllers.baselines import ComputedTorque, PDGravity, SlotineLi
+from .exceptions import (
+    ActuatorError,
+    AdaptiveCtrlError,
+    GainError,
+    InertiaError,
+    MissingExtraError,
+    ParameterError,
+    RobotLoadError,
+    SensorError,
+    ShapeError,
+    SimulationDiverged,
+    SimulationError,
+    StudyError,
+    TrajectoryError,
+    UnsupportedJointError,
+)
+from .gains import BacksteppingGains
+from .lyapunov import gain_condition, lyapunov_terms
+from .nonminimal import BlockDiagonal, NonMinimalModel
+from .plant import Payload, Plant
+from .results import Result
+from .sensors import Channel, Measurement, Sensors
+from .simulate import simulate
+from .trajectories import (
+    FunctionTrajectory,
+    Hold,
+    PaperTrajectory,
+    Sinusoids,
+    SplineTrajectory,
+    Trajectory,
+    random_spline,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Actuator",
+    "ActuatorError",
+    "AdaptiveCtrlError",
+    "Arm",
+    "BacksteppingGains",
+    "BlockDiagonal",
+    "Channel",
+    "ComputedTorque",
+    "Controller",
+    "FunctionTrajectory",
+    "GainError",
+    "Hold",
+    "InertiaError",
+    "Measurement",
+    "MissingExtraError",
+    "NonMinimalModel",
+    "ObserverBacksteppingController",
+    "ObserverInitialState",
+    "PDGravity",
+    "PaperTrajectory",
+    "ParameterError",
+    "Payload",
+    "Plant",
+    "Reference",
+    "Result",
+    "RobotLoadError",
+    "SensorError",
+    "Sensors",
+    "ShapeError",
+    "SimulationDiverged",
+    "SimulationError",
+    "Sinusoids",
+    "SlotineLi",
+    "SplineTrajectory",
+    "StudyError",
+    "TorqueSensingBacksteppingController",
+    "Trajectory",
+    "TrajectoryError",
+    "UnsupportedJointError",
+    "audit_inertia",
+    "bundled_robots",
+    "gain_condition",
+    "load_arm",
+    "lyapunov_terms",
+    "random_spline",
+    "simulate",
+]
