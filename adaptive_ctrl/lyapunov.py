@@ -115,11 +115,11 @@ def lyapunov_terms(result: Any, controller: Any, *, q_ddot: np.ndarray | None = 
         )
         Jp = model.pseudo_inverse(J)
         out["vt_Jperp_f"][k] = v_t @ (f - Jp.T @ (J.T @ f))
-    V = sum(parts.values())
+    V = np.sum(list(parts.values()), axis=0)
     result_terms: dict[str, np.ndarray] = {"V": V}
     result_terms.update({f"V_{name}": value for name, value in parts.items()})
     result_terms.update(out)
-    result_terms["V_dot"] = sum(out[name] for name in _TERMS)
+    result_terms["V_dot"] = np.sum([out[name] for name in _TERMS], axis=0)
     result_terms["V_dot_numeric"] = np.gradient(V, t) if N > 1 else np.zeros(N)
     return result_terms
 

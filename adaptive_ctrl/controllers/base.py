@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -39,7 +40,7 @@ class Reference:
     q_dddot: np.ndarray | None = None
 
     @classmethod
-    def from_trajectory(cls, trajectory, t: float, order: int = 3) -> Reference:  # type: ignore[no-untyped-def]
+    def from_trajectory(cls, trajectory: Any, t: float, order: int = 3) -> Reference:
         """Evaluate a trajectory at time t [s] up to the given derivative order (2 or 3)."""
         values = trajectory.evaluate(t, order)
         return cls(values[0], values[1], values[2], values[3] if order >= 3 else None)
