@@ -1,16 +1,44 @@
-"""The ``adaptive-ctrl`` command."""
+"""The ``adaptive-ctrl`` command.
+
+Subcommands:
+
+* ``reproduce``: the paper's study, controllers (a) and (b), Figs. 1-3, the metrics table, the
+  saved runs, and the check that (a) is the same with and without the sensor's noise and fault;
+* ``run STUDY.toml``: any study file (see :mod:`adaptive_ctrl.studies`);
+* ``sweep noise``: the noise-sensitivity sweep on a process pool or a Dask cluster, resumable;
+  ``sweep study STUDY.toml --vary PATH=V1,V2,...``: any grid over a study file;
+* ``check-urdf PATH``: the inertia audit and the model checks of a robot.
+
+Every file is written atomically (a temporary file beside it, then ``os.replace``), so an
+interrupted command never leaves a half-written file, and ``--out`` must be a folder.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
+import os
 import sys
+import time
+import tomllib
 from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .exceptions import AdaptiveCtrlError
 
+if TYPE_CHECKING:  # pragma: no cover
+    from .results import Result
+    from .studies import Study
+
 __all__ = ["main"]
+
+
+class _OutputError(AdaptiveCtrlError, ValueError):
+    """The output folder cannot be used."""
 
 
 def _check_urdf(args: argparse.Namespace) -> int:
@@ -44,12 +72,544 @@ def _check_urdf(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+# -- shared helpers -----------------------------------------------------------------------------
+def _out_dir(path: str | os.PathLike[str]) -> Path:
+    """The output folder, created if missing; refuse a path that is a file."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise _OutputError(
+            f"the output path '{out}' exists and is a file, not a folder: give --out a folder "
+            "(it is created if missing); nothing was written."
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _chmod_default(path: Path) -> None:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    os.chmod(path, 0o666 & ~mask)
+
+
+def _save_result(result: Result, path: Path) -> Path:
+    result.save(path)  # atomic (temporary file + os.replace)
+    _chmod_default(path)
+    return path
+
+
+def _save_replay(result: Result, path: Path, title: str) -> Path | None:
+    """Write the meshcat HTML replay atomically; None (with a note) without the viewer extra."""
+    from .exceptions import MissingExtraError
+
+    try:
+        from .viewer import export_html
+    except ImportError as err:  # pragma: no cover - the module ships with the package
+        print(f"note: no HTML replay ({err}).")
+        return None
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        export_html(tmp, result, overlays=["e_q"], title=title)
+        _chmod_default(tmp)
+        os.replace(tmp, path)
+    except MissingExtraError as err:
+        print(f"note: no HTML replay: {err}")
+        return None
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def _workers(value: int | None) -> int:
+    return max(1, value if value is not None else min(4, os.cpu_count() or 1))
+
+
+def _fmt(value: Any, spec: str = ".4g") -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "n/a"
+    return format(value, spec)
+
+
+def _relative(paths: Sequence[Path], out: Path) -> str:
+    return ", ".join(str(p.relative_to(out)) if p.is_relative_to(out) else str(p) for p in paths)
+
+
+# -- reproduce ----------------------------------------------------------------------------------
+def _reproduce(args: argparse.Namespace) -> int:
+    from .plotting import (
+        fig_control_inputs,
+        fig_torque_estimation_error,
+        fig_tracking_errors,
+        save_figure,
+    )
+    from .studies import (
+        compare_paper,
+        paper_study,
+        paper_table_markdown,
+        summary_metrics,
+        write_atomic,
+    )
+    from .sweeps import run_studies
+
+    out = _out_dir(args.out)
+    timing = {"seed": args.seed, "duration": args.duration, "rate": args.rate}
+    studies = {
+        "a": paper_study("a", **timing),
+        "b": paper_study("b", **timing),
+        "a_clean": paper_study("a", noisy=False, **timing),
+        "b_clean": paper_study("b", noisy=False, **timing),
+    }
+    workers = _workers(args.workers)
+    print(
+        f"Reproducing the paper's Section V: controllers (a) and (b), {args.duration:g} s at "
+        f"{args.rate:g} Hz, seed {args.seed}; 4 runs (noisy/faulty and exact torque sensor) on "
+        f"{workers} process{'es' if workers > 1 else ''} ...",
+        flush=True,
+    )
+    start = time.perf_counter()
+    runs = run_studies(
+        list(studies.values()),
+        executor="serial" if workers == 1 else "process",
+        max_workers=workers,
+    )
+    elapsed = time.perf_counter() - start
+    results = dict(zip(studies, runs, strict=True))
+    ra, rb, ra_clean, rb_clean = (results[k] for k in ("a", "b", "a_clean", "b_clean"))
+
+    written: list[Path] = []
+    for name, study in studies.items():
+        written.append(write_atomic(out / f"study_{name}.toml", study.to_toml()))
+    for name, result in results.items():
+        written.append(_save_result(result, out / f"{name}.npz"))
+
+    figures = {
+        "fig1_torque_estimation_error": fig_torque_estimation_error(ra),
+        "fig2_tracking_errors": fig_tracking_errors(ra, rb),
+        "fig3_control_inputs": fig_control_inputs(ra, rb),
+    }
+    for name, fig in figures.items():
+        written.extend(save_figure(fig, out / name))
+    # (a)'s figures from the exact-sensor run, compared byte for byte with the ones above.
+    same_figures = _same_png(fig_torque_estimation_error(ra), fig_torque_estimation_error(ra_clean))
+    same_figures &= _same_png(fig_tracking_errors(ra, rb), fig_tracking_errors(ra_clean, rb))
+
+    t_end = float(ra.t[-1])
+    windows = ((0.0, t_end), (0.5 * t_end, t_end))
+    comparison = compare_paper(ra, rb, result_a_clean=ra_clean, windows=windows)
+    comparison["a_figures_identical_without_noise"] = same_figures
+    comparison["b_exact_sensor"] = {
+        label: summary_metrics(rb_clean, tuple(block["window"]))
+        for label, block in comparison["windows"].items()
+    }
+    comparison["settings"] = {**timing, "studies": {k: s.to_dict() for k, s in studies.items()}}
+    written.append(write_atomic(out / "metrics.json", json.dumps(comparison, indent=2) + "\n"))
+    late = list(comparison["windows"])[-1]
+    b_exact = comparison["b_exact_sensor"][late]
+    markdown = (
+        f"# The paper's study (Section V): controller (a) against controller (b)\n\n"
+        f"Seed {args.seed}, {args.duration:g} s at {args.rate:g} Hz. Both controllers run with "
+        "the same torque sensor fitted: noise of variance 0.05 (N m)^2 and a 0.5 N m step from "
+        "t = 3 s. Controller (a) never reads it; (b) uses it in place of the observer.\n\n"
+        + paper_table_markdown(comparison)
+        + f"\nController (b) with an exact torque sensor, window {late}: RMS tracking error "
+        f"{_fmt(b_exact['rms_e_q_norm'])} rad, chatter {_fmt(b_exact['chatter_total'])} u/s.\n"
+    )
+    written.append(write_atomic(out / "metrics.md", markdown))
+
+    if not args.no_replay:
+        for name in ("a", "b"):
+            path = _save_replay(
+                results[name], out / f"replay_{name}.html", f"Paper study, controller ({name})"
+            )
+            if path is not None:
+                written.append(path)
+
+    blocks = comparison["windows"]
+    whole, last = blocks[list(blocks)[0]], blocks[late]
+    print(f"Done in {elapsed:.1f} s of simulation (wall clock).")
+    for key, label in (("a", "(a) torque observer"), ("b", "(b) torque sensor  ")):
+        m, w = last[key], whole[key]
+        print(
+            f"  {label}: RMS tracking error {_fmt(m['rms_e_q_norm'], '.3e')} rad over {late} "
+            f"({_fmt(w['rms_e_q_norm'], '.3e')} over the whole run), max "
+            f"{_fmt(m['max_e_q_norm'], '.3e')} rad; RMS error of the torque it uses "
+            f"{_fmt(m['rms_torque_error_norm'], '.3g')} N m; chatter "
+            f"{_fmt(m['chatter_total'], '.3g')} u/s"
+        )
+    ratio = last["b_over_a"]
+    print(
+        f"  (b)/(a) over {late}: tracking error x{_fmt(ratio['rms_e_q_norm'], '.3g')}, chatter "
+        f"x{_fmt(ratio['chatter_total'], '.3g')}, RMS input x{_fmt(ratio['rms_u_norm'], '.3g')}"
+    )
+    print(
+        f"  (b) with an exact sensor: RMS tracking error {_fmt(b_exact['rms_e_q_norm'], '.3e')} "
+        f"rad, chatter {_fmt(b_exact['chatter_total'], '.3g')} u/s over {late}"
+    )
+    theta = comparison["theta_hat_final"]
+    print(
+        f"  final theta_hat (masses, true {comparison['theta_true']}): (a) "
+        f"{np.round(theta['a'], 4).tolist()}, (b) {np.round(theta['b'], 4).tolist()}"
+    )
+    same = comparison["a_identical_without_noise"]
+    print(
+        "  (a) with and without the sensor noise and fault: "
+        + (
+            "identical bit for bit (q, q_dot, tau, u and every logged signal"
+            + ("; Figs. 1 and 2 byte-identical)" if same_figures else "; figures DIFFER)")
+            if same
+            else f"DIFFERENT: {', '.join(comparison['a_arrays_that_differ'])}"
+        )
+    )
+    print(f"Wrote to {out}/: {_relative(written, out)}")
+    return 0 if same and same_figures else 1
+
+
+def _same_png(first: Any, second: Any) -> bool:
+    import io
+
+    buffers = []
+    for fig in (first, second):
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=80)
+        buffers.append(buf.getvalue())
+    return buffers[0] == buffers[1]
+
+
+# -- run ----------------------------------------------------------------------------------------
+def _study_overrides(study: Study, args: argparse.Namespace) -> Study:
+    changes = {
+        key: getattr(args, key)
+        for key in ("seed", "duration", "rate")
+        if getattr(args, key, None) is not None
+    }
+    return study.with_values(changes) if changes else study
+
+
+def _metrics_markdown(study: Study, metrics: dict[str, dict[str, Any]]) -> str:
+    lines = [
+        f"# {study.name}",
+        "",
+        study.description or "",
+        "",
+        f"{study.robot.source}, {study.controller.kind}, {study.trajectory.kind} trajectory, "
+        f"{study.duration:g} s at {study.rate:g} Hz, seed {study.seed}.",
+        "",
+        "| window | RMS ‖e_q‖ [rad] | max ‖e_q‖ [rad] | RMS torque error [N m] | RMS ‖u‖ | "
+        "chatter [u/s] |",
+        "| --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for label, m in metrics.items():
+        lines.append(
+            f"| {label} | {_fmt(m['rms_e_q_norm'])} | {_fmt(m['max_e_q_norm'])} | "
+            f"{_fmt(m['rms_torque_error_norm'])} | {_fmt(m['rms_u_norm'])} | "
+            f"{_fmt(m['chatter_total'])} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _run(args: argparse.Namespace) -> int:
+    from .exceptions import SimulationDiverged
+    from .plotting import plot_result, save_figure
+    from .studies import Study, summary_metrics, write_atomic
+
+    study = _study_overrides(Study.from_toml(args.study), args)
+    out = _out_dir(args.out or study.outputs.dir or Path("results") / study.name)
+    written = [write_atomic(out / "study.toml", study.to_toml())]
+    print(f"Running {study!r} ...", flush=True)
+    start = time.perf_counter()
+    try:
+        result = study.run(progress=args.progress)
+    except SimulationDiverged as err:
+        if err.result is not None and len(err.result) > 0:
+            written.append(_save_result(err.result, out / "result_partial.npz"))
+        print(f"adaptive-ctrl: the run diverged: {err}", file=sys.stderr)
+        print(f"Wrote to {out}/: {_relative(written, out)}")
+        return 1
+    elapsed = time.perf_counter() - start
+    outputs = study.outputs
+    if outputs.result:
+        written.append(_save_result(result, out / "result.npz"))
+    t_end = float(result.t[-1])
+    metrics = {}
+    for t0, t1 in study.metric_windows():
+        window = (t0, min(t1, t_end))
+        metrics[f"[{window[0]:g}, {window[1]:g}] s"] = summary_metrics(result, window)
+    if outputs.metrics:
+        written.append(write_atomic(out / "metrics.json", json.dumps(metrics, indent=2) + "\n"))
+        written.append(write_atomic(out / "metrics.md", _metrics_markdown(study, metrics)))
+    if outputs.figures:
+        written.extend(save_figure(plot_result(result, t_from=0.05), out / "overview"))
+    if outputs.replay and not args.no_replay:
+        path = _save_replay(result, out / "replay.html", study.name)
+        if path is not None:
+            written.append(path)
+    print(f"Done in {elapsed:.1f} s ({len(result)} samples).")
+    for label, m in metrics.items():
+        print(
+            f"  {label}: RMS tracking error {_fmt(m['rms_e_q_norm'], '.3e')} rad, max "
+            f"{_fmt(m['max_e_q_norm'], '.3e')} rad, RMS torque error "
+            f"{_fmt(m['rms_torque_error_norm'], '.3g')} N m, chatter "
+            f"{_fmt(m['chatter_total'], '.3g')} u/s"
+        )
+    print(f"Wrote to {out}/: {_relative(written, out)}")
+    return 0
+
+
+# -- sweep --------------------------------------------------------------------------------------
+def _executor(args: argparse.Namespace) -> str:
+    if args.executor is not None:
+        return str(args.executor)
+    return "dask" if args.scheduler else "process"
+
+
+def _markdown_table(rows: list[dict[str, Any]], columns: Sequence[tuple[str, str]]) -> str:
+    lines = [
+        "| " + " | ".join(title for _, title in columns) + " |",
+        "| " + " | ".join("---" for _ in columns) + " |",
+    ]
+    for row in rows:
+        cells = [row[key] if isinstance(row[key], str) else _fmt(row[key]) for key, _ in columns]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _run_sweep_command(
+    sweep: Any, out: Path, args: argparse.Namespace
+) -> tuple[Any, list[Path], float]:
+    from .sweeps import run_sweep
+
+    executor = _executor(args)
+    store = out / "runs"
+    total = len(sweep)
+    print(
+        f"{sweep!r}: running on {executor}"
+        + (f" at {args.scheduler}" if args.scheduler else "")
+        + f"; finished runs are stored in {store}/ (rerun to resume) ...",
+        flush=True,
+    )
+    start = time.perf_counter()
+    try:
+        df = run_sweep(
+            sweep,
+            store,
+            executor=executor,
+            scheduler=args.scheduler,
+            max_workers=args.workers,
+            keep_results=args.keep_results,
+            progress=sys.stderr.isatty(),
+        )
+    except KeyboardInterrupt:
+        stored = len(list(store.glob("*.json")))
+        print(
+            f"\nInterrupted: {stored} of {total} runs are stored in {store}/; run the same "
+            "command again to finish the others.",
+            file=sys.stderr,
+        )
+        raise
+    elapsed = time.perf_counter() - start
+    cached = int(df["cached"].sum())
+    print(
+        f"{total} runs ({cached} read from the store, {total - cached} executed) in "
+        f"{elapsed:.1f} s; {int((df['status'] != 'ok').sum())} diverged."
+    )
+    from .studies import write_atomic
+
+    csv = write_atomic(out / "sweep.csv", df.to_csv(index=False))
+    return df, [csv], elapsed
+
+
+def _sweep_noise(args: argparse.Namespace) -> int:
+    from .plotting import save_figure
+    from .studies import write_atomic
+    from .sweeps import noise_figures, noise_sensitivity, noise_summary
+
+    out = _out_dir(args.out)
+    sweep = noise_sensitivity(
+        levels=args.levels,
+        fault_sizes=args.faults,
+        seeds=args.seeds,
+        duration=args.duration,
+        rate=args.rate,
+        fault_time=args.fault_time,
+    )
+    df, written, _ = _run_sweep_command(sweep, out, args)
+    summary = noise_summary(df)
+    rows = summary.to_dict("records")
+    half = 0.5 * args.duration
+    text = (
+        "# Noise sensitivity: controllers (a) and (b) against the torque sensor\n\n"
+        f"Paper study, {args.duration:g} s at {args.rate:g} Hz; torque-sensor noise std and a "
+        f"bias step (fault) from t = {args.fault_time:g} s; seeds {list(args.seeds)}. "
+        f"Metrics over [{half:g}, {args.duration:g}] s, mean ± std (min-max) over the seeds.\n\n"
+        + _markdown_table(
+            [
+                {
+                    **r,
+                    "rms": f"{_fmt(r['rms_e_q_mean'], '.3e')} ± {_fmt(r['rms_e_q_std'], '.1e')}",
+                    "chatter": f"{_fmt(r['chatter_mean'], '.4g')} "
+                    f"({_fmt(r['chatter_min'], '.4g')}-{_fmt(r['chatter_max'], '.4g')})",
+                }
+                for r in rows
+            ],
+            (
+                ("controller", "controller"),
+                ("noise_std", "noise std [N m]"),
+                ("fault", "fault [N m]"),
+                ("rms", "RMS ‖e_q‖ [rad]"),
+                ("chatter", "chatter [u/s]"),
+                ("seeds", "runs"),
+            ),
+        )
+    )
+    written.append(write_atomic(out / "noise.md", text))
+    written.append(write_atomic(out / "noise_summary.csv", summary.to_csv(index=False)))
+    for name, fig in noise_figures(df).items():
+        written.extend(save_figure(fig, out / f"noise_vs_{name}"))
+    print(text.split("\n\n", 2)[-1].rstrip())
+    print(f"Wrote to {out}/: {_relative(written, out)} and runs/")
+    return 0
+
+
+def _parse_vary(items: Sequence[str]) -> dict[str, list[Any]]:
+    from .exceptions import StudyError
+
+    grid: dict[str, list[Any]] = {}
+    for item in items:
+        path, sep, values = item.partition("=")
+        if not sep or not path:
+            raise StudyError(f"--vary {item!r}: expected PATH=V1,V2,... (e.g. seed=0,1).")
+        try:
+            parsed = tomllib.loads(f"v = [{values}]")["v"]
+        except tomllib.TOMLDecodeError as err:
+            raise StudyError(
+                f"--vary {item!r}: the values must be TOML values separated by commas (quote "
+                f'strings: controller.kind="pd_gravity","computed_torque"): {err}'
+            ) from err
+        grid[path.strip()] = parsed
+    return grid
+
+
+def _sweep_study(args: argparse.Namespace) -> int:
+    from .studies import Study
+    from .sweeps import Sweep
+
+    base = _study_overrides(Study.from_toml(args.study), args)
+    out = _out_dir(args.out or Path("results") / f"{base.name}_sweep")
+    windows = {f"w{i}": w for i, w in enumerate(base.metric_windows())}
+    sweep = Sweep(base, _parse_vary(args.vary), seeds=args.seeds, windows=windows)
+    df, written, _ = _run_sweep_command(sweep, out, args)
+    columns = [c for c in df.columns if c.endswith("rms_e_q_norm") or c.endswith("chatter_total")]
+    show = ["seed", *sweep.grid, "status", *columns]
+    with_pandas = df[[c for c in dict.fromkeys(show) if c in df.columns]]
+    print(with_pandas.to_string(index=False))
+    print("windows: " + ", ".join(f"{k} = [{v[0]:g}, {v[1]:g}] s" for k, v in windows.items()))
+    print(f"Wrote to {out}/: {_relative(written, out)} and runs/")
+    return 0
+
+
+# -- the parser ---------------------------------------------------------------------------------
+def _add_sweep_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--executor",
+        choices=("process", "dask", "serial"),
+        default=None,
+        help="where the runs execute (default: process, or dask with --scheduler)",
+    )
+    p.add_argument(
+        "--scheduler", default=None, help="a Dask scheduler address, e.g. tcp://10.0.0.5:8786"
+    )
+    p.add_argument(
+        "--workers", type=int, default=None, help="worker processes (default: the CPU count)"
+    )
+    p.add_argument("--keep-results", action="store_true", help="store every run's Result too")
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="adaptive-ctrl",
         description="Adaptive backstepping control of robot arms with actuator dynamics.",
     )
     sub = parser.add_subparsers(dest="command", required=True)
+
+    rep = sub.add_parser(
+        "reproduce",
+        help="reproduce the paper's study: Figs. 1-3, the metrics table and the saved runs",
+        description="Run the paper's Section V with controllers (a) and (b) (and both with an "
+        "exact torque sensor), and write Figs. 1-3 (PNG, SVG), metrics.md, metrics.json, the "
+        "runs (a.npz, b.npz, ...), the study files and HTML replays to --out.",
+    )
+    rep.add_argument("--out", default="results/paper", help="output folder (default: %(default)s)")
+    rep.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default: 0)")
+    rep.add_argument("--duration", type=float, default=10.0, help="run length [s] (default: 10)")
+    rep.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz] (default: 1000)")
+    rep.add_argument(
+        "--workers", type=int, default=None, help="processes (default: up to 4; 1 = in process)"
+    )
+    rep.add_argument("--no-replay", action="store_true", help="skip the HTML replays")
+    rep.set_defaults(func=_reproduce)
+
+    run = sub.add_parser(
+        "run",
+        help="run a study file",
+        description="Run a study file (TOML; see the examples in studies/) and write the study, "
+        "the Result, its metrics, an overview figure and an HTML replay.",
+    )
+    run.add_argument("study", help="the study file (.toml)")
+    run.add_argument(
+        "--out", default=None, help="output folder (default: outputs.dir or results/<name>)"
+    )
+    run.add_argument("--seed", type=int, default=None, help="override the study's seed")
+    run.add_argument("--duration", type=float, default=None, help="override the duration [s]")
+    run.add_argument("--rate", type=float, default=None, help="override the control rate [Hz]")
+    run.add_argument("--no-replay", action="store_true", help="skip the HTML replay")
+    run.add_argument("--progress", action="store_true", help="show a progress bar")
+    run.set_defaults(func=_run)
+
+    sweep = sub.add_parser("sweep", help="run a grid of studies (resumable)")
+    kinds = sweep.add_subparsers(dest="sweep", required=True)
+    noise = kinds.add_parser(
+        "noise",
+        help="controllers (a) and (b) against torque-sensor noise and fault size",
+        description="The paper's study swept over the torque sensor's noise level and fault "
+        "size, for controllers (a) and (b) and several seeds. Writes sweep.csv, noise.md, "
+        "noise_summary.csv and the figures noise_vs_noise_level and noise_vs_fault_size; every "
+        "run is stored in runs/ as it finishes, so an interrupted sweep resumes.",
+    )
+    noise.add_argument(
+        "--out", default="results/noise", help="output folder (default: %(default)s)"
+    )
+    noise.add_argument(
+        "--levels", type=float, nargs="+", default=[0.0, 0.1, math.sqrt(0.05), 0.5],
+        help="torque noise std [N m] (default: 0 0.1 0.2236 0.5; the paper's is 0.2236)",
+    )  # fmt: skip
+    noise.add_argument(
+        "--faults", type=float, nargs="+", default=[0.0, 0.5, 1.0],
+        help="bias steps [N m] (default: 0 0.5 1)",
+    )  # fmt: skip
+    noise.add_argument("--fault-time", type=float, default=3.0, help="fault start [s] (default: 3)")
+    noise.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="(default: 0 1 2)")
+    noise.add_argument("--duration", type=float, default=10.0, help="run length [s] (default: 10)")
+    noise.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz]")
+    _add_sweep_options(noise)
+    noise.set_defaults(func=_sweep_noise)
+    grid = kinds.add_parser(
+        "study",
+        help="any grid over a study file",
+        description="Sweep a study file over values at dotted key paths, e.g. "
+        "--vary sensors.tau.noise_std=0,0.1,0.2 --vary controller.gains.K_s=2,5.",
+    )
+    grid.add_argument("study", help="the study file (.toml)")
+    grid.add_argument(
+        "--vary", action="append", default=[], metavar="PATH=V1,V2",
+        help="a key path and its values (TOML values, comma-separated); repeatable",
+    )  # fmt: skip
+    grid.add_argument("--seeds", type=int, nargs="+", default=[0], help="(default: 0)")
+    grid.add_argument("--out", default=None, help="output folder (default: results/<name>_sweep)")
+    grid.add_argument("--duration", type=float, default=None, help="override the duration [s]")
+    grid.add_argument("--rate", type=float, default=None, help="override the control rate [Hz]")
+    _add_sweep_options(grid)
+    grid.set_defaults(func=_sweep_study)
+
     check = sub.add_parser(
         "check-urdf", help="audit a robot's inertia and check its model against Pinocchio"
     )
@@ -69,6 +629,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except AdaptiveCtrlError as err:
         print(f"adaptive-ctrl: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("adaptive-ctrl: interrupted.", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover
