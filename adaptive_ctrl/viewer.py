@@ -364,6 +364,11 @@ class _ArmGeometry:
         self.visual_data = visual.createData()
         self.ghost_data = self.ghost.createData()
         self.end_id = model.getFrameId(arm.end_frame)
+        self._corners = [
+            (i, c)
+            for i, obj in enumerate(visual.geometryObjects)
+            if (c := _box_corners(obj.geometry)) is not None
+        ]
 
     def place(self, q: np.ndarray, ghost: bool = False) -> list[np.ndarray]:
         """World placements (4, 4) of the visual (or ghost) geometry at joint coordinates q."""
@@ -371,11 +376,6 @@ class _ArmGeometry:
         pin.forwardKinematics(self.model, self.data, self.arm.to_pinocchio(q))
         pin.updateGeometryPlacements(self.model, self.data, geometry, data)
         return [np.array(data.oMg[i].homogeneous) for i in range(geometry.ngeoms)]
-
-    def scales(self, ghost: bool = False) -> list[np.ndarray]:
-        """Mesh scales (3,) of the visual (or ghost) geometry."""
-        geometry = self.ghost if ghost else self.visual
-        return [np.array(obj.meshScale, dtype=float) for obj in geometry.geometryObjects]
 
     def end_positions(self, q: np.ndarray) -> np.ndarray:
         """Positions (M, 3) of the end frame at the rows of q (M, n) [m]."""
@@ -385,16 +385,45 @@ class _ArmGeometry:
             out[k] = pin.updateFramePlacement(self.model, self.data, self.end_id).translation
         return out
 
-    def skeleton_points(self, q: np.ndarray) -> np.ndarray:
-        """Joint origins and end frame (M (njoints + 1), 3) at the rows of q (M, n) [m]."""
-        points: list[np.ndarray] = []
+    def framing_points(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Points [m] the camera should see at the rows of q (K, n).
+
+        Returns:
+            The kinematic points (joint origins and end frame) and those plus the corners of the
+            bounding box of every visual geometry, each (M, 3).
+        """
+        skeleton: list[np.ndarray] = []
+        boxes: list[np.ndarray] = []
         for row in q:
             pin.forwardKinematics(self.model, self.data, self.arm.to_pinocchio(row))
-            points.extend(np.array(self.data.oMi[j].translation) for j in range(self.model.njoints))
-            points.append(
+            skeleton.extend(
+                np.array(self.data.oMi[j].translation) for j in range(self.model.njoints)
+            )
+            skeleton.append(
                 np.array(pin.updateFramePlacement(self.model, self.data, self.end_id).translation)
             )
-        return np.array(points)
+            if self._corners:
+                pin.updateGeometryPlacements(self.model, self.data, self.visual, self.visual_data)
+                for i, corners in self._corners:
+                    M = self.visual_data.oMg[i]
+                    boxes.append(corners @ np.asarray(M.rotation).T + np.asarray(M.translation))
+        kinematic = np.array(skeleton)
+        return kinematic, np.vstack([kinematic, *boxes])
+
+
+def _box_corners(geometry: Any) -> np.ndarray | None:
+    """The 8 corners (8, 3) of a geometry's local bounding box, if it has a finite one."""
+    try:
+        geometry.computeLocalAABB()
+        lo = np.asarray(geometry.aabb_local.min_, dtype=float)
+        hi = np.asarray(geometry.aabb_local.max_, dtype=float)
+    except (AttributeError, RuntimeError, TypeError):
+        return None
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) or np.any(hi - lo > 100.0):
+        return None  # planes, half-spaces and other unbounded shapes
+    return np.array(
+        [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+    )
 
 
 def _scaled(placement: np.ndarray, scale: np.ndarray) -> np.ndarray:
@@ -417,34 +446,6 @@ def _up_rotation(gravity: np.ndarray) -> np.ndarray:
     return np.array(pin.Quaternion.FromTwoVectors(up, np.array([0.0, 0.0, 1.0])).toRotationMatrix())
 
 
-@functools.cache
-def _mesh_file_class() -> type:
-    mg = _meshcat().geometry
-    import umsgpack
-
-    class MeshFileGeometry(mg.Geometry):  # type: ignore[name-defined]
-        """A mesh file's contents, inlined, parsed in the browser by meshcat's mesh loaders."""
-
-        def __init__(self, path: Path) -> None:
-            super().__init__()
-            self.format = path.suffix.lower().lstrip(".")
-            if self.format == "stl":
-                _, ext_code = mg.threejs_type(np.uint8)
-                self.contents: Any = umsgpack.Ext(ext_code, path.read_bytes())
-            else:
-                self.contents = path.read_text(encoding="utf-8", errors="replace")
-
-        def lower(self, object_data: Any) -> dict[str, Any]:
-            return {
-                "type": "_meshfile_geometry",
-                "uuid": self.uuid,
-                "format": self.format,
-                "data": self.contents,
-            }
-
-    return MeshFileGeometry
-
-
 # -- the scene -------------------------------------------------------------------------------
 class _Scene:
     """The arm, its ghost and the traced paths in one meshcat visualizer."""
@@ -462,40 +463,60 @@ class _Scene:
         self.robot_nodes = [
             f"{ROBOT_PATH}/visuals/{o.name}" for o in geometry.visual.geometryObjects
         ]
+        self.robot_scales = [
+            np.array(o.meshScale, dtype=float) for o in geometry.visual.geometryObjects
+        ]
         self.ghost_nodes: list[str] = []
+        self.ghost_scales: list[np.ndarray] = []
         if ghost:
             self.ghost_nodes = self._load_ghost(robot)
 
     def _load_ghost(self, robot: Any) -> list[str]:
+        """Load the ghost's geometry, translucent, one node per geometry object.
+
+        Meshes are sent as the triangles Pinocchio loaded (already scaled), so that the browser
+        computes their normals: some collision meshes carry none.
+        """
         import coal
+        from pinocchio.visualize.meshcat_visualizer import loadMesh
 
         mg = _meshcat().geometry
         nodes = []
+        self.ghost_scales = []
         for obj in self.geometry.ghost.geometryObjects:
             node = f"{GHOST_PATH}/{obj.name}"
             nodes.append(node)
             shape = None
+            scale = np.array(obj.meshScale, dtype=float)
             if isinstance(obj.geometry, coal.ShapeBase):
                 shape = robot.loadPrimitive(obj)
-            elif Path(obj.meshPath).suffix.lower() in {".dae", ".obj", ".stl"}:
-                shape = _mesh_file_class()(Path(obj.meshPath))
-            if shape is None:
-                continue  # an unsupported shape: the ghost lacks that piece
+            elif isinstance(obj.geometry, coal.BVHModelBase | coal.Convex):
+                shape = loadMesh(obj.geometry)
+                scale = np.ones(3)
+            self.ghost_scales.append(scale)
+            if not isinstance(shape, mg.Geometry):
+                continue  # an unsupported or empty shape: the ghost lacks that piece
             material = mg.MeshPhongMaterial(
                 color=_rgb_int(_GHOST_RGBA), transparent=True, opacity=_GHOST_RGBA[3]
             )
             self.vis[node].set_object(shape, material)
         return nodes
 
-    def frame(self, points: np.ndarray) -> None:
-        """Turn and centre the scene on ``points`` (M, 3) [m] and aim the camera at them."""
+    def frame(self, points: tuple[np.ndarray, np.ndarray]) -> None:
+        """Turn and centre the scene on the points and aim the camera at them.
+
+        Args:
+            points: the kinematic points (M, 3) [m], whose best-fit plane (if they lie in one)
+                the camera faces, and all the points (M', 3) [m] it must see.
+        """
         R = self.rotation
-        P = points @ R.T  # displayed coordinates, base at the origin
+        K = points[0] @ R.T  # displayed coordinates, base at the origin
+        P = points[1] @ R.T
         center = 0.5 * (P.min(axis=0) + P.max(axis=0))
         reach = float(np.max(np.linalg.norm(P - center, axis=1)))
-        radius = 1.25 * max(reach, 0.05) + 0.1
+        radius = 1.1 * max(reach, 0.05) + 0.05
         direction = np.array([1.0, -0.9, 0.75])
-        spread = P - P.mean(axis=0)
+        spread = K - K.mean(axis=0)
         s, vt = np.linalg.svd(spread, full_matrices=False)[1:]
         if s.size == 3 and s[0] > 1e-9 and s[2] <= 1e-6 * s[0]:  # a planar motion: face it
             normal = vt[2]
@@ -522,8 +543,9 @@ class _Scene:
     def pose(self, q: np.ndarray, ghost: bool = False) -> None:
         """Place the arm (or the ghost) at joint coordinates q (n,) now."""
         nodes = self.ghost_nodes if ghost else self.robot_nodes
+        scales = self.ghost_scales if ghost else self.robot_scales
         placements = self.geometry.place(q, ghost)
-        for node, M, scale in zip(nodes, placements, self.geometry.scales(ghost), strict=True):
+        for node, M, scale in zip(nodes, placements, scales, strict=True):
             self.vis[node].set_transform(_scaled(M, scale))
 
     def line(self, name: str, points: np.ndarray, rgb: Sequence[float]) -> None:
@@ -732,6 +754,7 @@ _PAGE = Template(
 <head>
 <meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
+<link rel="icon" href="data:,">
 <title>$title</title>
 <style>
 html, body { margin: 0; height: 100%; overflow: hidden; font-family: sans-serif; }
@@ -995,7 +1018,7 @@ def _build(
         framing = [_decimate(motion.q, _MAX_FRAMING_SAMPLES)]
         if motion.q_d is not None:
             framing.append(_decimate(motion.q_d, _MAX_FRAMING_SAMPLES))
-        scene.frame(geometry.skeleton_points(np.vstack(framing)))
+        scene.frame(geometry.framing_points(np.vstack(framing)))
         scene.pose(motion.q[0])
         if motion.q_d is not None:
             scene.pose(motion.q_d[0], ghost=True)
@@ -1205,7 +1228,7 @@ class LiveView:
             self._scene = _Scene(self._vis, self._geometry, ghost=ghost)
             rng = np.random.default_rng(0)
             samples = [self.arm.neutral()] + [self.arm.random_configuration(rng) for _ in range(32)]
-            self._scene.frame(self._geometry.skeleton_points(np.array(samples)))
+            self._scene.frame(self._geometry.framing_points(np.array(samples)))
             self._scene.pose(self.arm.neutral())
             if self._scene.ghost_nodes:
                 self._vis[GHOST_PATH].set_property("visible", False)

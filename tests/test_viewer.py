@@ -219,7 +219,7 @@ def test_export_fetches_nothing(page):
     """The exported page references no URL but data: URIs, in its HTML or its meshcat commands."""
     parser = _References()
     parser.feed(page.text)
-    assert not {"link", "iframe", "base", "object", "embed"} & set(parser.tags)
+    assert not {"iframe", "base", "object", "embed", "frame"} & set(parser.tags)
     external = [u for u in parser.urls if not u.strip("'\" ").startswith("data:")]
     assert external == []
     assert re.search(r"<script[^>]*\bsrc\s*=", page.text) is None
@@ -331,11 +331,17 @@ def test_panda_meshes_are_inlined(panda_page, panda_arm):
         inner = objects[f"{ROBOT_PATH}/visuals/{obj.name}"]["object"]["object"]
         assert inner["type"] == "_meshfile_object" and inner["format"] == "dae"
         assert inner["data"] == Path(obj.meshPath).read_text()
-    ghosts = [c for p, c in objects.items() if p.startswith(f"{GHOST_PATH}/")]
-    meshes = [
-        g for c in ghosts for g in c["object"]["geometries"] if g["type"] == "_meshfile_geometry"
-    ]
-    assert len(meshes) >= 9 and all(len(m["data"].data) > 1000 for m in meshes)
+    collision = pin.buildGeomFromUrdf(full, urdf, pin.GeometryType.COLLISION, package_dirs=dirs)
+    meshes = 0
+    for obj in collision.geometryObjects:
+        if obj.name.startswith(("panda_leftfinger", "panda_rightfinger")):
+            continue  # the fingers' boxes are primitives
+        (geometry,) = objects[f"{GHOST_PATH}/{obj.name}"]["object"]["geometries"]
+        position = geometry["data"]["attributes"]["position"]
+        assert len(position["array"].data) == 3 * 4 * obj.geometry.num_vertices
+        assert "normal" not in geometry["data"]["attributes"]  # the browser computes them
+        meshes += 1
+    assert meshes == 9
 
 
 def test_panda_hand_follows_link7(panda_page, panda_arm):
