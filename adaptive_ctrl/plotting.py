@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -32,6 +32,7 @@ __all__ = [
     "fig_control_inputs",
     "fig_torque_estimation_error",
     "fig_tracking_errors",
+    "plot_comparison",
     "plot_result",
     "plot_sweep",
     "save_figure",
@@ -260,6 +261,49 @@ def plot_result(result: Result, *, t_from: float | None = None, title: str | Non
     axes[-1].set_xlabel("t [s]")
     controller = result.settings.get("controller", "")
     fig.suptitle(title or f"{result.arm_name}: {controller}".strip(": "))
+    return fig
+
+
+def plot_comparison(
+    results: Mapping[str, Result],
+    *,
+    logy: bool = True,
+    torque: bool = False,
+    title: str | None = None,
+) -> Figure:
+    """Several runs on one set of axes: the tracking error norm ||e_q(t)||, one line per run.
+
+    Args:
+        results: label -> run (e.g. one per controller).
+        logy: a logarithmic y-axis (convergence over decades).
+        torque: add a second axes with the norm of the error of the torque each controller uses
+            (tau_hat - tau or tau_m - tau; runs with neither are skipped).
+        title: the figure title.
+    """
+    fig = Figure(figsize=(7.0, 3.2 * (1 + torque) + 0.4), layout="constrained")
+    axes = fig.subplots(1 + torque, 1, sharex=True, squeeze=False)[:, 0]
+    for i, (label, result) in enumerate(results.items()):
+        color = _COLORS[i % len(_COLORS)]
+        axes[0].plot(result.t, np.linalg.norm(result.e_q, axis=1), color=color, lw=1.0, label=label)
+        if torque:
+            for name in ("tau_hat", "tau_m"):
+                used = result.signals.get(name)
+                if used is not None and used.shape == result.tau.shape:
+                    err = np.linalg.norm(used - result.tau, axis=1)
+                    axes[1].plot(result.t, err, color=color, lw=0.8, label=label)
+                    break
+    axes[0].set_ylabel(r"$\|e_q\|$ [rad]")
+    if torque:
+        axes[1].set_ylabel(r"$\|\tau_{used} - \tau\|$ [N m]")
+    for ax in axes:
+        if logy:
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
+    axes[-1].set_xlabel("t [s]")
+    if title:
+        fig.suptitle(title)
     return fig
 
 
