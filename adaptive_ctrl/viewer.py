@@ -4,7 +4,7 @@ Three ways to watch an arm move:
 
 * :func:`replay` shows a finished run (a :class:`~adaptive_ctrl.results.Result`, or the arrays
   ``t``, ``q``, ``q_d``) in a meshcat server on localhost, animated at real time with meshcat's
-  play, pause, reset and time slider (the "Animations" folder of the controls, top right);
+  play, pause, reset and time slider (the "Animations" folder of meshcat's controls);
 * :func:`export_html` writes the same scene as one self-contained HTML file that opens with no
   server and no network: meshcat's JavaScript, every mesh, the animation and the overlay plots are
   inlined;
@@ -158,24 +158,27 @@ def _joint_series(name: str, value: Any, t: np.ndarray, arm: Arm, *, finite: boo
     return arr
 
 
-_RESULT_ARRAYS = ("q", "q_d", "q_dot", "tau", "u")
+_RESULT_ARRAYS = ("q", "q_d", "q_dot", "tau", "u", "e_q")
 
 
 def _signal(result: Any, name: str) -> Any:
-    signals = getattr(result, "signals", None) or {}
-    if name in signals:
-        return signals[name]
-    if name in _RESULT_ARRAYS and getattr(result, name, None) is not None:
-        return getattr(result, name)
+    """A signal of the result by name: from ``result.signals``, else a result attribute."""
     if result is None:
         raise SensorError(
             f"overlay '{name}' is given by name but there is no result to take it from; pass "
             "overlays as a mapping name -> (N, n) array instead."
         )
+    signals = getattr(result, "signals", None) or {}
+    if name in signals:
+        return signals[name]
+    if not name.startswith("_"):
+        value = getattr(result, name, None)
+        if value is not None and not callable(value):
+            return value
     arrays = [a for a in _RESULT_ARRAYS if getattr(result, a, None) is not None]
     raise SensorError(
         f"no signal '{name}' to overlay: the result has signals {sorted(signals)} and arrays "
-        f"{arrays}."
+        f"such as {arrays}."
     )
 
 

@@ -400,6 +400,31 @@ def test_result_like_object_is_replayed(tmp_path):
     assert any(p.startswith(GHOST_PATH) for p in by_path(page_commands(text), "set_object"))
 
 
+def test_a_result_is_replayed_with_its_tracking_error(tmp_path):
+    """A Result exports with the overlay the CLI asks for (e_q, a property of the Result)."""
+    from adaptive_ctrl.results import Result
+
+    t, q, q_d = paper_motion(50)
+    zeros = np.zeros_like(q)
+    result = Result(
+        t=t,
+        q=q,
+        q_dot=zeros,
+        tau=zeros,
+        u=zeros,
+        q_d=q_d,
+        q_d_dot=zeros,
+        q_d_ddot=zeros,
+        meas_q=q,
+        meas_q_dot=zeros,
+        signals={"tau_hat": zeros},
+        arm_name="paper_2dof",
+    )
+    path = export_html(tmp_path / "result.html", result, overlays=["e_q", "tau_hat"], title="run")
+    text = path.read_text()
+    assert "<title>run</title>" in text and "Plots: e_q, tau_hat per joint" in text
+
+
 def test_unknown_overlay_names_the_available_signals(tmp_path):
     t, q, _ = paper_motion(20)
     result = SimpleNamespace(t=t, q=q, q_d=None, signals={"tau_hat": q}, arm_name="paper_2dof")
