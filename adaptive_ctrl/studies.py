@@ -1040,6 +1040,11 @@ class Study:
         controller = self._build_controller(model, actuator)
         with _at("trajectory"):
             trajectory = self._build_trajectory(arm)
+        if trajectory.n != arm.n:
+            raise StudyError(
+                f"trajectory.parameters: the {self.trajectory.kind} reference has {trajectory.n} "
+                f"joints; the arm '{arm.name}' has {arm.n}."
+            )
         with _at("sensors"):
             sensors = self._build_sensors(arm.n)
         p = self.plant
@@ -1148,6 +1153,16 @@ class Study:
                 else TorqueSensingBacksteppingController
             )
             initial = ObserverInitialState(**_thaw(c.initial))
+            p = len(model.select(adapted)) if isinstance(adapted, str) else len(set(adapted))
+            sizes = {"q_hat": model.n, "v_hat": model.dim, "tau_hat": model.n, "theta_hat": p}
+            for name, size in sizes.items():
+                value = c.initial.get(name)
+                if isinstance(value, tuple) and len(value) != size:
+                    raise StudyError(
+                        f"controller.initial.{name}: has {len(value)} entries; it needs {size} "
+                        f"(arm '{model.arm.name}', {len(model.select(adapted))} adapted "
+                        "parameters)."
+                    )
             with _at("controller"), _at("controller.gains", gains=True):
                 return cls(
                     model,
@@ -1192,7 +1207,13 @@ class Study:
         if spec.kind == "spline":
             return SplineTrajectory(p["times"], p["waypoints"], boundary=p.get("boundary", "zero"))
         if spec.kind == "hold":
-            return Hold(np.broadcast_to(np.asarray(p["q"], dtype=float), (arm.n,)))
+            q = np.asarray(p["q"], dtype=float)
+            if q.ndim == 1 and q.shape != (arm.n,):
+                raise StudyError(
+                    f"trajectory.parameters.q: has {q.shape[0]} entries; the arm '{arm.name}' has "
+                    f"{arm.n} joints."
+                )
+            return Hold(np.broadcast_to(q, (arm.n,)))
         return random_spline(
             arm.n,
             p.get("lower", arm.lower),
