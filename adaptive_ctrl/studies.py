@@ -444,6 +444,9 @@ _CHANNEL = {
     "delay": _Key(_integer(minimum=0)),
 }
 
+#: The two spellings of a channel's noise level.
+_SPELLINGS = {"noise_std": "variance", "variance": "noise_std"}
+
 _PAYLOAD = {
     "mass": _Key(_number(positive=True), True),
     "com": _Key(_vector),
@@ -952,7 +955,9 @@ class Study:
     def with_values(self, values: Mapping[str, Any]) -> Study:
         """A copy with values set at dotted key paths, e.g. ``{"sensors.tau.noise_std": 0.1}``.
 
-        Missing tables on the way are created. The result is checked as :meth:`from_dict` does.
+        Missing tables on the way are created. Setting a sensor's ``noise_std`` drops its
+        ``variance`` and the other way round (two spellings of one setting). The result is
+        checked as :meth:`from_dict` does.
 
         Raises:
             StudyError: a path leads through a value that is not a table, or a value is invalid.
@@ -968,6 +973,8 @@ class Study:
                     raise StudyError(f"{dotted}: '{where}' is a value, not a table.")
                 node = child
             node[parts[-1]] = _thaw(value.tolist() if isinstance(value, np.ndarray) else value)
+            if parts[0] == "sensors" and parts[-1] in _SPELLINGS:
+                node.pop(_SPELLINGS[parts[-1]], None)  # one setting, two spellings
         return Study.from_dict(d)
 
     def replace(self, **changes: Any) -> Study:

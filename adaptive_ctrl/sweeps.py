@@ -157,25 +157,22 @@ def _execute(
     """Run one study and compute its metrics; module level, so that workers can import it."""
     study = Study.from_dict(study_dict)
     start = time.perf_counter()
+    diverged_at = None
     try:
         result = study.run(progress=False)
         status, error = "ok", None
     except SimulationDiverged as err:
-        result, status, error = err.result, "diverged", str(err)
+        result, status, error, diverged_at = err.result, "diverged", str(err), err.time
     elapsed = time.perf_counter() - start
     metrics: dict[str, float] = {}
-    for label, window in windows.items():
-        try:
-            values = summary_metrics(result, window) if result is not None else {}
-        except Exception:  # a diverged run may not reach the window
-            if status == "ok":
-                raise
-            values = {}
-        metrics.update(iter_flat_metrics(values, prefix=f"{label}."))
+    if status == "ok":  # a diverged run has NaN metrics (its partial run would mislead a table)
+        for label, window in windows.items():
+            metrics.update(iter_flat_metrics(summary_metrics(result, window), prefix=f"{label}."))
     record = {
         "format": _RECORD_FORMAT,
         "status": status,
         "error": error,
+        "diverged_at": diverged_at,
         "elapsed_s": elapsed,
         "metrics": metrics,
         "study": study.to_dict(),
@@ -344,7 +341,8 @@ def run_sweep(
 
     Returns:
         A DataFrame, one row per run in sweep order: ``index``, ``key``, one column per grid
-        path, ``seed``, ``status``, ``cached`` (read from the store), ``elapsed_s``, and the
+        path, ``seed``, ``status``, ``diverged_at`` [s], ``cached`` (read from the store),
+        ``elapsed_s``, and the
         metrics as ``"<window>.<name>"`` (e.g. ``"late.rms_e_q_norm"``, ``"late.chatter[0]"``).
 
     Raises:
@@ -402,6 +400,7 @@ def run_sweep(
         row: dict[str, Any] = {"index": run.index, "key": run.key}
         row.update(run.values)
         row["status"] = record["status"]
+        row["diverged_at"] = record.get("diverged_at")
         row["cached"] = record["cached"]
         row["elapsed_s"] = record.get("elapsed_s", math.nan)
         row.update(record.get("metrics", {}))

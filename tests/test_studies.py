@@ -396,6 +396,9 @@ def test_with_values_sets_dotted_paths_and_checks_them():
     assert study.sensors.tau == {"noise_std": 0.3}
     assert study.controller.gains["K_s"] == 7.0
     assert Study().with_values({"seed": 5}).seed == 5
+    # noise_std and variance are two spellings of one setting: setting one drops the other.
+    noisy = paper_study("a").with_values({"sensors.tau.noise_std": 0.1})
+    assert noisy.sensors.tau == {"noise_std": 0.1, "bias_step": 0.5, "bias_time": 3.0}
     with pytest.raises(StudyError, match=r"^sensors\.tau\.noise_std: must be non-negative"):
         Study().with_values({"sensors.tau.noise_std": -1})
     with pytest.raises(StudyError, match="'duration' is a value, not a table"):

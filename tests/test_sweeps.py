@@ -1,0 +1,287 @@
+"""Sweeps: the grid, one stored file per finished run, resuming, and executor equality."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from adaptive_ctrl.exceptions import StudyError
+from adaptive_ctrl.results import Result
+from adaptive_ctrl.studies import paper_study
+from adaptive_ctrl.sweeps import (
+    Sweep,
+    noise_figures,
+    noise_sensitivity,
+    noise_summary,
+    run_studies,
+    run_sweep,
+)
+
+DURATION = 0.2  # [s]: tiny runs, 201 samples each
+
+# Dask's own start-up and shutdown chatter is not ours to fix.
+DASK_NOISE = [
+    "ignore::DeprecationWarning",
+    "ignore::ResourceWarning",
+    "ignore::pytest.PytestUnraisableExceptionWarning",
+    "ignore:.*Port .* is already in use.*:UserWarning",
+]
+
+
+def _tiny_sweep() -> Sweep:
+    """(a) and (b), two noise levels, two seeds: 8 runs of 0.2 s."""
+    return noise_sensitivity(
+        levels=(0.0, 0.3), fault_sizes=(0.5,), seeds=(0, 1), duration=DURATION, fault_time=0.05
+    )
+
+
+def _metric_columns(df) -> list[str]:  # type: ignore[no-untyped-def]
+    return [c for c in df.columns if c not in ("elapsed_s", "cached")]
+
+
+@pytest.fixture(scope="module")
+def serial_table(tmp_path_factory):
+    """The tiny sweep, serially: the reference for the other executors."""
+    return run_sweep(_tiny_sweep(), tmp_path_factory.mktemp("serial"), executor="serial")
+
+
+@pytest.fixture(scope="module")
+def dask_cluster():
+    """A two-worker Dask cluster of processes on loopback."""
+    distributed = pytest.importorskip("dask.distributed")
+    with _quiet():
+        cluster = distributed.LocalCluster(
+            n_workers=2,
+            processes=True,
+            threads_per_worker=1,
+            host="127.0.0.1",
+            dashboard_address=None,
+        )
+    yield cluster
+    with _quiet():
+        cluster.close()
+
+
+class _quiet:  # noqa: N801
+    """Silence warnings raised while Dask starts or stops (warnings are errors in this suite)."""
+
+    def __enter__(self) -> None:
+        import warnings
+
+        self._ctx = warnings.catch_warnings()
+        self._ctx.__enter__()
+        warnings.simplefilter("ignore")
+
+    def __exit__(self, *exc: object) -> None:
+        self._ctx.__exit__(*exc)
+
+
+# -- the grid ----------------------------------------------------------------------------------
+def test_runs_are_the_cartesian_product_in_order():
+    """Runs: the product of the grid values (last path fastest), then the seeds; keys unique."""
+    sweep = Sweep(
+        paper_study("a", duration=DURATION),
+        {"sensors.tau.noise_std": [0.0, 0.1], "controller.gains.K_s": [4.0, 5.0, 6.0]},
+        seeds=[0, 7],
+    )
+    runs = sweep.runs()
+    assert len(sweep) == len(runs) == 12
+    assert [r.index for r in runs] == list(range(12))
+    assert runs[0].values == {"sensors.tau.noise_std": 0.0, "controller.gains.K_s": 4.0, "seed": 0}
+    assert runs[1].values["seed"] == 7
+    assert runs[2].values["controller.gains.K_s"] == 5.0
+    assert runs[6].values["sensors.tau.noise_std"] == 0.1
+    assert runs[3].study.seed == 7 and runs[3].study.controller.gains["K_s"] == 5.0
+    assert len({r.key for r in runs}) == 12
+
+
+def test_a_bad_path_or_value_fails_before_any_run():
+    """A typo in a grid path, a bad value, no values or no seeds: StudyError at once."""
+    base = paper_study("a", duration=DURATION)
+    with pytest.raises(StudyError, match=r"^sensors\.tau\.noise: unknown key"):
+        Sweep(base, {"sensors.tau.noise": [0.1]})
+    with pytest.raises(StudyError, match="must be non-negative"):
+        Sweep(base, {"sensors.tau.noise_std": [-1.0]})
+    with pytest.raises(StudyError, match="no values"):
+        Sweep(base, {"seed": []})
+    with pytest.raises(StudyError, match="at least one seed"):
+        Sweep(base, {}, seeds=[])
+    with pytest.raises(StudyError, match="executor"):
+        run_sweep(Sweep(base), "unused", executor="threads")
+
+
+# -- executors --------------------------------------------------------------------------------
+def test_serial_table_has_one_row_per_run_with_metrics(serial_table):
+    """The table: sweep order, grid columns, status, cached flags and windowed metrics."""
+    df = serial_table
+    assert len(df) == 8 and list(df["index"]) == list(range(8))
+    assert set(df["status"]) == {"ok"} and not df["cached"].any()
+    for column in (
+        "controller.kind",
+        "sensors.tau.noise_std",
+        "sensors.tau.bias_step",
+        "seed",
+        "late.rms_e_q_norm",
+        "late.chatter_total",
+        "all.rms_e_q[1]",
+        "late.window[0]",
+    ):
+        assert column in df.columns
+    assert df["late.window[0]"].iloc[0] == pytest.approx(0.1)
+
+
+@pytest.mark.filterwarnings(*DASK_NOISE)
+def test_process_pool_and_dask_give_the_serial_numbers(serial_table, tmp_path, dask_cluster):
+    """The same sweep on a process pool and on a Dask cluster gives the serial table exactly."""
+    process = run_sweep(_tiny_sweep(), tmp_path / "process", executor="process", max_workers=2)
+    dask = run_sweep(
+        _tiny_sweep(), tmp_path / "dask", executor="dask", scheduler=dask_cluster.scheduler_address
+    )
+    columns = _metric_columns(serial_table)
+    assert process[columns].equals(serial_table[columns])
+    assert dask[columns].equals(serial_table[columns])
+
+
+def test_run_studies_returns_results_in_order():
+    """run_studies on a process pool returns each study's Result, in the given order."""
+    studies = [paper_study("b", duration=0.05, seed=s) for s in (0, 1)]
+    results = run_studies(studies, executor="process", max_workers=2)
+    assert [r.settings["study"]["seed"] for r in results] == [0, 1]
+    direct = studies[1].run()
+    np.testing.assert_array_equal(results[1].u, direct.u)
+
+
+# -- the store ----------------------------------------------------------------------------------
+class _Stop(Exception):
+    pass
+
+
+def test_an_interrupted_sweep_resumes_without_redoing_finished_runs(tmp_path):
+    """Stop after 3 runs; the rerun reads those 3 from the store and executes only the other 5."""
+    store = tmp_path / "store"
+    seen: list[int] = []
+
+    def stop_after_three(record: dict) -> None:
+        seen.append(record["index"])
+        if len(seen) == 3:
+            raise _Stop
+
+    with pytest.raises(_Stop):
+        run_sweep(_tiny_sweep(), store, executor="serial", on_result=stop_after_three)
+    files = sorted(store.glob("*.json"))
+    assert len(files) == 3
+    stamps = {p.name: p.stat().st_mtime_ns for p in files}
+
+    executed: list[int] = []
+    df = run_sweep(
+        _tiny_sweep(), store, executor="serial", on_result=lambda r: executed.append(r["index"])
+    )
+    assert sorted(executed) == sorted(set(range(8)) - set(seen))
+    assert sorted(df.index[df["cached"]]) == sorted(seen)
+    assert len(list(store.glob("*.json"))) == 8
+    assert {p.name: p.stat().st_mtime_ns for p in files} == stamps  # not rewritten
+    # A third run executes nothing.
+    again: list[int] = []
+    df3 = run_sweep(_tiny_sweep(), store, executor="serial", on_result=lambda r: again.append(1))
+    assert again == [] and df3["cached"].all()
+    columns = _metric_columns(df)
+    assert df3[columns].equals(df[columns])
+
+
+def test_an_interrupted_process_pool_keeps_what_finished(tmp_path):
+    """On the process pool too, an interruption leaves the finished runs stored and resumable."""
+    store = tmp_path / "store"
+    count = []
+
+    def stop_after_two(record: dict) -> None:
+        count.append(record["index"])
+        if len(count) == 2:
+            raise _Stop
+
+    with pytest.raises(_Stop):
+        run_sweep(_tiny_sweep(), store, executor="process", max_workers=2, on_result=stop_after_two)
+    stored = {p.stem for p in store.glob("*.json")}
+    assert len(stored) >= 2
+    df = run_sweep(_tiny_sweep(), store, executor="serial")
+    assert set(df.loc[df["cached"], "key"]) == stored
+
+
+def test_stored_record_and_kept_result(tmp_path):
+    """A run's file holds key, values, status, metrics and study; keep_results adds the npz."""
+    sweep = Sweep(paper_study("a", duration=DURATION), seeds=[0])
+    df = run_sweep(sweep, tmp_path, executor="serial", keep_results=True)
+    key = df["key"].iloc[0]
+    record = json.loads((tmp_path / f"{key}.json").read_text())
+    assert record["key"] == key and record["values"] == {"seed": 0}
+    assert record["status"] == "ok"
+    assert record["metrics"]["all.rms_e_q_norm"] == df["all.rms_e_q_norm"].iloc[0]
+    assert record["study"] == sweep.runs()[0].study.to_dict()
+    result = Result.load(tmp_path / f"{key}.npz")
+    np.testing.assert_array_equal(result.u, sweep.runs()[0].study.run().u)
+    assert sorted(p.suffix for p in tmp_path.iterdir()) == [".json", ".npz"]
+
+
+def test_a_diverged_run_is_stored_with_its_status(tmp_path):
+    """A diverging run (forward-Euler observer at 1 kHz) is stored as 'diverged', NaN metrics."""
+    sweep = Sweep(
+        paper_study("a", duration=0.3),
+        {"controller.options.discretization": ["euler", "semi-implicit"]},
+    )
+    df = run_sweep(sweep, tmp_path, executor="serial")
+    assert list(df["status"]) == ["diverged", "ok"]
+    assert 0.0 < df["diverged_at"].iloc[0] < 0.3
+    assert math.isnan(df["all.rms_e_q_norm"].iloc[0])
+    assert np.isfinite(df["all.rms_e_q_norm"].iloc[1])
+    record = json.loads((tmp_path / f"{df['key'].iloc[0]}.json").read_text())
+    assert "diverged" in record["error"]
+    again = run_sweep(sweep, tmp_path, executor="serial")
+    assert again["cached"].all()
+
+
+def test_the_store_must_be_a_folder(tmp_path):
+    """A store path that is a file is refused, and the file is left alone."""
+    path = tmp_path / "file"
+    path.write_text("keep me")
+    with pytest.raises(StudyError, match="not a folder"):
+        run_sweep(Sweep(paper_study("a", duration=DURATION)), path, executor="serial")
+    assert path.read_text() == "keep me"
+
+
+# -- the noise study ---------------------------------------------------------------------------
+def test_noise_sweep_shows_a_immune_and_b_sensitive(serial_table):
+    """(a)'s metrics are identical at every noise level and seed; (b)'s chatter grows with noise."""
+    df = serial_table
+    a = df[df["controller.kind"] == "observer_backstepping"]
+    b = df[df["controller.kind"] == "torque_sensing_backstepping"]
+    assert a["late.rms_e_q_norm"].nunique() == 1 and a["late.chatter_total"].nunique() == 1
+    quiet = b[b["sensors.tau.noise_std"] == 0.0]["late.chatter_total"]
+    noisy = b[b["sensors.tau.noise_std"] == 0.3]["late.chatter_total"]
+    assert noisy.min() > 10 * quiet.max()
+    summary = noise_summary(df)
+    assert len(summary) == 4 and set(summary["seeds"]) == {2}
+    assert set(summary["controller"]) == {"(a) observer", "(b) torque sensor"}
+    a_rows = summary[summary["controller"] == "(a) observer"]
+    assert (a_rows["rms_e_q_std"] == 0).all()
+
+
+def test_noise_figures(serial_table):
+    """noise_figures: against the noise level and the fault size, two axes each."""
+    figures = noise_figures(serial_table)
+    assert set(figures) == {"noise_level", "fault_size"}
+    assert all(len(fig.axes) == 2 for fig in figures.values())
+    # (a) and (b) for the one fault size; (a) and (b) for each of the two noise levels.
+    assert len(figures["noise_level"].axes[0].get_lines()) == 2
+    assert len(figures["fault_size"].axes[0].get_lines()) == 4
+
+
+def test_noise_sensitivity_grid():
+    """The default noise study: (a) and (b), 4 noise levels with the paper's, 3 faults, 3 seeds."""
+    sweep = noise_sensitivity()
+    assert len(sweep) == 2 * 4 * 3 * 3
+    assert math.sqrt(0.05) in sweep.grid["sensors.tau.noise_std"]
+    assert sweep.windows == {"all": (0.0, 10.0), "late": (5.0, 10.0)}
+    first = sweep.runs()[0].study
+    assert first.sensors.tau == {"noise_std": 0.0, "bias_step": 0.0, "bias_time": 3.0}
