@@ -1,0 +1,196 @@
+"""The adaptive-ctrl command: reproduce, run, sweep and check-urdf, on tiny runs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from adaptive_ctrl.cli import main
+from adaptive_ctrl.results import Result
+from adaptive_ctrl.studies import Study, paper_study
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory):
+    """`adaptive-ctrl reproduce` for 0.3 s, in process, with the HTML replays."""
+    out = tmp_path_factory.mktemp("paper")
+    code = main(["reproduce", "--out", str(out), "--duration", "0.3", "--workers", "1"])
+    return code, out
+
+
+def test_reproduce_writes_every_output(reproduced):
+    """Figs. 1-3 in PNG and SVG, the metrics in JSON and Markdown, the runs, studies, replays."""
+    code, out = reproduced
+    assert code == 0
+    names = {p.name for p in out.iterdir()}
+    for stem in ("fig1_torque_estimation_error", "fig2_tracking_errors", "fig3_control_inputs"):
+        assert {f"{stem}.png", f"{stem}.svg"} <= names
+    assert {"metrics.json", "metrics.md", "a.npz", "b.npz", "a_clean.npz", "b_clean.npz"} <= names
+    assert {"study_a.toml", "study_b.toml", "replay_a.html", "replay_b.html"} <= names
+    assert not [n for n in names if n.startswith(".")]  # no temporary files left
+    assert Study.from_toml(out / "study_a.toml") == paper_study("a", duration=0.3)
+
+
+def test_reproduce_reports_that_a_ignores_the_sensor(reproduced):
+    """metrics.json: both windows, ratios, and (a) identical with and without noise and fault."""
+    _, out = reproduced
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert list(metrics["windows"]) == ["[0, 0.3] s", "[0.15, 0.3] s"]
+    block = metrics["windows"]["[0.15, 0.3] s"]
+    assert set(block) == {"window", "a", "b", "b_over_a"}
+    assert block["b_over_a"]["chatter_total"] > 10  # the noisy sensor shows in (b)'s input
+    assert metrics["a_identical_without_noise"] is True
+    assert metrics["a_figures_identical_without_noise"] is True
+    assert metrics["a_arrays_that_differ"] == []
+    a, a_clean = Result.load(out / "a.npz"), Result.load(out / "a_clean.npz")
+    np.testing.assert_array_equal(a.q, a_clean.q)
+    np.testing.assert_array_equal(a.u, a_clean.u)
+    text = (out / "metrics.md").read_text()
+    assert "| RMS tracking error ‖e_q‖ | rad |" in text and "identical, bit for bit" in text
+
+
+def test_reproduce_is_deterministic_and_says_what_it_found(reproduced, tmp_path, capsys):
+    """The same seed on a process pool writes the same metrics, figures and runs; stdout sums up."""
+    _, first = reproduced
+    capsys.readouterr()
+    code = main(
+        ["reproduce", "--out", str(tmp_path), "--duration", "0.3", "--workers", "2", "--no-replay"]
+    )
+    assert code == 0
+    stdout = capsys.readouterr().out
+    assert "(a) torque observer: RMS tracking error" in stdout
+    assert "(b)/(a) over [0.15, 0.3] s" in stdout
+    assert "identical bit for bit" in stdout
+    for name in (
+        "metrics.json",
+        "metrics.md",
+        "fig2_tracking_errors.png",
+        "fig3_control_inputs.svg",
+    ):
+        assert (tmp_path / name).read_bytes() == (first / name).read_bytes(), name
+    for name in ("a", "b"):
+        ours, theirs = Result.load(tmp_path / f"{name}.npz"), Result.load(first / f"{name}.npz")
+        for (key, x), (_, y) in zip(ours.arrays(), theirs.arrays(), strict=True):
+            np.testing.assert_array_equal(x, y, err_msg=key)
+    assert not (tmp_path / "replay_a.html").exists()
+
+
+def test_out_that_is_a_file_is_refused_and_kept(tmp_path, capsys):
+    """--out naming a file: exit 2, a clear error, and the file is untouched."""
+    path = tmp_path / "notes.txt"
+    path.write_text("my notes")
+    assert main(["reproduce", "--out", str(path), "--duration", "0.1"]) == 2
+    assert "exists and is a file" in capsys.readouterr().err
+    assert path.read_text() == "my notes"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
+
+
+def _study_file(tmp_path: Path, **changes) -> Path:
+    study = paper_study("a", duration=0.2).with_values(changes)
+    path = tmp_path / "study.toml"
+    path.write_text(study.to_toml())
+    return path
+
+
+def test_run_writes_the_study_outputs(tmp_path, capsys):
+    """`run STUDY.toml` writes the study, the Result, metrics, the overview figure and a replay."""
+    path = _study_file(tmp_path, name="tiny")
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out), "--seed", "3"]) == 0
+    names = {p.name for p in out.iterdir()}
+    assert names == {
+        "study.toml",
+        "result.npz",
+        "metrics.json",
+        "metrics.md",
+        "overview.png",
+        "overview.svg",
+        "replay.html",
+    }
+    assert Study.from_toml(out / "study.toml").seed == 3
+    result = Result.load(out / "result.npz")
+    assert result.settings["study"]["name"] == "tiny" and len(result) == 201
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert list(metrics) == ["[0, 0.2] s", "[0.1, 0.2] s"]
+    assert "RMS tracking error" in capsys.readouterr().out
+
+
+def test_run_honours_the_outputs_table(tmp_path):
+    """outputs.figures/result/replay = false skip those files."""
+    path = _study_file(tmp_path, **{"outputs.figures": False, "outputs.replay": False,
+                                    "outputs.result": False})  # fmt: skip
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out)]) == 0
+    assert {p.name for p in out.iterdir()} == {"study.toml", "metrics.json", "metrics.md"}
+
+
+def test_run_reports_a_bad_study_by_its_key_path(tmp_path, capsys):
+    """A bad study file: exit 2 and the file and key path in the message."""
+    path = tmp_path / "bad.toml"
+    path.write_text("[controller.gains]\nK_s = -5\n")
+    assert main(["run", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "bad.toml: controller.gains.K_s: must be positive" in err
+
+
+def test_run_keeps_the_partial_run_of_a_diverging_study(tmp_path, capsys):
+    """A diverging study: exit 1, the error on stderr, the partial run saved."""
+    path = _study_file(tmp_path, **{"controller.options.discretization": "euler"})
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out)]) == 1
+    assert "diverged" in capsys.readouterr().err
+    partial = Result.load(out / "result_partial.npz")
+    assert 0 < len(partial) < 201
+
+
+def test_sweep_noise_writes_tables_and_figures_and_resumes(tmp_path, capsys):
+    """`sweep noise`: the runs store, sweep.csv, noise.md and figures; a rerun executes nothing."""
+    argv = [
+        "sweep", "noise", "--out", str(tmp_path), "--executor", "serial", "--levels", "0", "0.3",
+        "--faults", "0", "--seeds", "0", "--duration", "0.2", "--fault-time", "0.05",
+    ]  # fmt: skip
+    assert main(argv) == 0
+    first = capsys.readouterr().out
+    assert "4 runs (0 read from the store, 4 executed)" in first
+    names = {p.name for p in tmp_path.iterdir()}
+    assert {"runs", "sweep.csv", "noise.md", "noise_summary.csv"} <= names
+    assert {"noise_vs_noise_level.png", "noise_vs_fault_size.svg"} <= names
+    assert len(list((tmp_path / "runs").glob("*.json"))) == 4
+    assert "(b) torque sensor" in (tmp_path / "noise.md").read_text()
+    assert main(argv) == 0
+    assert "4 runs (4 read from the store, 0 executed)" in capsys.readouterr().out
+
+
+def test_sweep_study_varies_key_paths(tmp_path, capsys):
+    """`sweep study FILE --vary PATH=V1,V2`: the grid of a study file."""
+    path = _study_file(tmp_path)
+    out = tmp_path / "out"
+    argv = ["sweep", "study", str(path), "--vary", "controller.gains.K_s=4.0,6.0",
+            "--seeds", "0", "1", "--out", str(out), "--executor", "serial"]  # fmt: skip
+    assert main(argv) == 0
+    stdout = capsys.readouterr().out
+    assert "4 runs" in stdout and "controller.gains.K_s" in stdout
+    assert len(list((out / "runs").glob("*.json"))) == 4
+    bad = ["sweep", "study", str(path), "--vary", "controller.gains.K_s", "--out", str(out)]
+    assert main(bad) == 2
+    assert "expected PATH=V1,V2" in capsys.readouterr().err
+
+
+def test_check_urdf_still_works(capsys):
+    """check-urdf on the bundled paper arm passes its checks."""
+    assert main(["check-urdf", "paper_2dof", "--samples", "1"]) == 0
+    assert "All checks passed." in capsys.readouterr().out
+
+
+def test_shipped_paper_study_file_runs(tmp_path):
+    """studies/paper_b.toml runs through the command (shortened)."""
+    out = tmp_path / "out"
+    argv = ["run", str(ROOT / "studies" / "paper_b.toml"), "--out", str(out),
+            "--duration", "0.1", "--no-replay"]  # fmt: skip
+    assert main(argv) == 0
+    assert Result.load(out / "result.npz").meas_tau is not None
