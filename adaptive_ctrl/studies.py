@@ -79,6 +79,7 @@ __all__ = [
     "compare_paper",
     "paper_study",
     "identical_runs",
+    "iter_flat_metrics",
     "paper_table_markdown",
     "summary_metrics",
     "write_atomic",
@@ -1288,7 +1289,7 @@ class _at:  # noqa: N801  (a context manager used like a function)
     def __exit__(self, exc_type: Any, exc: BaseException | None, tb: Any) -> Literal[False]:
         if exc is None or isinstance(exc, StudyError):
             return False
-        if not isinstance(exc, AdaptiveCtrlError | TypeError | KeyError):
+        if not isinstance(exc, AdaptiveCtrlError):
             return False
         if self.gains:
             from .exceptions import GainError

@@ -407,6 +407,18 @@ def test_with_values_sets_dotted_paths_and_checks_them():
         Study().with_values({"controller.gains.K_z": 1})
 
 
+def test_replace_swaps_whole_sections_and_checks_them():
+    """replace() sets top-level fields or whole sections, and validates the result."""
+    from adaptive_ctrl.studies import ControllerSpec
+
+    pd = ControllerSpec(kind="pd_gravity", gains={"Kp": 10.0, "Kd": 1.0})
+    study = paper_study("a").replace(seed=4, controller=pd)
+    assert study.seed == 4 and study.controller == pd
+    assert study.trajectory == paper_study("a").trajectory
+    with pytest.raises(StudyError, match=r"^duration: must be positive"):
+        paper_study("a").replace(duration=-1.0)
+
+
 def test_key_is_stable_and_depends_on_every_setting():
     """Equal studies have equal keys whatever the dict order; any change changes the key."""
     d = paper_study("a").to_dict()
