@@ -188,6 +188,29 @@ class _BacksteppingBase(Controller):
             raise ShapeError(f"initial {name} has shape {arr.shape}; it must have shape ({size},).")
         return arr.copy()
 
+    # -- the two forms --------------------------------------------------------------------------
+    def evaluate(
+        self, t: float, x_c: np.ndarray, meas: Measurement, ref: Reference
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Continuous-time form: u and the state derivative (eqs. (17)-(20), (23))."""
+        return self._evaluate(t, x_c, meas, ref, None)
+
+    def step(self, t: float, meas: Measurement, ref: Reference, dt: float) -> np.ndarray:
+        """Digital form at period dt [s]: semi-implicit in the stiff observer term (section 5).
+
+        The state advances by dt times the derivative of :meth:`evaluate`, except that v_hat
+        takes the semi-implicit update (M_hat + dt K_o2) v_hat_next = M_hat v_hat + dt (...),
+        whose increment is also the v_hat_dot used in (20) and in tau_d_dot.
+        """
+        u, x_dot = self._evaluate(t, self.state, meas, ref, dt)
+        self.state = self.state + dt * x_dot
+        return u
+
+    def _evaluate(
+        self, t: float, x_c: np.ndarray, meas: Measurement, ref: Reference, dt: float | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
     # -- the shared computation -----------------------------------------------------------------
     def _core(
         self,
@@ -373,13 +396,6 @@ class ObserverBacksteppingController(_BacksteppingBase):
     name = "observer_backstepping"
     needs_torque = False
 
-    def evaluate(
-        self, t: float, x_c: np.ndarray, meas: Measurement, ref: Reference
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Continuous-time form: u and the state derivative (eqs. (17)-(20), (23))."""
-        u, x_dot = self._evaluate(t, x_c, meas, ref, None)
-        return u, x_dot
-
     def _evaluate(
         self, t: float, x_c: np.ndarray, meas: Measurement, ref: Reference, dt: float | None
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -402,12 +418,6 @@ class ObserverBacksteppingController(_BacksteppingBase):
         self._publish(c, {"tau_hat": tau_hat, "z1": z1, "u": u})
         return u, x_dot
 
-    def step(self, t: float, meas: Measurement, ref: Reference, dt: float) -> np.ndarray:
-        """Digital form at period dt [s]: semi-implicit in the stiff observer term (section 5)."""
-        u, x_dot = self._evaluate(t, self.state, meas, ref, dt)
-        self.state = self.state + dt * x_dot
-        return u
-
 
 class TorqueSensingBacksteppingController(_BacksteppingBase):
     """Controller (b): the same structure with the measured torque tau_m (design note, section 6).
@@ -423,12 +433,6 @@ class TorqueSensingBacksteppingController(_BacksteppingBase):
     name = "torque_sensing_backstepping"
     needs_torque = True
     _has_torque_observer = False
-
-    def evaluate(
-        self, t: float, x_c: np.ndarray, meas: Measurement, ref: Reference
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Continuous-time form: u and the state derivative."""
-        return self._evaluate(t, x_c, meas, ref, None)
 
     def _evaluate(
         self, t: float, x_c: np.ndarray, meas: Measurement, ref: Reference, dt: float | None
@@ -454,9 +458,3 @@ class TorqueSensingBacksteppingController(_BacksteppingBase):
         c.update(q_hat=q_hat, v_hat=v_hat, theta_hat=theta_hat)
         self._publish(c, {"tau_m": tau_m, "z1": z1, "u": u})
         return u, x_dot
-
-    def step(self, t: float, meas: Measurement, ref: Reference, dt: float) -> np.ndarray:
-        """Digital form at period dt [s]: semi-implicit in the stiff observer term."""
-        u, x_dot = self._evaluate(t, self.state, meas, ref, dt)
-        self.state = self.state + dt * x_dot
-        return u
