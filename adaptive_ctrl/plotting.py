@@ -320,7 +320,7 @@ def plot_sweep(
     xlabel: str | None = None,
     title: str | None = None,
     hue_labels: dict[Any, str] | None = None,
-    style_name: str | None = None,
+    style_format: str | None = None,
 ) -> Figure:
     """Metrics of a sweep against one swept value, averaged over the other rows, with bands.
 
@@ -340,7 +340,8 @@ def plot_sweep(
         xlabel: x-axis label (default the column name).
         title: the figure title.
         hue_labels: legend names of the hue values.
-        style_name: the legend name of the style column (default the column name).
+        style_format: the legend text of a style value, a format string such as
+            ``"fault {:g} N m"`` (default ``"<column> = {}"``).
 
     Raises:
         KeyError: a named column is missing (the message lists the columns).
@@ -373,8 +374,7 @@ def plot_sweep(
                 if hue is not None:
                     parts.append((hue_labels or {}).get(h, f"{h}"))
                 if style is not None:
-                    name = style_name or style
-                    parts.append(f"{name} {s:g}" if isinstance(s, int | float) else f"{name} {s}")
+                    parts.append((style_format or f"{style} = {{}}").format(s))
                 color = _COLORS[i % len(_COLORS)]
                 ax.plot(
                     xs, mean, _style(s_i), marker="o", ms=3, color=color,
@@ -394,8 +394,8 @@ def plot_sweep(
         if logy:
             ax.set_yscale("log")
         ax.grid(alpha=0.3, which="both")
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7)
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(fontsize=7, ncols=2 if len(hues) * len(styles) > 3 else 1)
     axes[-1].set_xlabel(xlabel or x)
     if title:
         fig.suptitle(title)

@@ -549,12 +549,12 @@ def noise_figures(df: pd.DataFrame, window: str = "late", band: str = "std") -> 
     return {
         "noise_level": plot_sweep(
             frame, NOISE_PATH, ys, hue="controller", style=FAULT_PATH, band=band, logy=True,
-            ylabels=labels, style_name="fault [N m]", xlabel="torque sensor noise std [N m]",
+            ylabels=labels, style_format="fault {:g} N m", xlabel="torque sensor noise std [N m]",
             title="Sensitivity to torque-sensor noise",
         ),
         "fault_size": plot_sweep(
             frame, FAULT_PATH, ys, hue="controller", style=NOISE_PATH, band=band, logy=True,
-            ylabels=labels, style_name="noise std [N m]",
+            ylabels=labels, style_format="noise std {:.4g} N m",
             xlabel="torque sensor fault (bias step) [N m]",
             title="Sensitivity to a torque-sensor fault",
         ),
