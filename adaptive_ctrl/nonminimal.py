@@ -28,29 +28,163 @@ linear in theta: M(theta) a + g(theta) = Y(a) theta and c(theta, v) = Y_c(v) the
 
 M is kept as blocks (:class:`BlockDiagonal`: 2n blocks of 3 x 3 plus a diagonal for the rotors),
 never as a dense 6n x 6n matrix inside the control loop.
+
+How J, J_dot and the second derivatives are computed
+----------------------------------------------------
+
+Everything starts from two Pinocchio passes: ``computeStaticRegressor``, whose 3 x 4 blocks are
+[t_i, R_i] (the placement of joint frame i, scaled by the inverse total mass, which our private
+kinematic copy of the model sets to exactly 1), and ``computeJointJacobians``, the world joint
+Jacobian with columns S_j = [v_j; w_j] (linear part at the world origin). With p_i = t_i + R_i c_i,
+
+    J_p^i = (V - [p_i]x W) mask_i,        J_o^i = R_i^T W mask_i,
+
+mask_i selecting the joints that support body i (``model.supports``; any tree). The 6n x 6 matrix
+[[I, -[p_i]x], [0, R_i^T]] is linear in the static regressor, so J is one matrix-vector product,
+one matrix product and one mask. The derivatives follow from dS_j/dq_k = S_k x S_j (k supports
+j): for joints j, k that both support body i, with a the one nearer the base and b the other,
+
+    dJ_p^i[:, j]/dq_k = w_a x J_p^i[:, b],
+    dJ_o^i[:, j]/dq_k = J_o^i[:, j] x J_o^i[:, k]   if j is a strict ancestor of k, else 0,
+
+so the tensor T[:, j, k] = dJ[:, j]/dq_k is a gather of about n^3/4 cross products of columns
+already computed, and J_dot(q, x) = T x for any x, at the cost of one matrix-vector product. The
+second-order piece [d/dq (J_dot(q, x) w)] y differentiates the same cross products along y (their
+factors' derivatives are the columns of J_dot(q, y) and dW(y) = [sum_l y_l w_l x w_a]_a), so it
+is exact, not a finite difference.
+
+The model keeps the last configuration's J and T: calls at the same q (by value) reuse them, which
+is what a control step does (J_dot for several x, the second-order piece). It is therefore not
+safe to share one model between threads.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import functools
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg import lapack
 
 from .arm import Arm
 from .exceptions import ParameterError, ShapeError
 
-__all__ = ["BlockDiagonal", "NonMinimalModel"]
+__all__ = ["BlockDiagonal", "NonMinimalModel", "kinematic_model"]
 
 _INERTIA_FIELDS = ("Ixx", "Ixy", "Ixz", "Iyy", "Iyz", "Izz")
 # Entries of a symmetric 3x3 tensor (row-major) as indices into (Ixx, Ixy, Ixz, Iyy, Iyz, Izz).
 _SYM = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])
-_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-_LOCAL = pin.ReferenceFrame.LOCAL
-_jac = pin.getFrameJacobian
-_jac_dot = pin.getFrameJacobianTimeVariation
+_dposv = lapack.dposv
+
+# Cofactors of a 3x3 matrix A (row-major entries 0..8): cof[r, c] = A[r1, c1] A[r2, c2]
+# - A[r1, c2] A[r2, c1] with r1, r2 = r+1, r+2 and c1, c2 = c+1, c+2 (mod 3). Shape (2, 2, 9):
+# factor, term (+/-), cofactor entry.
+_COF = np.array(
+    [
+        [
+            [3 * ((r + 1) % 3) + (c + 1) % 3 for r in range(3) for c in range(3)],
+            [3 * ((r + 1) % 3) + (c + 2) % 3 for r in range(3) for c in range(3)],
+        ],
+        [
+            [3 * ((r + 2) % 3) + (c + 2) % 3 for r in range(3) for c in range(3)],
+            [3 * ((r + 2) % 3) + (c + 1) % 3 for r in range(3) for c in range(3)],
+        ],
+    ]
+)
+# The adjugate (transposed cofactors), row-major.
+_ADJ = np.array([3 * c + r for r in range(3) for c in range(3)])
+_ROLL1 = np.array([1, 2, 0])
+_ROLL2 = np.array([2, 0, 1])
+_ONES3 = np.ones(3)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross products along the last axis (np.cross is slow on small arrays)."""
+    return a[..., _ROLL1] * b[..., _ROLL2] - a[..., _ROLL2] * b[..., _ROLL1]
+
+
+def _inv3(blocks: np.ndarray) -> np.ndarray:
+    """Inverses of a stack of 3x3 matrices (m, 3, 3), in closed form (adjugate over determinant).
+
+    Raises:
+        np.linalg.LinAlgError: a block is singular.
+    """
+    m = blocks.shape[0]
+    flat = blocks.reshape(m, 9)
+    factors = flat.T.take(_COF, axis=0)  # (2, 2, 9, m)
+    terms = factors[0] * factors[1]
+    adj = (terms[0] - terms[1])[_ADJ]  # (9, m)
+    det = _ONES3.dot(flat.T[:3] * adj[0::3])
+    if np.count_nonzero(det) < m:
+        raise np.linalg.LinAlgError("singular 3 x 3 block")
+    return (adj / det).T.reshape(m, 3, 3)
+
+
+@functools.lru_cache(maxsize=32)
+def _row_repeat(nb: int) -> np.ndarray:
+    """Indices (3 nb, 3): x.take(them)[3b + r] = x[3b : 3b + 3] for every row r of block b."""
+    base = 3 * np.arange(nb)
+    rep = (base[:, None, None] + np.zeros((1, 3, 1), dtype=np.intp) + np.arange(3)).reshape(-1, 3)
+    rep.setflags(write=False)
+    return rep
+
+
+@functools.lru_cache(maxsize=32)
+def _cramer_table(nb: int, nt: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gather table of a solve with nb 3x3 blocks and a diagonal tail of nt entries.
+
+    With z = [blocks.ravel(), b (3 nb + nt), tail, 1, 0], ``z.take(table)`` (3 factors,
+    2 size, 6 terms) gives triple products whose signed sums (``signs``) are adj(A) b for the
+    block rows and b for the tail rows, then the denominators: det A (repeated over the rows of
+    the block) and the tail.
+    """
+    size = 3 * nb + nt
+    xs = 9 * nb  # where b starts in z
+    ts = xs + size  # where the tail starts
+    one, zero = ts + nt, ts + nt + 1
+    cramer = np.full((3, 2 * size, 6), zero, dtype=np.intp)
+    for blk in range(nb):
+        a0, b0 = 9 * blk, xs + 3 * blk
+        for r in range(3):
+            row = 3 * blk + r
+            r1, r2 = (r + 1) % 3, (r + 2) % 3
+            for c in range(3):
+                # adj[r, c] b[c] = (A[c1, r1] A[c2, r2] - A[c1, r2] A[c2, r1]) b[c]
+                c1, c2 = (c + 1) % 3, (c + 2) % 3
+                cramer[:, row, 2 * c] = (a0 + 3 * c1 + r1, a0 + 3 * c2 + r2, b0 + c)
+                cramer[:, row, 2 * c + 1] = (a0 + 3 * c1 + r2, a0 + 3 * c2 + r1, b0 + c)
+                # det A = sum_c A[0, c] (A[1, c1] A[2, c2] - A[1, c2] A[2, c1])
+                cramer[:, size + row, 2 * c] = (a0 + c, a0 + 3 + c1, a0 + 6 + c2)
+                cramer[:, size + row, 2 * c + 1] = (a0 + c, a0 + 3 + c2, a0 + 6 + c1)
+    for t in range(nt):
+        row = 3 * nb + t
+        cramer[:, row, 0] = (xs + row, one, one)
+        cramer[:, size + row, 0] = (ts + t, one, one)
+    signs = np.tile([1.0, -1.0], 3)
+    for arr in (cramer, signs):
+        arr.setflags(write=False)
+    return cramer, signs
+
+
+_ONE_ZERO = np.array([1.0, 0.0])
+
+
+def kinematic_model(model: pin.Model) -> pin.Model:
+    """A copy of ``model`` for kinematics only: same joints, unit total mass.
+
+    ``pin.computeStaticRegressor`` returns the blocks [t_j, R_j] / (total mass); with the total
+    mass exactly 1 (the first body has unit mass, the others none) they are the joint
+    placements themselves, in one array. The inertias of the copy are not those of the robot:
+    never use it for dynamics.
+    """
+    kin = pin.Model(model)
+    for j in range(kin.njoints):
+        kin.inertias[j] = pin.Inertia.Zero()
+    if kin.njoints > 1:
+        kin.inertias[1] = pin.Inertia(1.0, np.zeros(3), np.eye(3))
+    return kin
 
 
 @dataclass(frozen=True)
@@ -71,23 +205,72 @@ class BlockDiagonal:
 
     def dot(self, x: np.ndarray) -> np.ndarray:
         """The product M x, for x of shape (size,) or (size, k)."""
-        nb3 = 3 * self.blocks.shape[0]
+        x = np.asarray(x, dtype=float)
+        nb = self.blocks.shape[0]
+        nb3 = 3 * nb
         if x.ndim == 1:
-            head = np.matmul(self.blocks, x[:nb3].reshape(-1, 3, 1)).reshape(-1)
+            # (M x)[3b + r] = sum_c blocks[b, r, c] x[3b + c]: x repeated per row, one product.
+            head = (self.blocks.reshape(nb3, 3) * x.take(_row_repeat(nb))).dot(_ONES3)
+            if not self.tail.shape[0]:
+                return head
             return np.concatenate((head, self.tail * x[nb3:]))
         k = x.shape[1]
-        head = np.matmul(self.blocks, x[:nb3].reshape(-1, 3, k)).reshape(nb3, k)
-        return np.concatenate((head, self.tail[:, None] * x[nb3:]))
+        out = np.empty(x.shape)
+        np.matmul(self.blocks, x[:nb3].reshape(nb, 3, k), out=out[:nb3].reshape(nb, 3, k))
+        np.multiply(self.tail[:, None], x[nb3:], out=out[nb3:])
+        return out
+
+    def congruence(self, J: np.ndarray) -> np.ndarray:
+        """The product J^T M J, for J of shape (size, k); shape (k, k).
+
+        For the non-minimal model's J and M(theta) this is the joint-space mass matrix.
+        """
+        J = np.asarray(J, dtype=float)
+        nb = self.blocks.shape[0]
+        nb3 = 3 * nb
+        k = J.shape[1]
+        if not self.tail.shape[0]:
+            return J.T.dot(np.matmul(self.blocks, J.reshape(nb, 3, k)).reshape(nb3, k))
+        head, rest = J[:nb3], J[nb3:]
+        out = head.T.dot(np.matmul(self.blocks, head.reshape(nb, 3, k)).reshape(nb3, k))
+        out += (rest.T * self.tail).dot(rest)
+        return out
 
     def solve(self, b: np.ndarray) -> np.ndarray:
-        """The solution x of M x = b, for b of shape (size,)."""
-        nb3 = 3 * self.blocks.shape[0]
-        head = np.linalg.solve(self.blocks, b[:nb3].reshape(-1, 3, 1)).reshape(-1)
-        return np.concatenate((head, b[nb3:] / self.tail))
+        """The solution x of M x = b, for b of shape (size,) or (size, k).
+
+        Each 3 x 3 block is solved in closed form (Cramer's rule: adjugate over determinant).
+
+        Raises:
+            np.linalg.LinAlgError: a block is singular or a tail entry is zero.
+        """
+        b = np.asarray(b, dtype=float)
+        tail = self.tail
+        nb = self.blocks.shape[0]
+        if b.ndim == 1:
+            size = b.shape[0]
+            cramer, signs = _cramer_table(nb, tail.shape[0])
+            z = np.concatenate((self.blocks.reshape(-1), b, tail, _ONE_ZERO))
+            factors = z.take(cramer)
+            sums = (factors[0] * factors[1] * factors[2]).dot(signs)
+            den = sums[size:]
+            if np.count_nonzero(den) < size:
+                raise np.linalg.LinAlgError("singular block or zero tail entry")
+            return sums[:size] / den
+        if np.count_nonzero(tail) < tail.shape[0]:
+            raise np.linalg.LinAlgError("singular diagonal tail")
+        nb3 = 3 * nb
+        k = b.shape[1]
+        out = np.empty(b.shape)
+        np.matmul(_inv3(self.blocks), b[:nb3].reshape(nb, 3, k), out=out[:nb3].reshape(nb, 3, k))
+        np.divide(b[nb3:], tail[:, None], out=out[nb3:])
+        return out
 
     def inverse(self) -> BlockDiagonal:
-        """The inverse, in the same layout."""
-        return BlockDiagonal(np.linalg.inv(self.blocks), 1.0 / self.tail)
+        """The inverse, in the same layout (blocks inverted in closed form)."""
+        if np.count_nonzero(self.tail) < self.tail.shape[0]:
+            raise np.linalg.LinAlgError("singular diagonal tail")
+        return BlockDiagonal(_inv3(self.blocks), 1.0 / self.tail)
 
     def __add__(self, other: BlockDiagonal) -> BlockDiagonal:
         return BlockDiagonal(self.blocks + other.blocks, self.tail + other.tail)
@@ -140,6 +323,10 @@ class NonMinimalModel:
         has_rotors: whether rotor rows are present.
         parameter_names: names of the entries of theta, e.g. ``"link1.mass"``, ``"link1.Izz"``,
             ``"shoulder.armature"``.
+
+    The kinematic methods keep the last configuration's J and dJ/dq (compared by value), so that
+    several calls at the same q -- J_dot for several velocity arguments, the second-order piece --
+    cost one Pinocchio pass. A model is not safe to share between threads.
     """
 
     def __init__(self, arm: Arm, *, rotors: bool | None = None) -> None:
@@ -149,15 +336,7 @@ class NonMinimalModel:
         self.has_rotors = bool(np.any(arm.armature > 0)) if rotors is None else bool(rotors)
         self.n_rotors = n if self.has_rotors else 0
         self.dim = 6 * n + self.n_rotors
-        # Our own copy of the model, with one frame at each body's CoM (axes of the body frame).
-        model = pin.Model(arm.model)
-        self._frames = []
-        for j in range(1, model.njoints):
-            placement = pin.SE3(np.eye(3), np.array(model.inertias[j].lever))
-            frame = pin.Frame(f"_com_{model.names[j]}", j, 0, placement, pin.FrameType.OP_FRAME)
-            self._frames.append(model.addFrame(frame))
-        self._model = model
-        self._data = model.createData()
+        model = arm.model
         self._g0 = np.array(model.gravity.linear, dtype=float)
         names = []
         for body in arm.body_names:
@@ -177,9 +356,10 @@ class NonMinimalModel:
             theta.extend(arm.armature)
         self._theta = np.array(theta, dtype=float)
         self._theta.setflags(write=False)
-        self._build_regressor_index()
         self._rotor_rows = np.eye(n)[: self.n_rotors]
         self._rotor_zeros = np.zeros((self.n_rotors, n))
+        self._build_kinematics_index()
+        self._build_regressor_index()
 
     # -- parameters -----------------------------------------------------------------------------
     def true_parameters(self) -> np.ndarray:
@@ -232,17 +412,256 @@ class NonMinimalModel:
             )
         return arr
 
+    # -- kinematics: index tables -----------------------------------------------------------------
+    def _build_kinematics_index(self) -> None:
+        """Precompute the maps from Pinocchio's outputs to J, dJ/dq and the second-order piece.
+
+        Internal layout: one flat buffer ``_buf`` holding, in order,
+
+        * S0 (6n + 3, n): the masked J6 (the 6n body rows of J), then the world joint axes W,
+        * a zero,
+        * Y: the entries of [J_dot6(q, y); dW(y)] that are not zero by structure, for some y,
+        * a zero.
+
+        A column of S0 is a 3-vector with components at h, h + n, h + 2n (h its "handle"). The
+        tensor G (Y rows x n) holds d(entry)/dq_k for those entries, each one component of a
+        cross product of two columns of S0, so that Y = G y.
+        """
+        arm, n = self.arm, self.n
+        model = arm.model
+        self._kin = kinematic_model(model)
+        self._kin_data = self._kin.createData()
+        levers = np.array([np.asarray(model.inertias[j].lever) for j in range(1, n + 1)])
+        # anc[i, j]: joint j supports body i (j = i included); strict excludes j = i.
+        anc = np.zeros((n, n), dtype=bool)
+        for i in range(n):
+            for joint in model.supports[i + 1]:
+                if joint > 0:
+                    anc[i, joint - 1] = True
+        strict = anc & ~np.eye(n, dtype=bool)
+        supports = [[int(j) for j in np.flatnonzero(anc[i])] for i in range(n)]
+        strict_supports = [[int(j) for j in np.flatnonzero(strict[i])] for i in range(n)]
+        has_strict = [int(a) for a in np.flatnonzero(strict.any(axis=1))]
+
+        rows6 = 6 * n
+        s_size = (rows6 + 3) * n
+        off_w = rows6 * n
+        zero0 = s_size
+        self._mask = np.concatenate(
+            (np.repeat(np.concatenate((anc, anc)), 3, axis=0), np.ones((3, n), dtype=bool))
+        ).astype(float)
+
+        # [J6; W] = (A Jw) * mask with A = [[I, -[p_i]x], [0, R_i^T], [0, I]] ((6n + 3) x 6).
+        # The varying half of A^T (stored in C order) is linear in the static regressor
+        # [t_i, R_i] (3 x 4n), with p_i = t_i + R_i c_i: one matrix-vector product fills it.
+        rows_a = rows6 + 3
+        a_t = np.zeros((6, rows_a))
+        for i in range(n):
+            for r in range(3):
+                a_t[r, 3 * i + r] = 1.0
+        for r in range(3):
+            a_t[3 + r, rows6 + r] = 1.0
+        self._A_t = a_t
+        self._A = a_t.T
+        self._A_var = a_t[3:, :rows6]
+        eps = np.zeros((3, 3, 3))
+        for a, b, c in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+            eps[a, b, c], eps[a, c, b] = 1.0, -1.0
+        cols4 = 4 * n
+        sr_map = np.zeros((3 * cols4, 3, rows6))
+        for i in range(n):
+            for r in range(3):
+                for c in range(3):
+                    for m in range(3):  # -[p]x[r, c] = eps[r, c, m] p[m]
+                        e = eps[r, c, m]
+                        if e:
+                            sr_map[m * cols4 + 4 * i, c, 3 * i + r] += e
+                            sr_map[m * cols4 + 4 * i + 1 : m * cols4 + 4 * i + 4, c, 3 * i + r] += (
+                                e * levers[i]
+                            )
+                    # R_i^T[r, c] = R_i[c, r]
+                    sr_map[c * cols4 + 4 * i + 1 + r, c, 3 * n + 3 * i + r] = 1.0
+        self._sr_map = sr_map.reshape(3 * cols4, 3 * rows6)
+        self._A_flat = np.zeros(3 * rows6)
+
+        # Handles of columns of S0.
+        def jp(i: int, b: int) -> int:  # J_p^i[:, b]
+            return 3 * i * n + b
+
+        def jo(i: int, j: int) -> int:  # J_o^i[:, j]
+            return (3 * n + 3 * i) * n + j
+
+        def wa(j: int) -> int:  # w_j
+            return off_w + j
+
+        # dJ/dq from dS_j/dq_k = S_k x S_j (k supports j): for joints j, k both supporting body
+        # i, with a the one nearer the base and b the other,
+        #   dJ_p^i[:, j]/dq_k = w_a x J_p^i[:, b],
+        #   dJ_o^i[:, j]/dq_k = J_o^i[:, j] x J_o^i[:, k] if j strictly supports k, else 0,
+        #   dw_a/dq_l = w_l x w_a if l strictly supports a, else 0.
+        # Rows of G: the entries (S0 index e, component r) that can be non-zero; G[row, k] is
+        # component r of the cross product of the pair (L, R) for derivative k, or 0.
+        Pairs = list[tuple[int, int] | None]
+        g_rows: list[int] = []  # S0 flat index of each row
+        g_comp: list[int] = []  # its component r
+        g_pairs: list[Pairs] = []
+        for i in range(n):
+            for r in range(3):
+                for j in supports[i]:
+                    row: Pairs = []
+                    for k in range(n):
+                        if anc[i, k]:
+                            a, b = (j, k) if anc[k, j] else (k, j)
+                            row.append((wa(a), jp(i, b)))
+                        else:
+                            row.append(None)
+                    g_rows.append((3 * i + r) * n + j)
+                    g_comp.append(r)
+                    g_pairs.append(row)
+        for i in range(n):
+            for r in range(3):
+                for j in strict_supports[i]:
+                    g_rows.append((3 * n + 3 * i + r) * n + j)
+                    g_comp.append(r)
+                    g_pairs.append(
+                        [
+                            (jo(i, j), jo(i, k)) if strict[k, j] and anc[i, k] else None
+                            for k in range(n)
+                        ]
+                    )
+        for r in range(3):
+            for a in has_strict:
+                g_rows.append(off_w + r * n + a)
+                g_comp.append(r)
+                g_pairs.append([(wa(ell), wa(a)) if strict[a, ell] else None for ell in range(n)])
+        n_g = len(g_rows)
+        off_y = zero0 + 1
+        zero1 = off_y + n_g
+        self._buf = np.zeros(zero1 + 1)
+        buf = self._buf
+        self._S0 = buf[:s_size].reshape(rows6 + 3, n)
+        self._J6 = self._S0[:rows6]
+        self._W = self._S0[rows6:]
+        self._Y = buf[off_y:zero1]
+        self._Y_ext = buf[off_y : zero1 + 1]
+        self._G_ext = np.zeros((n_g + 1, n))  # last row zero
+        self._G = self._G_ext[:-1]
+        # (L x R)[r] = L[r+1] R[r+2] - L[r+2] R[r+1]; index (2 factors, 2 terms, rows, n).
+        g_index = np.full((2, 2, n_g, n), zero0, dtype=np.intp)
+        for e, (r, pair_row) in enumerate(zip(g_comp, g_pairs, strict=True)):
+            r1, r2 = (r + 1) % 3, (r + 2) % 3
+            for k, pair in enumerate(pair_row):
+                if pair is not None:
+                    left, right = pair
+                    g_index[0, 0, e, k] = left + r1 * n
+                    g_index[1, 0, e, k] = right + r2 * n
+                    g_index[0, 1, e, k] = left + r2 * n
+                    g_index[1, 1, e, k] = right + r1 * n
+        self._g_index = g_index
+        # Where each S0 entry's derivative sits in the buffer (Y, or the zero).
+        in_y = np.full(s_size, zero1, dtype=np.intp)
+        in_y[g_rows] = off_y + np.arange(n_g)
+        # J_dot (dim, n) = Y_ext.take(_jdot_take): rows of Y, or the trailing zero.
+        jdot_take = np.full(self.dim * n, n_g, dtype=np.intp)
+        for e, s0 in enumerate(g_rows):
+            if s0 < off_w:
+                jdot_take[s0] = e
+        self._jdot_take = jdot_take
+        self._tensor_take = jdot_take[: rows6 * n]
+
+        # Second order: d/dy [J_dot(q, x) w] = sum_{j,k} w_j x_k d/dy dJ[:, j]/dq_k, and each
+        # distinct entry of dJ/dq is a cross product L x R of columns of S0 ("pair"), with
+        # derivative L' x R + L x R', L' and R' read from Y = [J_dot(q, y); dW(y)].
+        pairs: list[tuple[int, int]] = []
+        block: list[int] = []
+        coef: list[list[int]] = []
+        for i in range(n):
+            for a in supports[i]:
+                for b in supports[i]:
+                    if anc[b, a]:
+                        pairs.append((wa(a), jp(i, b)))
+                        block.append(i)
+                        coef.append([a * n + b] + ([b * n + a] if a != b else []))
+        for i in range(n):
+            for k in supports[i]:
+                for j in supports[i]:
+                    if strict[k, j]:
+                        pairs.append((jo(i, j), jo(i, k)))
+                        block.append(n + i)
+                        coef.append([j * n + k])
+        n_p = len(pairs)
+        lh = np.array([p[0] for p in pairs])[:, None]
+        rh = np.array([p[1] for p in pairs])[:, None]
+        rot1 = ((np.arange(3) + 1) % 3) * n
+        rot2 = ((np.arange(3) + 2) % 3) * n
+        # (2 factors, 4 terms, pairs, 3): + L'[r+1] R[r+2] - L'[r+2] R[r+1] + L[r+1] R'[r+2]
+        # - L[r+2] R'[r+1].
+        self._dpair_index = np.array(
+            [
+                [in_y[lh + rot1], in_y[lh + rot2], lh + rot1, lh + rot2],
+                [rh + rot2, rh + rot1, in_y[rh + rot2], in_y[rh + rot1]],
+            ],
+            dtype=np.intp,
+        )
+        self._signs = np.array([1.0, -1.0, 1.0, -1.0])
+        # Contraction with w_j x_k: pair p carries the entries coef[p] of outer(w, x), and adds
+        # to the 3 rows of its body block.
+        cmat = np.zeros((n_p, n * n))
+        for p, entries in enumerate(coef):
+            cmat[p, entries] = 1.0
+        self._coef_map = cmat
+        sel = np.zeros((2 * n, n_p))
+        sel[block, np.arange(n_p)] = 1.0
+        self._block_sum = sel
+        self._key: bytes | None = None
+        self._g_ready = False
+
     # -- kinematics -----------------------------------------------------------------------------
+    def _update(self, q: np.ndarray) -> None:
+        """Bring J6 and W to configuration q (nothing to do if q is the last one, by value)."""
+        q = np.asarray(q, dtype=float)
+        key = q.tobytes()
+        if key == self._key:
+            return
+        self._key = None
+        self._g_ready = False
+        kin, data = self._kin, self._kin_data
+        placements = pin.computeStaticRegressor(kin, data, self.arm.to_pinocchio(q))
+        jw = pin.computeJointJacobians(kin, data)
+        np.dot(placements.reshape(-1), self._sr_map, out=self._A_flat)
+        self._A_var[...] = self._A_flat.reshape(3, -1)
+        S0 = self._S0
+        np.dot(self._A, jw, out=S0)
+        np.multiply(S0, self._mask, out=S0)
+        self._key = key
+
+    def _tensor(self) -> np.ndarray:
+        """G at the current configuration: d/dq of the non-structural-zero entries of J6, W."""
+        G = self._G
+        if not self._g_ready:
+            factors = self._buf.take(self._g_index)
+            terms = factors[0] * factors[1]
+            np.subtract(terms[0], terms[1], out=G)
+            self._g_ready = True
+        return G
+
+    def _jdot(self, x: np.ndarray) -> np.ndarray:
+        np.dot(self._tensor(), np.asarray(x, dtype=float), out=self._Y)
+        return self._Y_ext.take(self._jdot_take).reshape(self.dim, self.n)
+
+    def _jacobian_copy(self) -> np.ndarray:
+        if self.n_rotors:
+            return np.concatenate((self._J6, self._rotor_rows))
+        return self._J6.copy()
+
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """The stacked Jacobian J(q), shape (dim, n) (eq. (6)).
 
         Args:
             q: joint coordinates (n,) [rad or m].
         """
-        model, data = self._model, self._data
-        pin.computeJointJacobians(model, data, self.arm.to_pinocchio(q))
-        pin.updateFramePlacements(model, data)
-        return self._stack(_jac)
+        self._update(q)
+        return self._jacobian_copy()
 
     def jacobian_derivative(self, q: np.ndarray, x: np.ndarray) -> np.ndarray:
         """J_dot(q, x) = sum_k dJ/dq_k x_k, shape (dim, n); linear in x.
@@ -251,10 +670,38 @@ class NonMinimalModel:
             q: joint coordinates (n,).
             x: any velocity-like vector (n,); x = q_dot gives dJ/dt.
         """
-        model, data = self._model, self._data
-        pin.computeJointJacobiansTimeVariation(model, data, self.arm.to_pinocchio(q), x)
-        pin.updateFramePlacements(model, data)
-        return self._stack(_jac_dot)
+        self._update(q)
+        return self._jdot(x)
+
+    def jacobian_derivatives(self, q: np.ndarray, xs: Iterable[np.ndarray]) -> list[np.ndarray]:
+        """J_dot(q, x) for several x at the same q (one kinematics pass), in order.
+
+        Each entry equals ``jacobian_derivative(q, x)``; after the first, each costs one
+        matrix-vector product.
+
+        Args:
+            q: joint coordinates (n,).
+            xs: velocity-like vectors, each (n,).
+
+        Returns:
+            One (dim, n) array per x.
+        """
+        self._update(q)
+        return [self._jdot(x) for x in xs]
+
+    def jacobian_gradient(self, q: np.ndarray) -> np.ndarray:
+        """The tensor T = dJ/dq, shape (dim, n, n): T[:, j, k] = d J[:, j] / d q_k.
+
+        J_dot(q, x) = T @ x for any x. Exact (from dS_j/dq_k = S_k x S_j for the world joint
+        Jacobian columns), not a finite difference.
+
+        Args:
+            q: joint coordinates (n,).
+        """
+        n = self.n
+        self._update(q)
+        self._tensor()
+        return self._G_ext.take(self._jdot_take, axis=0).reshape(self.dim, n, n)
 
     def kinematics(self, q: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """J(q) and J_dot(q, x) from one pass of Pinocchio's kinematics.
@@ -262,26 +709,8 @@ class NonMinimalModel:
         Returns:
             (J, J_dot), each (dim, n).
         """
-        model, data = self._model, self._data
-        pin.computeJointJacobiansTimeVariation(model, data, self.arm.to_pinocchio(q), x)
-        pin.updateFramePlacements(model, data)
-        return self._stack(_jac), self._stack(_jac_dot)
-
-    def _stack(self, getter: Any) -> np.ndarray:
-        """Stack the CoM-frame Jacobians (or their time variations) in the paper's row order.
-
-        The linear rows of body i are those of its CoM frame in LOCAL_WORLD_ALIGNED axes (the CoM
-        velocity in world axes, J_p^i); its angular rows are those of the LOCAL frame (the body's
-        angular velocity in its own axes, J_o^i = R_i^T J_w^i). Pinocchio's time variations in
-        these two conventions are exactly d/dt J_p^i and d/dt J_o^i.
-        """
-        model, data = self._model, self._data
-        frames = self._frames
-        lin = [getter(model, data, f, _LWA)[:3] for f in frames]
-        ang = [getter(model, data, f, _LOCAL)[3:] for f in frames]
-        if self.has_rotors:
-            ang.append(self._rotor_rows if getter is _jac else self._rotor_zeros)
-        return np.concatenate(lin + ang)
+        self._update(q)
+        return self._jacobian_copy(), self._jdot(x)
 
     def second_order(
         self, q: np.ndarray, q_dot: np.ndarray, x: np.ndarray, w: np.ndarray
@@ -289,10 +718,9 @@ class NonMinimalModel:
         """The second-order piece [d/dq (J_dot(q, x) w)] q_dot, shape (dim,).
 
         It is the part of d/dt [J_dot(q, x) w] that comes from q moving (design note, section 5:
-        d/dt[J_dot(q, x)] w = J_dot(q, x_dot) w + [d/dq (J_dot(q, x) w)] q_dot). Computed as one
-        central directional difference of J_dot along q_dot (two extra kinematics passes); the
-        step is scaled to ||q_dot|| so that truncation (h^2) and round-off (eps/h) balance near
-        1e-10 relative.
+        d/dt[J_dot(q, x)] w = J_dot(q, x_dot) w + [d/dq (J_dot(q, x) w)] q_dot). Computed exactly:
+        the entries of dJ/dq are cross products of columns of J and of the world joint axes W,
+        and their derivatives along q_dot are the columns of J_dot(q, q_dot) and of dW(q_dot).
 
         Args:
             q: joint coordinates (n,).
@@ -300,29 +728,39 @@ class NonMinimalModel:
             x: the velocity argument of J_dot (n,).
             w: the vector J_dot multiplies (n,).
         """
-        speed = float(np.linalg.norm(q_dot))
-        if speed == 0.0:
-            return np.zeros(self.dim)
-        h = 2e-5 / speed
-        step = h * np.asarray(q_dot, dtype=float)
-        plus = self.kinematics(q + step, x)[1]
-        minus = self.kinematics(q - step, x)[1]
-        return ((plus - minus) @ w) / (2.0 * h)
+        self._update(q)
+        np.dot(self._tensor(), np.asarray(q_dot, dtype=float), out=self._Y)
+        factors = self._buf.take(self._dpair_index)
+        derivs = self._signs.dot((factors[0] * factors[1]).reshape(4, -1)).reshape(-1, 3)
+        w = np.asarray(w, dtype=float)
+        coef = self._coef_map.dot((w[:, None] * np.asarray(x, dtype=float)).reshape(-1))
+        rows6 = self._block_sum.dot(derivs * coef[:, None]).reshape(-1)
+        if not self.n_rotors:
+            return rows6
+        return np.concatenate((rows6, np.zeros(self.n_rotors)))
 
     @staticmethod
     def pseudo_inverse(J: np.ndarray) -> np.ndarray:
-        """J+ = (J^T J)^-1 J^T (Property 1), by a normal-equation solve; shape (n, dim)."""
-        return np.linalg.solve(J.T @ J, J.T)
+        """J+ = (J^T J)^-1 J^T (Property 1), by a normal-equation solve; shape (n, dim).
+
+        A Cholesky solve (LAPACK ``dposv``) of the normal equations; if J^T J is not numerically
+        positive definite it falls back to a general solve (which raises on a singular J^T J).
+        """
+        J = np.asarray(J, dtype=float)
+        JT = J.T
+        gram = JT.dot(J)
+        # gram is symmetric: its transpose is the Fortran-ordered array LAPACK wants, no copy.
+        _, out, info = _dposv(gram.T, JT, overwrite_a=True)
+        if info != 0:
+            return np.linalg.solve(JT.dot(J), JT)
+        return out
 
     # -- dynamics in the stacked coordinates ----------------------------------------------------
     def inertia(self, theta: np.ndarray) -> BlockDiagonal:
         """M(theta) in block form (eq. (3)): m_i I3 blocks, I_i blocks, then the armature."""
-        n = self.n
-        body = theta[: 7 * n].reshape(n, 7)
-        blocks = np.empty((2 * n, 3, 3))
-        blocks[:n] = body[:, 0, None, None] * np.eye(3)
-        blocks[n:] = body[:, 1:][:, _SYM].reshape(n, 3, 3)
-        return BlockDiagonal(blocks, np.asarray(theta[7 * n :], dtype=float))
+        theta = np.asarray(theta, dtype=float)
+        blocks = theta.take(self._inertia_index) * self._inertia_mask
+        return BlockDiagonal(blocks, theta[7 * self.n :].copy())
 
     def mass_matrix(self, theta: np.ndarray) -> np.ndarray:
         """M(theta) as a dense (dim, dim) matrix, for inspection (use :meth:`inertia` in loops)."""
@@ -330,9 +768,9 @@ class NonMinimalModel:
 
     def gravity_vector(self, theta: np.ndarray) -> np.ndarray:
         """g(theta) = col[-m_i g0, 0] (eq. (4)), shape (dim,)."""
-        masses = theta[: 7 * self.n : 7]
         out = np.zeros(self.dim)
-        out[: 3 * self.n] = -np.outer(masses, self._g0).reshape(-1)
+        theta = np.asarray(theta, dtype=float)
+        np.multiply(theta.take(self._mass_rows), self._minus_g0, out=out[: 3 * self.n])
         return out
 
     def gyroscopic(
@@ -345,10 +783,10 @@ class NonMinimalModel:
         """
         n = self.n
         tensors = self.inertia(theta).blocks[n:]
-        w = v[3 * n : 6 * n].reshape(n, 3)
-        y = w if v_r is None else v_r[3 * n : 6 * n].reshape(n, 3)
+        w = np.asarray(v, dtype=float)[3 * n : 6 * n].reshape(n, 3)
+        y = w if v_r is None else np.asarray(v_r, dtype=float)[3 * n : 6 * n].reshape(n, 3)
         out = np.zeros(self.dim)
-        out[3 * n : 6 * n] = np.cross(y, np.matmul(tensors, w[:, :, None])[:, :, 0]).reshape(-1)
+        out[3 * n : 6 * n] = _cross(y, np.einsum("iab,ib->ia", tensors, w)).reshape(-1)
         return out
 
     def pinocchio_model(self, theta: np.ndarray) -> pin.Model:
@@ -369,7 +807,7 @@ class NonMinimalModel:
         return model
 
     def _build_regressor_index(self) -> None:
-        n = self.n
+        n, dim = self.n, self.dim
         rows, cols, src = [], [], []
         # Linear rows of body i: m_i (a_i - g0); the value vector starts with a_lin - g0 (3n).
         for i in range(n):
@@ -400,15 +838,32 @@ class NonMinimalModel:
             rows.append(6 * n + j)
             cols.append(7 * n + j)
             src.append(base + 3 * n + j)
-        self._y_rows = np.array(rows)
-        self._y_cols = np.array(cols)
-        self._y_src = np.array(src)
-        self._g0_tiled = np.tile(self._g0, n)
+        # Y = values.take(index), values = [a - offset, 0]: the last entry is the zero.
+        index = np.full((dim, self.n_parameters), dim, dtype=np.intp)
+        index[rows, cols] = src
+        self._y_index = index
+        self._y_offset = np.concatenate((np.tile(self._g0, n), np.zeros(dim - 3 * n)))
+        self._y_values = np.zeros(dim + 1)
+        # M(theta) blocks as a gather of theta: mass on the diagonal of the linear blocks.
+        take = np.zeros((2 * n, 3, 3), dtype=np.intp)
+        mask = np.zeros((2 * n, 3, 3))
+        for i in range(n):
+            take[i] = 7 * i
+            mask[i] = np.eye(3)
+            take[n + i] = (7 * i + 1 + _SYM).reshape(3, 3)
+            mask[n + i] = 1.0
+        self._inertia_index = take
+        self._inertia_mask = mask
+        self._mass_rows = np.repeat(7 * np.arange(n), 3)
+        self._minus_g0 = -np.tile(self._g0, n)
         # Gyroscopic regressor: w x (E_k w) for body i, entry k.
         basis = np.zeros((6, 3, 3))
         for field, (r, c) in enumerate([(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]):
             basis[field, r, c] = basis[field, c, r] = 1.0
         self._inertia_basis = basis
+        bodies, comps, fields = np.meshgrid(np.arange(n), np.arange(3), np.arange(6), indexing="ij")
+        self._gyro_rows = (3 * n + 3 * bodies + comps).reshape(-1)
+        self._gyro_cols = (7 * bodies + 1 + fields).reshape(-1)
 
     def regressor(self, a: np.ndarray) -> np.ndarray:
         """Y(a), shape (dim, n_parameters), with M(theta) a + g(theta) = Y(a) theta (eq. (12)).
@@ -416,11 +871,9 @@ class NonMinimalModel:
         Args:
             a: a stacked acceleration-like vector (dim,).
         """
-        n = self.n
-        values = np.concatenate((a[: 3 * n] - self._g0_tiled, a[3 * n :]))
-        Y = np.zeros((self.dim, self.n_parameters))
-        Y[self._y_rows, self._y_cols] = values[self._y_src]
-        return Y
+        values = self._y_values
+        np.subtract(a, self._y_offset, out=values[:-1])
+        return values.take(self._y_index)
 
     def gyroscopic_regressor(self, v: np.ndarray, v_r: np.ndarray | None = None) -> np.ndarray:
         """Y_c(v, v_r), shape (dim, n_parameters), with C(v) v_r = Y_c(v, v_r) theta.
@@ -428,20 +881,18 @@ class NonMinimalModel:
         ``v_r = None`` means v_r = v, so that c(theta, v) = Y_c(v) theta.
         """
         n = self.n
-        w = v[3 * n : 6 * n].reshape(n, 3)
-        y = w if v_r is None else v_r[3 * n : 6 * n].reshape(n, 3)
-        ew = np.einsum("kab,ib->iak", self._inertia_basis, w)  # (n, 3, 6): E_k w
-        cols = np.cross(y[:, :, None], ew, axis=1)  # (n, 3, 6): y x (E_k w)
+        w = np.asarray(v, dtype=float)[3 * n : 6 * n].reshape(n, 3)
+        y = w if v_r is None else np.asarray(v_r, dtype=float)[3 * n : 6 * n].reshape(n, 3)
+        ew = np.einsum("kab,ib->ika", self._inertia_basis, w)  # (n, 6, 3): E_k w
+        cols = _cross(y[:, None, :], ew)  # (n, 6, 3): y x (E_k w)
         Y = np.zeros((self.dim, self.n_parameters))
-        for i in range(n):
-            Y[3 * n + 3 * i : 3 * n + 3 * i + 3, 7 * i + 1 : 7 * i + 7] = cols[i]
+        Y[self._gyro_rows, self._gyro_cols] = cols.transpose(0, 2, 1).reshape(-1)
         return Y
 
     def joint_mass_matrix(self, q: np.ndarray, theta: np.ndarray | None = None) -> np.ndarray:
         """J^T M(theta) J, the joint-space mass matrix the model implies, shape (n, n)."""
         theta = self._theta if theta is None else theta
-        J = self.jacobian(q)
-        return J.T @ self.inertia(theta).dot(J)
+        return self.inertia(theta).congruence(self.jacobian(q))
 
     def __repr__(self) -> str:
         rotors = ", rotor rows" if self.has_rotors else ""

@@ -266,3 +266,211 @@ def test_block_diagonal_operations():
     dense[0, 5] = 1.0
     assert BlockDiagonal.from_dense(dense, 4) is None
     assert M.min_eigenvalue() == pytest.approx(np.linalg.eigvalsh(M.dense()).min())
+
+
+def _frame_oracle(arm, q, x):
+    """J and J_dot from Pinocchio's frame Jacobians at each CoM (LWA linear, LOCAL angular)."""
+    model = pin.Model(arm.model)
+    frames = []
+    for j in range(1, model.njoints):
+        placement = pin.SE3(np.eye(3), np.array(model.inertias[j].lever))
+        frames.append(model.addFrame(pin.Frame(f"com{j}", j, 0, placement, pin.FrameType.OP_FRAME)))
+    data = model.createData()
+    pin.computeJointJacobiansTimeVariation(model, data, arm.to_pinocchio(q), x)
+    pin.updateFramePlacements(model, data)
+    lwa, local = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED, pin.ReferenceFrame.LOCAL
+    jac, jdot = pin.getFrameJacobian, pin.getFrameJacobianTimeVariation
+    J = np.vstack(
+        [jac(model, data, f, lwa)[:3] for f in frames]
+        + [jac(model, data, f, local)[3:] for f in frames]
+    )
+    Jd = np.vstack(
+        [jdot(model, data, f, lwa)[:3] for f in frames]
+        + [jdot(model, data, f, local)[3:] for f in frames]
+    )
+    return J, Jd
+
+
+def test_jacobian_matches_frame_jacobians(case):
+    """J and J_dot equal Pinocchio's CoM frame Jacobians and their time variations."""
+    arm, model = case
+    n = arm.n
+    for q, x, _ in _samples(arm, 12):
+        J_ref, Jd_ref = _frame_oracle(arm, q, x)
+        J, Jd = model.kinematics(q, x)
+        np.testing.assert_allclose(J[: 6 * n], J_ref, atol=1e-13)
+        np.testing.assert_allclose(Jd[: 6 * n], Jd_ref, atol=1e-12)
+        if model.has_rotors:
+            np.testing.assert_array_equal(J[6 * n :], np.eye(n))
+            np.testing.assert_array_equal(Jd[6 * n :], 0.0)
+
+
+def test_jacobian_derivatives_and_gradient(case):
+    """jacobian_derivatives equals jacobian_derivative per x; T = dJ/dq gives T x and FD of J."""
+    arm, model = case
+    rng = np.random.default_rng(13)
+    q = arm.random_configuration(rng)
+    xs = [rng.normal(size=arm.n) for _ in range(3)]
+    many = model.jacobian_derivatives(q, xs)
+    assert len(many) == 3 and model.jacobian_derivatives(q, []) == []
+    for x, Jd in zip(xs, many, strict=True):
+        np.testing.assert_array_equal(Jd, model.jacobian_derivative(q, x))
+    T = model.jacobian_gradient(q)
+    assert T.shape == (model.dim, arm.n, arm.n)
+    for x, Jd in zip(xs, many, strict=True):
+        np.testing.assert_allclose(T @ x, Jd, atol=1e-12)
+    h = 1e-6
+    for k in range(arm.n):
+        e = np.zeros(arm.n)
+        e[k] = h
+        fd = (model.jacobian(q + e) - model.jacobian(q - e)) / (2 * h)
+        np.testing.assert_allclose(T[:, :, k], fd, atol=1e-8)
+
+
+def test_results_do_not_depend_on_call_history(case):
+    """Values are by configuration, not by call order; returned arrays are independent copies."""
+    arm, model = case
+    rng = np.random.default_rng(14)
+    q1, q2 = arm.random_configuration(rng), arm.random_configuration(rng)
+    x, w = rng.normal(size=arm.n), rng.normal(size=arm.n)
+    J1, Jd1 = model.kinematics(q1, x)
+    s1 = model.second_order(q1, x, w, x)
+    model.kinematics(q2, w)
+    J1[:] = 0.0  # must not touch the model's state
+    q = q1.copy()
+    model.jacobian(q)
+    q[:] = q2  # same array, new values
+    np.testing.assert_array_equal(model.jacobian(q), model.jacobian(q2))
+    J1b, Jd1b = model.kinematics(q1, x)
+    np.testing.assert_array_equal(Jd1b, Jd1)
+    np.testing.assert_array_equal(J1b, _fresh_jacobian(arm, q1))
+    np.testing.assert_array_equal(model.second_order(q1, x, w, x), s1)
+
+
+def _fresh_jacobian(arm, q):
+    return NonMinimalModel(arm).jacobian(q)
+
+
+def test_second_order_is_exact_and_bilinear(case):
+    """The second-order piece is linear in w, and in x, and symmetric in (q_dot, x)."""
+    arm, model = case
+    rng = np.random.default_rng(15)
+    q = arm.random_configuration(rng)
+    y, x, x2, w, w2 = (rng.normal(size=arm.n) for _ in range(5))
+    s = model.second_order
+    scale = 1 + np.abs(s(q, y, x, w)).max()
+    np.testing.assert_allclose(
+        s(q, y, x, 2 * w - w2), 2 * s(q, y, x, w) - s(q, y, x, w2), atol=1e-12 * scale
+    )
+    np.testing.assert_allclose(
+        s(q, y, 3 * x + x2, w), 3 * s(q, y, x, w) + s(q, y, x2, w), atol=1e-12 * scale
+    )
+    # d^2 J / dq_k dq_l is symmetric in (k, l).
+    np.testing.assert_allclose(s(q, y, x, w), s(q, x, y, w), atol=1e-12 * scale)
+    np.testing.assert_array_equal(s(q, np.zeros(arm.n), x, w), 0.0)
+
+
+def test_block_diagonal_congruence_solve_and_errors():
+    """J^T M J, matrix right-hand sides and singular blocks."""
+    rng = np.random.default_rng(16)
+    for tail in (rng.uniform(1, 2, 3), np.zeros(0)):
+        A = rng.normal(size=(5, 3, 3))
+        M = BlockDiagonal(A, tail)
+        dense = M.dense()
+        J = rng.normal(size=(M.size, 4))
+        np.testing.assert_allclose(M.congruence(J), J.T @ dense @ J, atol=1e-12)
+        B = rng.normal(size=(M.size, 2))
+        np.testing.assert_allclose(M.solve(B), np.linalg.solve(dense, B), atol=1e-10)
+        np.testing.assert_allclose(M.dot(B), dense @ B, atol=1e-12)
+        b = rng.normal(size=M.size)
+        np.testing.assert_allclose(M.solve(b), np.linalg.solve(dense, b), atol=1e-10)
+        np.testing.assert_allclose(M.dot(b), dense @ b, atol=1e-12)
+    singular = np.array(A)
+    singular[2] = np.outer([1.0, 2.0, 3.0], [0.5, -1.0, 2.0])
+    with pytest.raises(np.linalg.LinAlgError):
+        BlockDiagonal(singular, np.ones(1)).solve(np.ones(16))
+    with pytest.raises(np.linalg.LinAlgError):
+        BlockDiagonal(A, np.array([1.0, 0.0])).solve(np.ones(17))
+    with pytest.raises(np.linalg.LinAlgError):
+        BlockDiagonal(singular, np.ones(1)).inverse()
+
+
+def test_model_joint_mass_matrix_with_rotor_rows():
+    """joint_mass_matrix adds the armature through the rotor rows."""
+    arm = load_arm("ur5", armature=0.2)
+    model = NonMinimalModel(arm)
+    q = arm.random_configuration(np.random.default_rng(17))
+    M = pin.crba(arm.model, arm.model.createData(), arm.to_pinocchio(q))
+    np.testing.assert_allclose(model.joint_mass_matrix(q), np.triu(M) + np.triu(M, 1).T, atol=1e-12)
+
+
+_TREE_URDF = """<?xml version="1.0"?>
+<robot name="tree">
+  <link name="base"/>
+  {links}
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/>
+    <origin xyz="0.1 0 0.2" rpy="0.3 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-2" upper="2" effort="1" velocity="1"/></joint>
+  <joint name="j2" type="prismatic"><parent link="l1"/><child link="l2"/>
+    <origin xyz="0 0.3 0" rpy="0 0.4 0.1"/><axis xyz="0.6 0 0.8"/>
+    <limit lower="-0.5" upper="0.5" effort="1" velocity="1"/></joint>
+  <joint name="j3" type="revolute"><parent link="l2"/><child link="l3"/>
+    <origin xyz="0.2 0 0.1" rpy="0 0 0.7"/><axis xyz="1 2 2"/>
+    <limit lower="-2" upper="2" effort="1" velocity="1"/></joint>
+  <joint name="j4" type="continuous"><parent link="l1"/><child link="l4"/>
+    <origin xyz="-0.2 0.1 0.3" rpy="0.5 -0.2 0"/><axis xyz="0 1 0"/></joint>
+  <joint name="j5" type="revolute"><parent link="l4"/><child link="l5"/>
+    <origin xyz="0 0 0.25"/><axis xyz="0.3 -0.4 0.866"/>
+    <limit lower="-2" upper="2" effort="1" velocity="1"/></joint>
+</robot>"""
+
+_TREE_LINK = """<link name="{name}"><inertial><origin xyz="{c}" rpy="0.2 0.1 -0.3"/>
+    <mass value="{m}"/><inertia ixx="0.05" ixy="0.001" ixz="-0.002" iyy="0.04" iyz="0.003"
+    izz="0.03"/></inertial></link>"""
+
+
+def test_branching_tree_prismatic_unaligned_continuous(tmp_path):
+    """A tree (two branches), a prismatic joint, unaligned axes and a continuous joint."""
+    links = "\n  ".join(
+        _TREE_LINK.format(name=f"l{i}", c=c, m=m)
+        for i, (c, m) in enumerate(
+            [
+                ("0.1 0 0.05", 1.0),
+                ("0 0.1 0.2", 0.8),
+                ("0.05 0.05 0", 0.6),
+                ("0 0 0.1", 0.7),
+                ("0.1 -0.1 0", 0.5),
+            ],
+            start=1,
+        )
+    )
+    path = tmp_path / "tree.urdf"
+    path.write_text(_TREE_URDF.format(links=links))
+    arm = load_arm(path, armature=[0.1, 0.0, 0.2, 0.3, 0.1])
+    assert arm.model.nq == arm.n + 1  # the continuous joint
+    model = NonMinimalModel(arm)
+    theta = model.true_parameters()
+    M, g = model.inertia(theta), model.gravity_vector(theta)
+    data = arm.model.createData()
+    rng = np.random.default_rng(18)
+    for _ in range(3):
+        q, qd, a = arm.random_configuration(rng), rng.normal(size=arm.n), rng.normal(size=arm.n)
+        q_pin = arm.to_pinocchio(q)
+        J, Jd = model.kinematics(q, qd)
+        crba = pin.crba(arm.model, data, q_pin)
+        np.testing.assert_allclose(M.congruence(J), np.triu(crba) + np.triu(crba, 1).T, atol=1e-12)
+        f = M.dot(J @ a + Jd @ qd) + model.gyroscopic(theta, J @ qd) + g
+        np.testing.assert_allclose(J.T @ f, pin.rnea(arm.model, data, q_pin, qd, a), atol=1e-11)
+        J_ref, Jd_ref = _frame_oracle(arm, q, qd)
+        np.testing.assert_allclose(J[: 6 * arm.n], J_ref, atol=1e-13)
+        np.testing.assert_allclose(Jd[: 6 * arm.n], Jd_ref, atol=1e-12)
+        h = 1e-4
+        x, w = rng.normal(size=arm.n), rng.normal(size=arm.n)
+        jac = model.jacobian
+        u, v = h * qd, h * x
+        mixed = (
+            (jac(q + u + v) - jac(q + u - v) - jac(q - u + v) + jac(q - u - v)) @ w / (4 * h * h)
+        )
+        np.testing.assert_allclose(
+            model.second_order(q, qd, x, w), mixed, atol=1e-6 * max(np.abs(mixed).max(), 1e-3)
+        )
