@@ -37,6 +37,8 @@ from .plant import Payload, Plant
 from .results import Result
 from .sensors import Channel, Measurement, Sensors
 from .simulate import simulate
+from .studies import Study, paper_study
+from .sweeps import Sweep, noise_sensitivity, run_studies, run_sweep
 from .trajectories import (
     FunctionTrajectory,
     Hold,
@@ -84,7 +86,9 @@ __all__ = [
     "Sinusoids",
     "SlotineLi",
     "SplineTrajectory",
+    "Study",
     "StudyError",
+    "Sweep",
     "TorqueSensingBacksteppingController",
     "Trajectory",
     "TrajectoryError",
@@ -94,6 +98,10 @@ __all__ = [
     "gain_condition",
     "load_arm",
     "lyapunov_terms",
+    "noise_sensitivity",
+    "paper_study",
     "random_spline",
+    "run_studies",
+    "run_sweep",
     "simulate",
 ]
