@@ -34,7 +34,10 @@ class ModelCheck:
     def describe(self) -> str:
         """One line for a report."""
         verdict = "ok" if self.passed else "FAILED"
-        return f"{self.name:<44s} max rel. error {self.error:9.2e} (tol {self.tolerance:.0e}) {verdict}"
+        return (
+            f"{self.name:<44s} max rel. error {self.error:9.2e} (tol {self.tolerance:.0e}) "
+            f"{verdict}"
+        )
 
 
 def _rel(a: np.ndarray, b: np.ndarray) -> float:
