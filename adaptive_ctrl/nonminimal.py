@@ -418,7 +418,8 @@ class NonMinimalModel:
 
         Internal layout: one flat buffer ``_buf`` holding, in order,
 
-        * S0 (6n + 3, n): the masked J6 (the 6n body rows of J), then the world joint axes W,
+        * S0 (6n + 3, n): J6, the 6n body rows of J before masking (entries of joints that do not
+          support the body are not zeroed), then the world joint axes W,
         * a zero,
         * Y: the entries of [J_dot6(q, y); dW(y)] that are not zero by structure, for some y,
         * a zero.
@@ -447,23 +448,17 @@ class NonMinimalModel:
         s_size = (rows6 + 3) * n
         off_w = rows6 * n
         zero0 = s_size
-        self._mask = np.concatenate(
-            (np.repeat(np.concatenate((anc, anc)), 3, axis=0), np.ones((3, n), dtype=bool))
-        ).astype(float)
+        self._mask = np.repeat(np.concatenate((anc, anc)), 3, axis=0).astype(float)
 
-        # [J6; W] = (A Jw) * mask with A = [[I, -[p_i]x], [0, R_i^T], [0, I]] ((6n + 3) x 6).
-        # The varying half of A^T (stored in C order) is linear in the static regressor
-        # [t_i, R_i] (3 x 4n), with p_i = t_i + R_i c_i: one matrix-vector product fills it.
-        rows_a = rows6 + 3
-        a_t = np.zeros((6, rows_a))
+        # J6 = (A Jw) * mask with A = [[I, -[p_i]x], [0, R_i^T]] (6n x 6). The varying half of
+        # A^T (A^T is stored in C order) is linear in the static regressor [t_i, R_i] (3 x 4n),
+        # with p_i = t_i + R_i c_i: one matrix-vector product fills it.
+        a_t = np.zeros((6, rows6))
         for i in range(n):
             for r in range(3):
                 a_t[r, 3 * i + r] = 1.0
-        for r in range(3):
-            a_t[3 + r, rows6 + r] = 1.0
-        self._A_t = a_t
         self._A = a_t.T
-        self._A_var = a_t[3:, :rows6]
+        self._A_var = a_t[3:].reshape(-1)
         eps = np.zeros((3, 3, 3))
         for a, b, c in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
             eps[a, b, c], eps[a, c, b] = 1.0, -1.0
@@ -482,7 +477,6 @@ class NonMinimalModel:
                     # R_i^T[r, c] = R_i[c, r]
                     sr_map[c * cols4 + 4 * i + 1 + r, c, 3 * n + 3 * i + r] = 1.0
         self._sr_map = sr_map.reshape(3 * cols4, 3 * rows6)
-        self._A_flat = np.zeros(3 * rows6)
 
         # Handles of columns of S0.
         def jp(i: int, b: int) -> int:  # J_p^i[:, b]
@@ -496,44 +490,81 @@ class NonMinimalModel:
 
         # dJ/dq from dS_j/dq_k = S_k x S_j (k supports j): for joints j, k both supporting body
         # i, with a the one nearer the base and b the other,
-        #   dJ_p^i[:, j]/dq_k = w_a x J_p^i[:, b],
+        #   dJ_p^i[:, j]/dq_k = w_a x J_p^i[:, b]                    (symmetric in j, k),
         #   dJ_o^i[:, j]/dq_k = J_o^i[:, j] x J_o^i[:, k] if j strictly supports k, else 0,
         #   dw_a/dq_l = w_l x w_a if l strictly supports a, else 0.
-        # Rows of G: the entries (S0 index e, component r) that can be non-zero; G[row, k] is
-        # component r of the cross product of the pair (L, R) for derivative k, or 0.
-        Pairs = list[tuple[int, int] | None]
-        g_rows: list[int] = []  # S0 flat index of each row
-        g_comp: list[int] = []  # its component r
-        g_pairs: list[Pairs] = []
+        # Each distinct cross product is a "pair" (L, R) of handles, computed once per q.
+        pairs: list[tuple[int, int]] = []
+        block: list[int] = []  # the body block of a pair of J6 (2n for W)
+        coef: list[list[int]] = []  # the entries of outer(w, x) that multiply it
+        lin: dict[tuple[int, int, int], int] = {}
+        ang: dict[tuple[int, int, int], int] = {}
+        world: dict[tuple[int, int], int] = {}
+        for i in range(n):
+            for a in supports[i]:
+                for b in supports[i]:
+                    if anc[b, a]:
+                        lin[i, a, b] = len(pairs)
+                        pairs.append((wa(a), jp(i, b)))
+                        block.append(i)
+                        coef.append([a * n + b] + ([b * n + a] if a != b else []))
+        for i in range(n):
+            for k in supports[i]:
+                for j in supports[i]:
+                    if strict[k, j]:
+                        ang[i, j, k] = len(pairs)
+                        pairs.append((jo(i, j), jo(i, k)))
+                        block.append(n + i)
+                        coef.append([j * n + k])
+        n_t = len(pairs)  # pairs of dJ/dq; the world ones follow
+        for a in range(n):
+            for ell in range(n):
+                if strict[a, ell]:
+                    world[ell, a] = len(pairs)
+                    pairs.append((wa(ell), wa(a)))
+        n_p = len(pairs)
+        lh = np.array([p[0] for p in pairs], dtype=np.intp)[:, None]
+        rh = np.array([p[1] for p in pairs], dtype=np.intp)[:, None]
+        rot1 = ((np.arange(3) + 1) % 3) * n
+        rot2 = ((np.arange(3) + 2) % 3) * n
+        # (L x R)[r] = L[r+1] R[r+2] - L[r+2] R[r+1]: (2 factors, 2 terms, pairs, 3).
+        self._pair_index = np.array([[lh + rot1, lh + rot2], [rh + rot2, rh + rot1]])
+        self._pair_values = np.zeros(3 * n_p + 1)  # the last one stays zero
+        none = 3 * n_p
+
+        # Rows of G: the entries of [J6; W] that are not zero by structure; G[row, k] is the
+        # derivative of the entry along q_k (a pair value, or zero).
+        g_rows: list[int] = []  # flat index in S0
+        g_take: list[list[int]] = []
         for i in range(n):
             for r in range(3):
                 for j in supports[i]:
-                    row: Pairs = []
+                    row = []
                     for k in range(n):
                         if anc[i, k]:
                             a, b = (j, k) if anc[k, j] else (k, j)
-                            row.append((wa(a), jp(i, b)))
+                            row.append(3 * lin[i, a, b] + r)
                         else:
-                            row.append(None)
+                            row.append(none)
                     g_rows.append((3 * i + r) * n + j)
-                    g_comp.append(r)
-                    g_pairs.append(row)
+                    g_take.append(row)
         for i in range(n):
             for r in range(3):
                 for j in strict_supports[i]:
                     g_rows.append((3 * n + 3 * i + r) * n + j)
-                    g_comp.append(r)
-                    g_pairs.append(
+                    g_take.append(
                         [
-                            (jo(i, j), jo(i, k)) if strict[k, j] and anc[i, k] else None
+                            3 * ang[i, j, k] + r if strict[k, j] and anc[i, k] else none
                             for k in range(n)
                         ]
                     )
         for r in range(3):
             for a in has_strict:
                 g_rows.append(off_w + r * n + a)
-                g_comp.append(r)
-                g_pairs.append([(wa(ell), wa(a)) if strict[a, ell] else None for ell in range(n)])
+                g_take.append(
+                    [3 * world[ell, a] + r if strict[a, ell] else none for ell in range(n)]
+                )
+        self._g_take = np.array(g_take, dtype=np.intp).reshape(-1, n)
         n_g = len(g_rows)
         off_y = zero0 + 1
         zero1 = off_y + n_g
@@ -544,21 +575,8 @@ class NonMinimalModel:
         self._W = self._S0[rows6:]
         self._Y = buf[off_y:zero1]
         self._Y_ext = buf[off_y : zero1 + 1]
-        self._G_ext = np.zeros((n_g + 1, n))  # last row zero
-        self._G = self._G_ext[:-1]
-        # (L x R)[r] = L[r+1] R[r+2] - L[r+2] R[r+1]; index (2 factors, 2 terms, rows, n).
-        g_index = np.full((2, 2, n_g, n), zero0, dtype=np.intp)
-        for e, (r, pair_row) in enumerate(zip(g_comp, g_pairs, strict=True)):
-            r1, r2 = (r + 1) % 3, (r + 2) % 3
-            for k, pair in enumerate(pair_row):
-                if pair is not None:
-                    left, right = pair
-                    g_index[0, 0, e, k] = left + r1 * n
-                    g_index[1, 0, e, k] = right + r2 * n
-                    g_index[0, 1, e, k] = left + r2 * n
-                    g_index[1, 1, e, k] = right + r1 * n
-        self._g_index = g_index
-        # Where each S0 entry's derivative sits in the buffer (Y, or the zero).
+        self._G = np.zeros((n_g, n))
+        # Where each S0 entry's derivative sits in the buffer (Y, or the zero after it).
         in_y = np.full(s_size, zero1, dtype=np.intp)
         in_y[g_rows] = off_y + np.arange(n_g)
         # J_dot (dim, n) = Y_ext.take(_jdot_take): rows of Y, or the trailing zero.
@@ -567,51 +585,35 @@ class NonMinimalModel:
             if s0 < off_w:
                 jdot_take[s0] = e
         self._jdot_take = jdot_take
-        self._tensor_take = jdot_take[: rows6 * n]
+        # dJ/dq (dim n, n) = pair values gathered.
+        tensor_take = np.full((self.dim * n, n), none, dtype=np.intp)
+        tensor_take[[s0 for s0 in g_rows if s0 < off_w]] = self._g_take[
+            [e for e, s0 in enumerate(g_rows) if s0 < off_w]
+        ]
+        self._tensor_take = tensor_take
 
         # Second order: d/dy [J_dot(q, x) w] = sum_{j,k} w_j x_k d/dy dJ[:, j]/dq_k, and each
-        # distinct entry of dJ/dq is a cross product L x R of columns of S0 ("pair"), with
-        # derivative L' x R + L x R', L' and R' read from Y = [J_dot(q, y); dW(y)].
-        pairs: list[tuple[int, int]] = []
-        block: list[int] = []
-        coef: list[list[int]] = []
-        for i in range(n):
-            for a in supports[i]:
-                for b in supports[i]:
-                    if anc[b, a]:
-                        pairs.append((wa(a), jp(i, b)))
-                        block.append(i)
-                        coef.append([a * n + b] + ([b * n + a] if a != b else []))
-        for i in range(n):
-            for k in supports[i]:
-                for j in supports[i]:
-                    if strict[k, j]:
-                        pairs.append((jo(i, j), jo(i, k)))
-                        block.append(n + i)
-                        coef.append([j * n + k])
-        n_p = len(pairs)
-        lh = np.array([p[0] for p in pairs])[:, None]
-        rh = np.array([p[1] for p in pairs])[:, None]
-        rot1 = ((np.arange(3) + 1) % 3) * n
-        rot2 = ((np.arange(3) + 2) % 3) * n
-        # (2 factors, 4 terms, pairs, 3): + L'[r+1] R[r+2] - L'[r+2] R[r+1] + L[r+1] R'[r+2]
-        # - L[r+2] R'[r+1].
+        # pair L x R of dJ/dq has the derivative L' x R + L x R', where L' and R' are read from
+        # Y = [J_dot(q, y); dW(y)]. Index (2 factors, 4 terms, pairs, 3):
+        # + L'[r+1] R[r+2] - L'[r+2] R[r+1] + L[r+1] R'[r+2] - L[r+2] R'[r+1].
+        lt, rt = lh[:n_t], rh[:n_t]
         self._dpair_index = np.array(
             [
-                [in_y[lh + rot1], in_y[lh + rot2], lh + rot1, lh + rot2],
-                [rh + rot2, rh + rot1, in_y[rh + rot2], in_y[rh + rot1]],
+                [in_y[lt + rot1], in_y[lt + rot2], lt + rot1, lt + rot2],
+                [rt + rot2, rt + rot1, in_y[rt + rot2], in_y[rt + rot1]],
             ],
             dtype=np.intp,
         )
         self._signs = np.array([1.0, -1.0, 1.0, -1.0])
         # Contraction with w_j x_k: pair p carries the entries coef[p] of outer(w, x), and adds
         # to the 3 rows of its body block.
-        cmat = np.zeros((n_p, n * n))
+        # (one row per pair and component, so that no broadcasting is needed)
+        cmat = np.zeros((n_t, 3, n * n))
         for p, entries in enumerate(coef):
-            cmat[p, entries] = 1.0
-        self._coef_map = cmat
-        sel = np.zeros((2 * n, n_p))
-        sel[block, np.arange(n_p)] = 1.0
+            cmat[p, :, entries] = 1.0
+        self._coef_map = cmat.reshape(3 * n_t, n * n)
+        sel = np.zeros((2 * n, n_t))
+        sel[block, np.arange(n_t)] = 1.0
         self._block_sum = sel
         self._key: bytes | None = None
         self._g_ready = False
@@ -628,31 +630,34 @@ class NonMinimalModel:
         kin, data = self._kin, self._kin_data
         placements = pin.computeStaticRegressor(kin, data, self.arm.to_pinocchio(q))
         jw = pin.computeJointJacobians(kin, data)
-        np.dot(placements.reshape(-1), self._sr_map, out=self._A_flat)
-        self._A_var[...] = self._A_flat.reshape(3, -1)
-        S0 = self._S0
-        np.dot(self._A, jw, out=S0)
-        np.multiply(S0, self._mask, out=S0)
+        np.dot(placements.reshape(-1), self._sr_map, out=self._A_var)
+        # Unmasked: dJ/dq only reads entries of joints that support the body; J is masked on
+        # the way out.
+        np.dot(self._A, jw, out=self._J6)
+        self._W[...] = jw[3:]
         self._key = key
 
     def _tensor(self) -> np.ndarray:
         """G at the current configuration: d/dq of the non-structural-zero entries of J6, W."""
-        G = self._G
         if not self._g_ready:
-            factors = self._buf.take(self._g_index)
+            # mode="wrap" only because it is the fastest mode here; every index is in range.
+            factors = self._buf.take(self._pair_index, mode="wrap")
             terms = factors[0] * factors[1]
-            np.subtract(terms[0], terms[1], out=G)
+            values = self._pair_values
+            np.subtract(terms[0], terms[1], out=values[:-1].reshape(-1, 3))
+            self._G = values.take(self._g_take, mode="wrap")
             self._g_ready = True
-        return G
+        return self._G
 
     def _jdot(self, x: np.ndarray) -> np.ndarray:
         np.dot(self._tensor(), np.asarray(x, dtype=float), out=self._Y)
         return self._Y_ext.take(self._jdot_take).reshape(self.dim, self.n)
 
     def _jacobian_copy(self) -> np.ndarray:
+        J6 = self._J6 * self._mask
         if self.n_rotors:
-            return np.concatenate((self._J6, self._rotor_rows))
-        return self._J6.copy()
+            return np.concatenate((J6, self._rotor_rows))
+        return J6
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """The stacked Jacobian J(q), shape (dim, n) (eq. (6)).
@@ -701,7 +706,7 @@ class NonMinimalModel:
         n = self.n
         self._update(q)
         self._tensor()
-        return self._G_ext.take(self._jdot_take, axis=0).reshape(self.dim, n, n)
+        return self._pair_values.take(self._tensor_take).reshape(self.dim, n, n)
 
     def kinematics(self, q: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """J(q) and J_dot(q, x) from one pass of Pinocchio's kinematics.
@@ -730,11 +735,11 @@ class NonMinimalModel:
         """
         self._update(q)
         np.dot(self._tensor(), np.asarray(q_dot, dtype=float), out=self._Y)
-        factors = self._buf.take(self._dpair_index)
-        derivs = self._signs.dot((factors[0] * factors[1]).reshape(4, -1)).reshape(-1, 3)
+        factors = self._buf.take(self._dpair_index, mode="wrap")
+        derivs = self._signs.dot((factors[0] * factors[1]).reshape(4, -1))
         w = np.asarray(w, dtype=float)
         coef = self._coef_map.dot((w[:, None] * np.asarray(x, dtype=float)).reshape(-1))
-        rows6 = self._block_sum.dot(derivs * coef[:, None]).reshape(-1)
+        rows6 = self._block_sum.dot((derivs * coef).reshape(-1, 3)).reshape(-1)
         if not self.n_rotors:
             return rows6
         return np.concatenate((rows6, np.zeros(self.n_rotors)))
@@ -893,6 +898,10 @@ class NonMinimalModel:
         """J^T M(theta) J, the joint-space mass matrix the model implies, shape (n, n)."""
         theta = self._theta if theta is None else theta
         return self.inertia(theta).congruence(self.jacobian(q))
+
+    def __reduce__(self) -> tuple[object, tuple[Arm]]:
+        # The internal arrays are views of one buffer, which pickling would not keep: rebuild.
+        return functools.partial(NonMinimalModel, rotors=self.has_rotors), (self.arm,)
 
     def __repr__(self) -> str:
         rotors = ", rotor rows" if self.has_rotors else ""

@@ -474,3 +474,22 @@ def test_branching_tree_prismatic_unaligned_continuous(tmp_path):
         np.testing.assert_allclose(
             model.second_order(q, qd, x, w), mixed, atol=1e-6 * max(np.abs(mixed).max(), 1e-3)
         )
+
+
+def test_pickle_round_trip():
+    """A pickled model (e.g. sent to a worker) computes the same J, J_dot and second order."""
+    import copy
+    import pickle
+
+    arm = load_arm("panda", armature=0.1)
+    model = NonMinimalModel(arm)
+    rng = np.random.default_rng(19)
+    q, x, w = arm.random_configuration(rng), rng.normal(size=arm.n), rng.normal(size=arm.n)
+    model.kinematics(q, x)
+    for other in (pickle.loads(pickle.dumps(model)), copy.deepcopy(model)):
+        assert other.has_rotors and other.dim == model.dim
+        for a, b in zip(other.kinematics(q, x), model.kinematics(q, x), strict=True):
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(
+            other.second_order(q, x, w, x), model.second_order(q, x, w, x)
+        )
