@@ -47,11 +47,12 @@ j): for joints j, k that both support body i, with a the one nearer the base and
     dJ_p^i[:, j]/dq_k = w_a x J_p^i[:, b],
     dJ_o^i[:, j]/dq_k = J_o^i[:, j] x J_o^i[:, k]   if j is a strict ancestor of k, else 0,
 
-so the tensor T[:, j, k] = dJ[:, j]/dq_k is a gather of about n^3/4 cross products of columns
-already computed, and J_dot(q, x) = T x for any x, at the cost of one matrix-vector product. The
-second-order piece [d/dq (J_dot(q, x) w)] y differentiates the same cross products along y (their
-factors' derivatives are the columns of J_dot(q, y) and dW(y) = [sum_l y_l w_l x w_a]_a), so it
-is exact, not a finite difference.
+so the tensor T[:, j, k] = dJ[:, j]/dq_k is a gather of about n^3/4 distinct cross products of
+columns already computed (one gather, one product, one difference, one gather per configuration),
+and J_dot(q, x) = T x for any x costs one matrix-vector product. The second-order piece
+[d/dq (J_dot(q, x) w)] y differentiates the same cross products along y (their factors'
+derivatives are the columns of J_dot(q, y) and dW(y) = [sum_l y_l w_l x w_a]_a), so it is exact,
+not a finite difference.
 
 The model keeps the last configuration's J and T: calls at the same q (by value) reuse them, which
 is what a control step does (J_dot for several x, the second-order piece). It is therefore not
@@ -95,14 +96,7 @@ _COF = np.array(
 )
 # The adjugate (transposed cofactors), row-major.
 _ADJ = np.array([3 * c + r for r in range(3) for c in range(3)])
-_ROLL1 = np.array([1, 2, 0])
-_ROLL2 = np.array([2, 0, 1])
 _ONES3 = np.ones(3)
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross products along the last axis (np.cross is slow on small arrays)."""
-    return a[..., _ROLL1] * b[..., _ROLL2] - a[..., _ROLL2] * b[..., _ROLL1]
 
 
 def _inv3(blocks: np.ndarray) -> np.ndarray:
@@ -425,8 +419,9 @@ class NonMinimalModel:
         * a zero.
 
         A column of S0 is a 3-vector with components at h, h + n, h + 2n (h its "handle"). The
-        tensor G (Y rows x n) holds d(entry)/dq_k for those entries, each one component of a
-        cross product of two columns of S0, so that Y = G y.
+        distinct cross products of pairs of columns ("pairs") are computed once per configuration
+        into ``_pair_values``; G (Y rows x n), gathered from them, holds d(entry)/dq_k, so that
+        Y = G y.
         """
         arm, n = self.arm, self.n
         model = arm.model
@@ -787,12 +782,23 @@ class NonMinimalModel:
         equals c(v) at v_r = v and is skew-symmetric in v_r (section 7's C(w) y := y x (I w)).
         """
         n = self.n
-        tensors = self.inertia(theta).blocks[n:]
-        w = np.asarray(v, dtype=float)[3 * n : 6 * n].reshape(n, 3)
-        y = w if v_r is None else np.asarray(v_r, dtype=float)[3 * n : 6 * n].reshape(n, 3)
+        blocks = self._gyro_blocks(v, v_r)  # (n, 3, 6)
+        inertia = np.asarray(theta, dtype=float).take(self._inertia_params)  # (n, 6, 1)
         out = np.zeros(self.dim)
-        out[3 * n : 6 * n] = _cross(y, np.einsum("iab,ib->ia", tensors, w)).reshape(-1)
+        out[3 * n : 6 * n] = np.matmul(blocks, inertia).reshape(-1)
         return out
+
+    def _gyro_blocks(self, v: np.ndarray, v_r: np.ndarray | None) -> np.ndarray:
+        """Per body, the 3 x 6 block of y x (E_k w) over the six inertia entries k.
+
+        Every entry is a signed product y_a w_b, so the blocks are the 9 products of each body
+        times one constant (9, 18) matrix: two NumPy calls, no cross products.
+        """
+        n = self.n
+        w = np.asarray(v, dtype=float)[3 * n : 6 * n].reshape(n, 1, 3)
+        y = w if v_r is None else np.asarray(v_r, dtype=float)[3 * n : 6 * n].reshape(n, 1, 3)
+        products = (y.reshape(n, 3, 1) * w).reshape(n, 9)
+        return products.dot(self._gyro_map).reshape(n, 3, 6)
 
     def pinocchio_model(self, theta: np.ndarray) -> pin.Model:
         """A copy of the arm's ``pin.Model`` with the dynamic parameters ``theta``.
@@ -866,6 +872,16 @@ class NonMinimalModel:
         for field, (r, c) in enumerate([(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]):
             basis[field, r, c] = basis[field, c, r] = 1.0
         self._inertia_basis = basis
+        # y x (E_k w) = [y]x E_k w: the coefficient of y_a w_b in row r is ([e_a]x E_k)[r, b].
+        gyro_map = np.zeros((3, 3, 3, 6))  # (a, b, r, k)
+        for a in range(3):
+            e_a = np.zeros(3)
+            e_a[a] = 1.0
+            skew = np.cross(e_a, np.eye(3)).T  # [e_a]x, column j = e_a x e_j
+            for k in range(6):
+                gyro_map[a, :, :, k] = (skew @ basis[k]).T
+        self._gyro_map = gyro_map.reshape(9, 18)
+        self._inertia_params = (7 * np.arange(n)[:, None] + 1 + np.arange(6)).reshape(n, 6, 1)
         bodies, comps, fields = np.meshgrid(np.arange(n), np.arange(3), np.arange(6), indexing="ij")
         self._gyro_rows = (3 * n + 3 * bodies + comps).reshape(-1)
         self._gyro_cols = (7 * bodies + 1 + fields).reshape(-1)
@@ -885,13 +901,8 @@ class NonMinimalModel:
 
         ``v_r = None`` means v_r = v, so that c(theta, v) = Y_c(v) theta.
         """
-        n = self.n
-        w = np.asarray(v, dtype=float)[3 * n : 6 * n].reshape(n, 3)
-        y = w if v_r is None else np.asarray(v_r, dtype=float)[3 * n : 6 * n].reshape(n, 3)
-        ew = np.einsum("kab,ib->ika", self._inertia_basis, w)  # (n, 6, 3): E_k w
-        cols = _cross(y[:, None, :], ew)  # (n, 6, 3): y x (E_k w)
         Y = np.zeros((self.dim, self.n_parameters))
-        Y[self._gyro_rows, self._gyro_cols] = cols.transpose(0, 2, 1).reshape(-1)
+        Y[self._gyro_rows, self._gyro_cols] = self._gyro_blocks(v, v_r).reshape(-1)
         return Y
 
     def joint_mass_matrix(self, q: np.ndarray, theta: np.ndarray | None = None) -> np.ndarray:

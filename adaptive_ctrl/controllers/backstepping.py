@@ -265,8 +265,12 @@ class _BacksteppingBase(Controller):
         # Observer (17): M_hat v_hat_dot = -g_hat + J+^T tau + J+^T K_q q_t + K_o2 v_t + K_s^T s.
         rhs = -g_hat + Jp.T @ (tau_obs + g.K_q @ q_t) + g.K_s.T @ s
         if self.gyroscopic:
-            # Section 7: M_hat v_hat_dot + C_hat(w) w_hat + g_hat = ...
-            rhs = rhs - model.gyroscopic(theta, v, v_hat)
+            # Section 7: M_hat v_hat_dot + C_hat(w) w_hat + g_hat = ..., with
+            # C_hat(w) w_hat = Yc_obs theta; f_d gains C_hat(w_hat) w_r = Yc_fd theta (w_hat,
+            # not the measured w, so that tau_d stays free of q_ddot and tau_d_dot exact).
+            Yc_obs = model.gyroscopic_regressor(v, v_hat)
+            Yc_fd = model.gyroscopic_regressor(v_hat, v_r)
+            rhs = rhs - Yc_obs @ theta
         if dt is None or self.discretization == "euler":
             v_hat_dot = M_hat.solve(rhs + g.K_o2 @ v_t)
         else:
@@ -283,16 +287,12 @@ class _BacksteppingBase(Controller):
         Y_vd = model.regressor(v_hat_dot)[:, idx]
         grad = Y_rho.T @ s + Y_vd.T @ v_t
         if self.gyroscopic:
-            grad = (
-                grad
-                + model.gyroscopic_regressor(v_hat, v_r)[:, idx].T @ s
-                + model.gyroscopic_regressor(v, v_hat)[:, idx].T @ v_t
-            )
+            grad = grad + Yc_fd[:, idx].T @ s + Yc_obs[:, idx].T @ v_t
         theta_hat_dot = -g.Gamma1 @ grad
 
         f_d = M_hat.dot(rho) + g_hat - g.K_s @ (v_hat - v_r)  # (16)
         if self.gyroscopic:
-            f_d = f_d + model.gyroscopic(theta, v_hat, v_r)
+            f_d = f_d + Yc_fd @ theta
         tau_d = J.T @ f_d
 
         # tau_d_dot, exactly (design note, section 5).
@@ -314,13 +314,12 @@ class _BacksteppingBase(Controller):
         )
         f_d_dot = Y_rho @ theta_hat_dot + M_hat.dot(rho_dot) - g.K_s @ (v_hat_dot - v_r_dot)
         if self.gyroscopic:
-            theta_dot_full = np.zeros_like(theta)
-            theta_dot_full[idx] = theta_hat_dot
+            # d/dt [Y_c(v_hat, v_r) theta]: bilinear in (v_hat, v_r), linear in theta.
             f_d_dot = (
                 f_d_dot
                 + model.gyroscopic(theta, v_hat_dot, v_r)
                 + model.gyroscopic(theta, v_hat, v_r_dot)
-                + model.gyroscopic(theta_dot_full, v_hat, v_r)
+                + Yc_fd[:, idx] @ theta_hat_dot
             )
         tau_d_dot = Jd_q.T @ f_d + J.T @ f_d_dot
 
