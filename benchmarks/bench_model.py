@@ -112,6 +112,7 @@ def bench_panda_extras(calls: int, repeats: int) -> dict[str, float]:
         for _ in range(POOL)
     ]
     bs = [rng.normal(size=model.dim) for _ in range(POOL)]
+    theta = model.true_parameters()
     model.kinematics(qs[0], xs[0])
 
     def more_jdot(k: int) -> object:  # same q as the cached evaluation
@@ -131,7 +132,7 @@ def bench_panda_extras(calls: int, repeats: int) -> dict[str, float]:
             lambda k: Ms[k % POOL].solve(bs[k % POOL]), calls, repeats
         ),
         "BlockDiagonal.dot": median_us(lambda k: Ms[k % POOL].dot(bs[k % POOL]), calls, repeats),
-        "inertia(theta)": median_us(lambda k: model.inertia(model._theta), calls, repeats),
+        "inertia(theta)": median_us(lambda k: model.inertia(theta), calls, repeats),
         "regressor(a)": median_us(lambda k: model.regressor(bs[k % POOL]), calls, repeats),
     }
 
@@ -143,6 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=9, help="repeats (>= 7)")
     parser.add_argument("--quick", action="store_true", help="200 calls x 3 repeats")
     args = parser.parse_args(argv)
+    if not args.quick and (args.calls < 1000 or args.repeats < 7):
+        parser.error("use at least 1000 calls and 7 repeats (or --quick for a smoke run)")
     calls, repeats = (200, 3) if args.quick else (args.calls, args.repeats)
     print(machine())
     print(f"\nmedian of {repeats} repeats of the mean over {calls} calls, microseconds per call")
