@@ -155,3 +155,32 @@ def test_the_plant_is_frictionless_here(setup):
     plant = Plant(arm, actuator)
     np.testing.assert_array_equal(plant.damping, 0.0)
     np.testing.assert_array_equal(plant.friction, 0.0)
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_controller_a_tracks_on_3d_arms(name):
+    """(a) tracks a spline on panda and ur5, all parameters adapted from a 20% overestimate.
+
+    The gyroscopic extension is on; the run stays bounded and the error shrinks over it.
+    """
+    from adaptive_ctrl.trajectories import random_spline
+
+    arm = load_arm(name)
+    model = NonMinimalModel(arm)
+    actuator = Actuator.paper(arm.n)
+    nominal = model.true_parameters() * 1.2
+    M_nominal = model.mass_matrix(nominal)
+    gains = BacksteppingGains(K_L=20.0, K_s=20.0 * M_nominal, K_o2=1000.0 * M_nominal, Gamma1=1e-5)
+    controller = ObserverBacksteppingController(
+        model, actuator, gains, adapted="all", theta_nominal=nominal, gyroscopic=True
+    )
+    rng = np.random.default_rng(0)
+    trajectory = random_spline(
+        arm.n, arm.lower, arm.upper, duration=3.0, n_waypoints=3, rng=rng, margin=0.3
+    )
+    result = simulate(arm, actuator, controller, trajectory, duration=3.0)
+    early = result.metrics(window=(0.0, 1.5))["rms_e_q_norm"]
+    late = result.metrics(window=(2.5, 3.0))["rms_e_q_norm"]
+    assert late < 0.05
+    assert late < 0.5 * early
+    assert result.signals["theta_hat"].shape[1] == 7 * arm.n
