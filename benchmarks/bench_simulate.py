@@ -100,6 +100,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--duration", type=float, default=10.0, help="simulated time [s]")
+    parser.add_argument(
+        "--substeps", type=int, default=4, help="RK4 steps per control period (1 is enough here)"
+    )
     args = parser.parse_args()
 
     _machine()
@@ -108,7 +111,7 @@ def main() -> int:
     actuator = Actuator.paper(arm.n)
     plant = Plant(arm, actuator)
     trajectory = Sinusoids(offset=POSE, amplitude=0.2, frequency=0.5)
-    period, substeps = 1e-3, 4
+    period, substeps = 1e-3, args.substeps
 
     walls = []
     result = None
