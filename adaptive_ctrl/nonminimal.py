@@ -525,6 +525,8 @@ class NonMinimalModel:
         # (L x R)[r] = L[r+1] R[r+2] - L[r+2] R[r+1]: (2 factors, 2 terms, pairs, 3).
         self._pair_index = np.array([[lh + rot1, lh + rot2], [rh + rot2, rh + rot1]])
         self._pair_values = np.zeros(3 * n_p + 1)  # the last one stays zero
+        self._pair_head = self._pair_values[:-1]
+        self._pair_signs = np.array([1.0, -1.0])
         none = 3 * n_p
 
         # Rows of G: the entries of [J6; W] that are not zero by structure; G[row, k] is the
@@ -625,7 +627,7 @@ class NonMinimalModel:
         kin, data = self._kin, self._kin_data
         placements = pin.computeStaticRegressor(kin, data, self.arm.to_pinocchio(q))
         jw = pin.computeJointJacobians(kin, data)
-        np.dot(placements.reshape(-1), self._sr_map, out=self._A_var)
+        np.dot(placements.ravel(), self._sr_map, out=self._A_var)
         # Unmasked: dJ/dq only reads entries of joints that support the body; J is masked on
         # the way out.
         np.dot(self._A, jw, out=self._J6)
@@ -637,10 +639,9 @@ class NonMinimalModel:
         if not self._g_ready:
             # mode="wrap" only because it is the fastest mode here; every index is in range.
             factors = self._buf.take(self._pair_index, mode="wrap")
-            terms = factors[0] * factors[1]
-            values = self._pair_values
-            np.subtract(terms[0], terms[1], out=values[:-1].reshape(-1, 3))
-            self._G = values.take(self._g_take, mode="wrap")
+            terms = (factors[0] * factors[1]).reshape(2, -1)
+            np.dot(self._pair_signs, terms, out=self._pair_head)
+            self._G = self._pair_values.take(self._g_take, mode="wrap")
             self._g_ready = True
         return self._G
 
