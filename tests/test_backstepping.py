@@ -254,3 +254,63 @@ def test_initial_state_of_the_paper():
     np.testing.assert_allclose(parts["v_hat"], np.ones(12))
     np.testing.assert_allclose(parts["tau_hat"], [-10.0, 5.0])
     np.testing.assert_allclose(parts["theta_hat"], [1.5, 1.3])
+
+
+def test_actuator_adaptation_needs_gamma2_and_a_torque_signal():
+    """adapt_actuator needs Gamma2, applies to (a) only, and makes (a) read a torque sensor."""
+    arm = load_arm("paper_2dof")
+    model = NonMinimalModel(arm)
+    with pytest.raises(GainError, match="needs the gain Gamma2 of \\(21\\)"):
+        ObserverBacksteppingController(model, Actuator.paper(), adapt_actuator=True)
+    with pytest.raises(GainError, match="applies to controller \\(a\\) only"):
+        TorqueSensingBacksteppingController(
+            model, Actuator.paper(), BacksteppingGains(Gamma2=1.0), adapt_actuator=True
+        )
+    ctrl = ObserverBacksteppingController(
+        model, Actuator.paper(), BacksteppingGains(Gamma2=1.0), adapt_actuator=True
+    )
+    assert ctrl.needs_torque and "theta_a_hat" in ctrl.state_names
+
+
+def test_actuator_adaptation_is_eq_21():
+    """With adapt_actuator, theta_a_hat_dot = Gamma2 Y_a^T P (tau_m - tau_hat) (21).
+
+    D_hat and h_hat come from theta_a_hat, and z1_dot = -c1 z1 - J+ s still holds with D_hat
+    moving.
+    """
+    arm = load_arm("paper_2dof")
+    model = NonMinimalModel(arm)
+    true_actuator = Actuator.paper()
+    believed = Actuator(true_actuator.A, 70.0 * np.eye(2))
+    values = BacksteppingGains.paper().to_dict()
+    values["Gamma2"] = np.array([3.0, 7.0])
+    ctrl = ObserverBacksteppingController(
+        model,
+        believed,
+        BacksteppingGains(**values),
+        initial=ObserverInitialState.paper(),
+        adapt_actuator=True,
+    )
+    loop = ClosedLoop(arm, true_actuator, ctrl, PaperTrajectory())
+    X0 = loop.initial(np.array([1.6 - np.pi / 4, 1 - np.pi / 6]))
+    rng = np.random.default_rng(4)
+    X = X0 + rng.normal(scale=0.1, size=X0.size)
+    X[-2:] = [85.0, 60.0]  # theta_a_hat, away from the nominal 70
+    F = loop.field(0.5, X)
+    sig = ctrl.signals
+    parts = ctrl.split_state(F[6:])
+    tau, tau_hat, u = X[4:6], sig["tau_hat"], sig["u"]
+    expected = np.array([3.0, 7.0]) * (u * (0.1 * (tau - tau_hat)))  # Y_a = diag(u), P = 0.1 I
+    np.testing.assert_allclose(parts["theta_a_hat"], expected, rtol=1e-12)
+    # u solves D_hat u = rate with D_hat = diag(theta_a_hat): tau_hat_dot uses it.
+    inj = parts["tau_hat"] - (true_actuator.A @ tau_hat + np.array([85.0, 60.0]) * u)
+    np.testing.assert_allclose(
+        inj,
+        ctrl.g.P_inv @ (np.linalg.pinv(model.jacobian(X[:2])) @ (sig["s"] + sig["v_t"])),
+        rtol=1e-9,
+        atol=1e-9,
+    )
+    z1, s = sig["z1"].copy(), sig["s"].copy()
+    expected_z1 = -z1 - np.linalg.pinv(model.jacobian(X[:2])) @ s
+    got = loop.directional(0.5, X, lambda tt, XX: loop.signal(tt, XX, "z1"))
+    assert np.abs(got - expected_z1).max() <= 1e-6 * np.abs(expected_z1).max()

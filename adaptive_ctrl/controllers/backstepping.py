@@ -36,7 +36,7 @@ import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs
 
 from ..actuators import Actuator
-from ..exceptions import GainError, ShapeError
+from ..exceptions import GainError, SensorError, ShapeError
 from ..gains import BacksteppingGains, ResolvedGains
 from ..nonminimal import BlockDiagonal, NonMinimalModel
 from ..sensors import Measurement
@@ -103,6 +103,7 @@ class _BacksteppingBase(Controller):
         rho_velocity: str = "observer",
         gyroscopic: bool = False,
         discretization: str = "semi-implicit",
+        adapt_actuator: bool = False,
     ) -> None:
         super().__init__()
         if actuator.n != model.n:
@@ -124,7 +125,22 @@ class _BacksteppingBase(Controller):
         self.adapted_index = model.select(adapted)
         self.adapted_names = tuple(model.parameter_names[i] for i in self.adapted_index)
         p = len(self.adapted_index)
-        self.g: ResolvedGains = self.gains.resolve(n, dim, p, actuator.A)
+        self.adapt_actuator = bool(adapt_actuator)
+        n_a = actuator.n_parameters if self.adapt_actuator else 0
+        if self.adapt_actuator:
+            if not self._has_torque_observer:
+                raise GainError(
+                    "adapt_actuator applies to controller (a) only: (21) drives theta_a_hat with "
+                    "the torque-estimation error tau_m - tau_hat."
+                )
+            if self.gains.Gamma2 is None:
+                raise GainError(
+                    "adapt_actuator=True needs the gain Gamma2 of (21) "
+                    f"({n_a} x {n_a}, for theta_a = {list(actuator.parameter_names)})."
+                )
+            # (21) needs tau_tilde = tau - tau_hat: with a torque sensor, tau_m - tau_hat.
+            self.needs_torque = True
+        self.g: ResolvedGains = self.gains.resolve(n, dim, p, actuator.A, n_a)
         nominal = model.true_parameters() if theta_nominal is None else theta_nominal
         self.theta_nominal = model.check_parameters(nominal, "theta_nominal").copy()
         self.initial = initial if initial is not None else ObserverInitialState()
@@ -142,6 +158,8 @@ class _BacksteppingBase(Controller):
         if self._has_torque_observer:
             sizes.append(("tau_hat", self.n))
         sizes.append(("theta_hat", len(self.adapted_index)))
+        if self.adapt_actuator:
+            sizes.append(("theta_a_hat", self.actuator.n_parameters))
         layout, start = {}, 0
         for name, size in sizes:
             layout[name] = slice(start, start + size)
@@ -177,6 +195,8 @@ class _BacksteppingBase(Controller):
         parts["theta_hat"] = self._vector(
             init.theta_hat, nominal, len(self.adapted_index), "theta_hat"
         )
+        if self.adapt_actuator:
+            parts["theta_a_hat"] = np.array(self.actuator.theta_a, dtype=float)
         return np.concatenate([parts[name] for name in self._layout])
 
     @staticmethod
@@ -386,6 +406,10 @@ class ObserverBacksteppingController(_BacksteppingBase):
         discretization: ``"semi-implicit"`` (stable at 1 kHz with the paper's gains) or
             ``"euler"`` (forward Euler, for comparison: it diverges at 1 kHz on the paper's
             example).
+        adapt_actuator: adapt the actuator parameters theta_a (D_hat, h_hat) by (21). The
+            adaptation needs the torque error tau - tau_hat, so this option reads a torque
+            sensor (``needs_torque`` becomes true) and needs ``gains.Gamma2``. Off by default:
+            without a torque signal the actuator is known nominally (design note, section 5).
 
     Raises:
         GainError: a gain violates the design's conditions.
@@ -404,6 +428,11 @@ class ObserverBacksteppingController(_BacksteppingBase):
         tau_hat, theta_hat = x_c[L["tau_hat"]], x_c[L["theta_hat"]]
         c = self._core(t, q_hat, v_hat, tau_hat, theta_hat, meas, ref, dt)
         g, act = self.g, self.actuator
+        extra: dict[str, np.ndarray] = {}
+        if self.adapt_actuator:
+            theta_a_hat = x_c[L["theta_a_hat"]]
+            act = act.with_parameters(theta_a_hat)  # D_hat, h_hat from theta_a_hat
+            extra["theta_a_hat"] = theta_a_hat
         Jp, s, v_t = c["Jp"], c["s"], c["v_t"]
         injection = g.P_inv @ (Jp @ (s + v_t))  # P^-1 J+ (s + v_t), (18)
         z1 = tau_hat - c["tau_d"]  # (15)
@@ -412,9 +441,22 @@ class ObserverBacksteppingController(_BacksteppingBase):
         u = act.solve_input(rate, meas.q, meas.q_dot, t)  # (23)
         u_applied = act.saturate(u)
         tau_hat_dot = act.tau_dot(tau_hat, u_applied, meas.q, meas.q_dot, t) + injection  # (18)
-        x_dot = np.concatenate((c["q_hat_dot"], c["v_hat_dot"], tau_hat_dot, c["theta_hat_dot"]))
+        parts = [c["q_hat_dot"], c["v_hat_dot"], tau_hat_dot, c["theta_hat_dot"]]
+        if self.adapt_actuator:
+            # (21): theta_a_hat_dot = Gamma2 Y_a^T P tau_tilde, tau_tilde = tau_m - tau_hat (the
+            # paper's tau_tilde is not measurable without a torque signal; design note, section 5).
+            if meas.tau is None:
+                raise SensorError(
+                    f"{self.name} with adapt_actuator=True needs a torque measurement for (21): "
+                    "fit a torque sensor (Sensors(tau=Channel(...)))."
+                )
+            Y_a = act.regressor(meas.q, meas.q_dot, t, u_applied)
+            assert g.Gamma2 is not None
+            tau_tilde = np.asarray(meas.tau, dtype=float) - tau_hat
+            parts.append(g.Gamma2 @ (Y_a.T @ (g.P @ tau_tilde)))
+        x_dot = np.concatenate(parts)
         c.update(q_hat=q_hat, v_hat=v_hat, theta_hat=theta_hat)
-        self._publish(c, {"tau_hat": tau_hat, "z1": z1, "u": u})
+        self._publish(c, {"tau_hat": tau_hat, "z1": z1, "u": u, **extra})
         return u, x_dot
 
 
@@ -438,8 +480,6 @@ class TorqueSensingBacksteppingController(_BacksteppingBase):
     ) -> tuple[np.ndarray, np.ndarray]:
         self.check_reference(ref)
         if meas.tau is None:
-            from ..exceptions import SensorError
-
             raise SensorError(
                 f"{self.name} reads the joint torque, but the measurement has no torque: fit a "
                 "torque sensor (Sensors(tau=Channel(...)))."
