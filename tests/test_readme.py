@@ -21,7 +21,7 @@ def test_api_example_runs():
     )
     namespace: dict = {}
     exec(compile(code, "README.md", "exec"), namespace)
-    assert namespace["result"].t[-1] == 0.3
+    assert abs(namespace["result"].t[-1] - 0.3) < 1e-12
 
 
 def test_the_quick_start_is_two_commands():
