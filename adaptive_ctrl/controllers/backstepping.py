@@ -28,8 +28,9 @@ and no acceleration measurement.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -58,6 +59,19 @@ def _cholesky(matrix: np.ndarray) -> np.ndarray:
             "whose axis carries no inertia?)."
         )
     return factor
+
+
+def _multiplier(matrix: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """The map x -> matrix @ x, as an elementwise product when the matrix is diagonal.
+
+    A diagonal gain times a vector adds only exact zeros to the diagonal products, so the
+    elementwise form gives the same numbers at a fraction of the cost.
+    """
+    matrix = np.asarray(matrix, dtype=float)
+    diag = np.diag(matrix).copy()
+    if np.array_equal(matrix, np.diag(diag)):
+        return partial(np.multiply, diag)
+    return matrix.dot
 
 
 @dataclass(frozen=True)
@@ -149,8 +163,48 @@ class _BacksteppingBase(Controller):
         self.discretization = discretization
         self._A = np.asarray(actuator.A, dtype=float)
         self._K_o2_blocks = BlockDiagonal.from_dense(self.g.K_o2, 2 * n)
+        self._shift_dt: float | None = None
+        self._shift: tuple[np.ndarray, np.ndarray] | None = None
+        self._prepare_fast_path()
         # Slices of the controller state.
         self._layout = self._state_layout()
+
+    def _prepare_fast_path(self) -> None:
+        """Per-controller constants of one evaluation: gain products and the regressor gather."""
+        g = self.g
+        self._mul_K_L = _multiplier(g.K_L)
+        self._mul_K_s = _multiplier(g.K_s)
+        self._mul_K_sT = _multiplier(g.K_s.T)
+        self._mul_K_o1 = _multiplier(g.K_o1)
+        self._mul_K_o2 = _multiplier(g.K_o2)
+        self._mul_K_q = _multiplier(g.K_q)
+        self._mul_c1 = _multiplier(g.c1)
+        self._mul_P_inv = _multiplier(g.P_inv)
+        self._mul_minus_Gamma1 = _multiplier(-g.Gamma1)
+        self._mul_minus_A = _multiplier(-self._A)
+        # Y(a) = [a - offset, 0].take(index) (NonMinimalModel.regressor), read off the public
+        # regressor: Y(0) gives -offset where Y has an entry, Y(1..dim) - Y(0) the source row.
+        # Only the adapted columns are gathered.
+        model, dim = self.model, self.dim
+        Y0 = model.regressor(np.zeros(dim))
+        Y1 = model.regressor(np.arange(1.0, dim + 1.0))
+        source = np.rint(Y1 - Y0).astype(np.intp) - 1
+        offset = np.zeros(dim)
+        present = source >= 0
+        offset[source[present]] = -Y0[present]
+        index = np.where(present, source, dim)
+        self._y_index = np.ascontiguousarray(index[:, self.adapted_index])
+        self._y_offset = offset
+        self._y_values = np.zeros(dim + 1)
+        self._y_head = self._y_values[:dim]
+        values = np.concatenate((np.arange(1.0, dim + 1.0) - offset, [0.0]))
+        if not np.array_equal(values.take(index), Y1):
+            raise AssertionError("the regressor is not the gather NonMinimalModel documents")
+
+    def _regressor(self, a: np.ndarray) -> np.ndarray:
+        """The adapted columns of Y(a), shape (dim, p)."""
+        np.subtract(a, self._y_offset, out=self._y_head)
+        return self._y_values.take(self._y_index)
 
     # -- state ----------------------------------------------------------------------------------
     def _state_layout(self) -> dict[str, slice]:
@@ -248,21 +302,21 @@ class _BacksteppingBase(Controller):
         With ``dt`` given, v_hat_dot is the semi-implicit increment of the digital update
         (design note, section 5): (M_hat + dt K_o2) v_hat_next = M_hat v_hat + dt (...).
         """
-        model, g = self.model, self.g
-        K_L = g.K_L
+        model = self.model
+        mul_K_L, mul_K_s, mul_K_o1 = self._mul_K_L, self._mul_K_s, self._mul_K_o1
         q = meas.q
         q_dot = meas.q_dot
         q_d, q_dot_d, q_ddot_d, q_dddot_d = ref.q, ref.q_dot, ref.q_ddot, ref.q_dddot
-        idx = self.adapted_index
 
         J, Jd_q = model.kinematics(q, q_dot)  # J(q), J_dot(q, q_dot)
-        chol = _cholesky(J.T @ J)
-        Jp = dpotrs(chol, J.T)[0]  # J+ = (J^T J)^-1 J^T, Property 1
+        JT = J.T
+        chol = _cholesky(JT @ J)
+        Jp = dpotrs(chol, JT)[0]  # J+ = (J^T J)^-1 J^T, Property 1
         v = J @ q_dot
         e_q = q - q_d
         e_q_dot = q_dot - q_dot_d
-        q_dot_r = q_dot_d - K_L @ e_q
-        q_ddot_r = q_ddot_d - K_L @ e_q_dot
+        q_dot_r = q_dot_d - mul_K_L(e_q)
+        q_ddot_r = q_ddot_d - mul_K_L(e_q_dot)
         v_r = J @ q_dot_r
         s = v - v_r  # (14)
         v_r_dot = Jd_q @ q_dot_r + J @ q_ddot_r
@@ -270,78 +324,91 @@ class _BacksteppingBase(Controller):
         v_t = v - v_hat
 
         theta = self.theta_nominal.copy()
-        theta[idx] = theta_hat
+        theta[self.adapted_index] = theta_hat
         M_hat = model.inertia(theta)
         g_hat = model.gravity_vector(theta)
 
-        q_hat_dot = Jp @ v_hat + g.K_o1 @ q_t  # (19)
+        Jp_v_hat = Jp @ v_hat
+        q_hat_dot = Jp_v_hat + mul_K_o1(q_t)  # (19)
         # rho: v_r_dot with q_dot replaced by q_hat_dot where it multiplies d/dq (design note,
         # section 5; the paper's (16) prints q_dot there, but its (30), (31), (36) need q_hat_dot).
         x_rho = q_hat_dot if self.rho_velocity == "observer" else q_dot
         Jd_h = model.jacobian_derivative(q, x_rho)
-        rho_tail = q_ddot_d - K_L @ (x_rho - q_dot_d)
+        rho_tail = q_ddot_d - mul_K_L(x_rho - q_dot_d)
         rho = Jd_h @ q_dot_r + J @ rho_tail
 
         # Observer (17): M_hat v_hat_dot = -g_hat + J+^T tau + J+^T K_q q_t + K_o2 v_t + K_s^T s.
-        rhs = -g_hat + Jp.T @ (tau_obs + g.K_q @ q_t) + g.K_s.T @ s
+        rhs = Jp.T @ (tau_obs + self._mul_K_q(q_t)) - g_hat
+        rhs += self._mul_K_sT(s)
         if self.gyroscopic:
             # Section 7: M_hat v_hat_dot + C_hat(w) w_hat + g_hat = ..., with
             # C_hat(w) w_hat = Yc_obs theta; f_d gains C_hat(w_hat) w_r = Yc_fd theta (w_hat,
             # not the measured w, so that tau_d stays free of q_ddot and tau_d_dot exact).
             Yc_obs = model.gyroscopic_regressor(v, v_hat)
             Yc_fd = model.gyroscopic_regressor(v_hat, v_r)
-            rhs = rhs - Yc_obs @ theta
+            rhs -= Yc_obs @ theta
         if dt is None or self.discretization == "euler":
-            v_hat_dot = M_hat.solve(rhs + g.K_o2 @ v_t)
+            rhs += self._mul_K_o2(v_t)
+            v_hat_dot = M_hat.solve(rhs)
         else:
             # Semi-implicit in the stiff K_o2 v_t term.
-            b = M_hat.dot(v_hat) + dt * (rhs + g.K_o2 @ v)
+            rhs += self._mul_K_o2(v)
+            rhs *= dt
+            rhs += M_hat.dot(v_hat)
             if self._K_o2_blocks is not None:
-                v_next = (M_hat + self._K_o2_blocks.scaled(dt)).solve(b)
+                if dt != self._shift_dt or self._shift is None:
+                    self._shift = (self._K_o2_blocks.blocks * dt, self._K_o2_blocks.tail * dt)
+                    self._shift_dt = dt
+                shift_blocks, shift_tail = self._shift
+                shifted = BlockDiagonal(M_hat.blocks + shift_blocks, M_hat.tail + shift_tail)
+                v_next = shifted.solve(rhs)
             else:
-                v_next = np.linalg.solve(M_hat.dense() + dt * g.K_o2, b)
-            v_hat_dot = (v_next - v_hat) / dt
+                v_next = np.linalg.solve(M_hat.dense() + dt * self.g.K_o2, rhs)
+            v_next -= v_hat
+            v_next /= dt
+            v_hat_dot = v_next
 
         # Adaptation (20), with Y(v_hat_dot) (the paper prints Y(v_hat); design note, section 5).
-        Y_rho = model.regressor(rho)[:, idx]
-        Y_vd = model.regressor(v_hat_dot)[:, idx]
-        grad = Y_rho.T @ s + Y_vd.T @ v_t
+        Y_rho = self._regressor(rho)
+        Y_vd = self._regressor(v_hat_dot)
         if self.gyroscopic:
-            grad = grad + Yc_fd[:, idx].T @ s + Yc_obs[:, idx].T @ v_t
-        theta_hat_dot = -g.Gamma1 @ grad
+            # Y_c enters the gradient beside Y(rho) and Y(v_hat_dot), and Y_c(v_hat, v_r)
+            # theta_hat_dot beside Y(rho) theta_hat_dot in f_d_dot.
+            Y_rho = Y_rho + Yc_fd[:, self.adapted_index]
+            Y_vd = Y_vd + Yc_obs[:, self.adapted_index]
+        grad = s @ Y_rho
+        grad += v_t @ Y_vd
+        theta_hat_dot = self._mul_minus_Gamma1(grad)
 
-        f_d = M_hat.dot(rho) + g_hat - g.K_s @ (v_hat - v_r)  # (16)
+        f_d = M_hat.dot(rho) + g_hat - mul_K_s(v_hat - v_r)  # (16)
         if self.gyroscopic:
-            f_d = f_d + Yc_fd @ theta
-        tau_d = J.T @ f_d
+            f_d += Yc_fd @ theta
+        tau_d = JT @ f_d
 
-        # tau_d_dot, exactly (design note, section 5).
-        Jp_dot = dpotrs(chol, Jd_q.T - (Jd_q.T @ J + J.T @ Jd_q) @ Jp)[0]
+        # tau_d_dot, exactly (design note, section 5). J+_dot v_hat, with
+        # J+_dot = (J^T J)^-1 (J_dot^T - (J_dot^T J + J^T J_dot) J+), as one vector solve.
+        Jp_dot_v_hat = dpotrs(chol, Jd_q.T @ (v_hat - J @ Jp_v_hat) - JT @ (Jd_q @ Jp_v_hat))[0]
+        q_hat_ddot = Jp_dot_v_hat + Jp @ v_hat_dot + mul_K_o1(q_dot - q_hat_dot)
         if self.rho_velocity == "observer":
-            q_hat_ddot = Jp_dot @ v_hat + Jp @ v_hat_dot + g.K_o1 @ (q_dot - q_hat_dot)
             x_rho_dot = q_hat_ddot
         else:
             # q_ddot is not measured: estimate it as J+ (v_hat_dot - J_dot q_dot). The resulting
             # tau_d_dot is approximate (design note, section 5).
             x_rho_dot = Jp @ (v_hat_dot - Jd_q @ q_dot)
-            q_hat_ddot = Jp_dot @ v_hat + Jp @ v_hat_dot + g.K_o1 @ (q_dot - q_hat_dot)
-        rho_dot = (
-            model.jacobian_derivative(q, x_rho_dot) @ q_dot_r
-            + model.second_order(q, q_dot, x_rho, q_dot_r)
-            + Jd_h @ q_ddot_r
-            + Jd_q @ rho_tail
-            + J @ (q_dddot_d - K_L @ (x_rho_dot - q_ddot_d))
-        )
-        f_d_dot = Y_rho @ theta_hat_dot + M_hat.dot(rho_dot) - g.K_s @ (v_hat_dot - v_r_dot)
+        rho_dot = model.jacobian_derivative(q, x_rho_dot) @ q_dot_r
+        rho_dot += model.second_order(q, q_dot, x_rho, q_dot_r)
+        rho_dot += Jd_h @ q_ddot_r
+        rho_dot += Jd_q @ rho_tail
+        rho_dot += J @ (q_dddot_d - mul_K_L(x_rho_dot - q_ddot_d))
+        f_d_dot = Y_rho @ theta_hat_dot
+        f_d_dot += M_hat.dot(rho_dot)
+        f_d_dot -= mul_K_s(v_hat_dot - v_r_dot)
         if self.gyroscopic:
             # d/dt [Y_c(v_hat, v_r) theta]: bilinear in (v_hat, v_r), linear in theta.
-            f_d_dot = (
-                f_d_dot
-                + model.gyroscopic(theta, v_hat_dot, v_r)
-                + model.gyroscopic(theta, v_hat, v_r_dot)
-                + Yc_fd[:, idx] @ theta_hat_dot
-            )
-        tau_d_dot = Jd_q.T @ f_d + J.T @ f_d_dot
+            f_d_dot += model.gyroscopic(theta, v_hat_dot, v_r)
+            f_d_dot += model.gyroscopic(theta, v_hat, v_r_dot)
+        tau_d_dot = Jd_q.T @ f_d
+        tau_d_dot += JT @ f_d_dot
 
         return {
             "J": J,
@@ -381,7 +448,7 @@ class _BacksteppingBase(Controller):
             # d/dq(v_d - Lambda e_q) q_t_dot = v_r_dot - rho: it enters the Lyapunov derivative
             # as the cross term -s^T M (v_r_dot - rho) (design note, section 7).
             "d_rho": c["v_r_dot"] - c["rho"],
-            "cross_eq_s": np.array([c["e_q"] @ (c["Jp"] @ c["s"])]),
+            "cross_eq_s": np.array([c["e_q"] @ c["Jp_s"]]),
             **extra,
         }
 
@@ -434,10 +501,16 @@ class ObserverBacksteppingController(_BacksteppingBase):
             act = act.with_parameters(theta_a_hat)  # D_hat, h_hat from theta_a_hat
             extra["theta_a_hat"] = theta_a_hat
         Jp, s, v_t = c["Jp"], c["s"], c["v_t"]
-        injection = g.P_inv @ (Jp @ (s + v_t))  # P^-1 J+ (s + v_t), (18)
+        Jp_s = Jp @ s
+        c["Jp_s"] = Jp_s
+        injection = self._mul_P_inv(Jp @ (s + v_t))  # P^-1 J+ (s + v_t), (18)
         z1 = tau_hat - c["tau_d"]  # (15)
         h_hat = act.h_at(meas.q, meas.q_dot, t)
-        rate = -self._A @ tau_hat - h_hat - injection - Jp @ s + c["tau_d_dot"] - g.c1 @ z1
+        rate = self._mul_minus_A(tau_hat) - h_hat
+        rate -= injection
+        rate -= Jp_s
+        rate += c["tau_d_dot"]
+        rate -= self._mul_c1(z1)
         u = act.solve_input(rate, meas.q, meas.q_dot, t)  # (23)
         u_applied = act.saturate(u)
         tau_hat_dot = act.tau_dot(tau_hat, u_applied, meas.q, meas.q_dot, t) + injection  # (18)
@@ -488,10 +561,15 @@ class TorqueSensingBacksteppingController(_BacksteppingBase):
         q_hat, v_hat, theta_hat = x_c[L["q_hat"]], x_c[L["v_hat"]], x_c[L["theta_hat"]]
         tau_m = np.asarray(meas.tau, dtype=float)
         c = self._core(t, q_hat, v_hat, tau_m, theta_hat, meas, ref, dt)
-        g, act = self.g, self.actuator
+        act = self.actuator
         z1 = tau_m - c["tau_d"]
         h_hat = act.h_at(meas.q, meas.q_dot, t)
-        rate = -self._A @ tau_m - h_hat - c["Jp"] @ c["s"] + c["tau_d_dot"] - g.c1 @ z1
+        Jp_s = c["Jp"] @ c["s"]
+        c["Jp_s"] = Jp_s
+        rate = self._mul_minus_A(tau_m) - h_hat
+        rate -= Jp_s
+        rate += c["tau_d_dot"]
+        rate -= self._mul_c1(z1)
         u = act.solve_input(rate, meas.q, meas.q_dot, t)
         x_dot = np.concatenate((c["q_hat_dot"], c["v_hat_dot"], c["theta_hat_dot"]))
         c.update(q_hat=q_hat, v_hat=v_hat, theta_hat=theta_hat)
