@@ -35,6 +35,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.blas import daxpy as _daxpy
+from scipy.linalg.blas import dcopy as _dcopy
 
 from .actuators import Actuator
 from .arm import Arm
@@ -74,17 +75,19 @@ def rk4(f: VectorField, t0: float, x0: ArrayLike, dt: float, steps: int) -> Floa
     half = 0.5 * dt
     third = dt / 3.0
     sixth = dt / 6.0
-    axpy = _daxpy  # y <- a x + y, in place on y
+    axpy = _daxpy  # y <- a x + y, in place on y (positional: f2py's keywords cost more)
+    m = x.shape[0]
     for i in range(steps):
         t = t0 + i * dt
+        t_half = t + half
         k1 = f(t, x)
-        k2 = f(t + half, axpy(k1, x.copy(), a=half))
-        k3 = f(t + half, axpy(k2, x.copy(), a=half))
-        k4 = f(t + dt, axpy(k3, x.copy(), a=dt))
-        axpy(k1, x, a=sixth)
-        axpy(k2, x, a=third)
-        axpy(k3, x, a=third)
-        axpy(k4, x, a=sixth)
+        k2 = f(t_half, axpy(k1, x.copy(), m, half))
+        k3 = f(t_half, axpy(k2, x.copy(), m, half))
+        k4 = f(t + dt, axpy(k3, x.copy(), m, dt))
+        axpy(k1, x, m, sixth)
+        axpy(k2, x, m, third)
+        axpy(k3, x, m, third)
+        axpy(k4, x, m, sixth)
     return x
 
 
@@ -259,6 +262,7 @@ class Plant:
             None if self._identity_map else arm.to_pinocchio,
             _fast_actuator_terms(actuator),
         )
+        self._linear = _linear_terms(n, damping_arr, _fast_actuator_terms(actuator))
 
     # -- layout ---------------------------------------------------------------------------------
     @property
@@ -334,8 +338,13 @@ class Plant:
         """The vector field f(t, x) with the input u held constant (zero-order hold).
 
         This is the simulator's hot path: one ABA and a few numpy operations per call. For an
-        actuator whose D is constant and whose drift is h_0 + H_v q_dot, the input term
-        D sat(u) + h_0 is computed once here instead of at every call.
+        actuator whose D is constant and whose drift is h_0 + H_v q_dot, every linear term of
+        the vector field is one matrix-vector product, z = W x + c with
+
+            z = [tau - b q_dot,  q_dot,  0,  A tau + H_v q_dot + D sat(u) + h_0]
+
+        (the net torque before friction, then x_dot with its q_ddot block still to fill), and
+        c, which holds D sat(u) + h_0, is computed once here instead of at every call.
 
         Args:
             u: the held input (n,) [unit of u].
@@ -343,23 +352,55 @@ class Plant:
         Returns:
             f(t, x) -> x_dot (3n,), equal to :meth:`derivative` (t, x, u).
         """
-        (
-            n,
-            n2,
-            model,
-            data,
-            after,
-            data_after,
-            t_payload,
-            has_damping,
-            d_scalar,
-            damping,
-            has_friction,
-            friction,
-            v_c,
-            to_pin,
-            fast,
-        ) = self._hot
+        fast = self._linear
+        if fast is None:
+            return self._held_input_general(u)
+        W, D_rows, h0_rows, saturate = fast
+        c = D_rows.dot(saturate(u))  # [0, 0, 0, D sat(u)] (4n,), constant while u is held
+        if h0_rows is not None:
+            c += h0_rows
+        (n, n2, model, data, after, data_after, t_payload, _, _, _, has_friction, friction,
+         v_c, to_pin, _) = self._hot  # fmt: skip
+        n3 = n + n2
+        aba = pin.aba
+        conv = _ABA_CONVENTION
+        m = 4 * n
+        dot = W.dot
+        axpy = _daxpy  # positional arguments: the f2py keyword path costs more than the call
+        copy = _dcopy
+        tanh = np.tanh
+
+        if not has_friction and to_pin is None and t_payload == np.inf:
+
+            def f(t: float, x: FloatArray) -> FloatArray:
+                z = dot(x)
+                axpy(c, z, m, 1.0)  # z += c
+                copy(aba(model, data, x[:n], x[n:n2], z[:n], conv), z, n, 0, 1, n2, 1)
+                return z[n:]
+
+            return f
+
+        def f_general(t: float, x: FloatArray) -> FloatArray:
+            z = dot(x)
+            z += c
+            q_dot = x[n:n2]
+            net = z[:n]
+            if has_friction:
+                net = net - friction * tanh(q_dot / v_c)
+            q = x[:n]
+            q_pin = q if to_pin is None else to_pin(q)
+            if t >= t_payload:
+                z[n2:n3] = aba(after, data_after, q_pin, q_dot, net, conv)
+            else:
+                z[n2:n3] = aba(model, data, q_pin, q_dot, net, conv)
+            return z[n:]
+
+        return f_general
+
+    def _held_input_general(self, u: ArrayLike) -> VectorField:
+        """:meth:`held_input` for an actuator whose D or drift depends on the state."""
+        (n, n2, model, data, after, data_after, t_payload, has_damping, d_scalar, damping,
+         has_friction, friction, v_c, to_pin, _) = self._hot  # fmt: skip
         aba = pin.aba
         conv = _ABA_CONVENTION
         axpy = _daxpy  # y <- a x + y in place: cheaper than numpy on short vectors
@@ -367,13 +408,6 @@ class Plant:
         tanh = np.tanh
         u = np.array(u, dtype=float)
         tau_dot_fn = self.actuator.tau_dot
-        A: Any = None
-        a_diag = a_scalar = H_v = forcing = None
-        if fast is not None:
-            A, a_diag, a_scalar, D, h0, H_v, saturate = fast
-            forcing = D @ saturate(u)  # D sat(u) + h_0: constant while u is held
-            if h0 is not None:
-                forcing = forcing + h0
 
         def f(t: float, x: FloatArray) -> FloatArray:
             q = x[:n]
@@ -392,17 +426,7 @@ class Plant:
                 q_ddot = aba(after, data_after, q_pin, q_dot, net, conv)
             else:
                 q_ddot = aba(model, data, q_pin, q_dot, net, conv)
-            if forcing is None:
-                tau_dot = tau_dot_fn(tau, u, q, q_dot, t)
-            else:
-                if a_scalar is not None:
-                    tau_dot = axpy(tau, forcing.copy(), a=a_scalar)
-                elif a_diag is not None:
-                    tau_dot = a_diag * tau + forcing
-                else:
-                    tau_dot = A @ tau + forcing
-                if H_v is not None:
-                    tau_dot = tau_dot + H_v @ q_dot
+            tau_dot = tau_dot_fn(tau, u, q, q_dot, t)
             return concatenate((q_dot, q_ddot, tau_dot))
 
         return f
@@ -518,3 +542,31 @@ def _fast_actuator_terms(actuator: Actuator) -> tuple[Any, ...] | None:
         None if H_v is None else np.array(H_v, dtype=float),
         actuator.saturate,
     )
+
+
+def _linear_terms(
+    n: int, damping: FloatArray, fast: tuple[Any, ...] | None
+) -> tuple[Any, ...] | None:
+    """The linear part of the held-input vector field (see :meth:`Plant.held_input`).
+
+    Returns (W (4n, 3n), D placed in the last n rows (4n, n), h_0 likewise or ``None``,
+    saturate), or ``None`` when the actuator is not of the constant-D, affine-drift kind.
+    """
+    if fast is None:
+        return None
+    A, _, _, D, h0, H_v, saturate = fast
+    eye = np.eye(n)
+    W = np.zeros((4 * n, 3 * n))
+    W[:n, n : 2 * n] = -np.diag(damping)  # tau - b q_dot
+    W[:n, 2 * n :] = eye
+    W[n : 2 * n, n : 2 * n] = eye  # q_dot
+    W[3 * n :, 2 * n :] = A  # A tau + H_v q_dot
+    if H_v is not None:
+        W[3 * n :, n : 2 * n] = H_v
+    D_rows = np.zeros((4 * n, n))
+    D_rows[3 * n :] = D
+    h0_rows = None
+    if h0 is not None:
+        h0_rows = np.zeros(4 * n)
+        h0_rows[3 * n :] = h0
+    return W, D_rows, h0_rows, saturate
