@@ -197,9 +197,83 @@ class _BacksteppingBase(Controller):
         self._y_offset = offset
         self._y_values = np.zeros(dim + 1)
         self._y_head = self._y_values[:dim]
+        self._prepare_inertia()
         values = np.concatenate((np.arange(1.0, dim + 1.0) - offset, [0.0]))
         if not np.array_equal(values.take(index), Y1):
             raise AssertionError("the regressor is not the gather NonMinimalModel documents")
+
+    def _prepare_inertia(self) -> None:
+        """Where M_hat's entries sit in a dense (dim, dim) array, and the masses-only shortcut.
+
+        M_hat multiplies three vectors per evaluation: scattered once into a dense array, each
+        product is one matrix-vector product. When only masses are adapted and K_o2 is block
+        diagonal with diagonal linear blocks, everything but the linear rows of M_hat (and of
+        M_hat + dt K_o2) is constant: its inverse is kept per dt, the linear rows are m_i I3.
+        """
+        model, n, dim = self.model, self.n, self.dim
+        nb = 2 * n
+        rows = np.arange(3 * nb).reshape(nb, 3)
+        self._block_flat = (rows[:, :, None] * dim + rows[:, None, :]).reshape(-1)
+        tail = np.arange(3 * nb, dim)
+        self._tail_flat = tail * (dim + 1)
+        self._inverse_dt: float | None = None
+        self._inverse_rest: np.ndarray | None = None
+        self._mass_rows: np.ndarray | None = None
+        masses = model.select("masses")
+        kb = self._K_o2_blocks
+        if kb is None or not set(self.adapted_index.tolist()) <= set(masses.tolist()):
+            return
+        lin = kb.blocks[:n]
+        if not np.array_equal(lin, lin * np.eye(3)):
+            return
+        mass_rows = np.repeat(masses, 3)
+        # Check the layout against the model: linear rows m_i I3 in body order, g = -m g0.
+        probe = self.theta_nominal + np.arange(1.0, model.n_parameters + 1.0)
+        M = model.inertia(probe)
+        if not (
+            np.array_equal(
+                M.blocks[:n], probe.take(mass_rows).reshape(n, 3)[:, :, None] * np.eye(3)
+            )
+            and np.array_equal(model.gravity_vector(probe)[3 * n :], np.zeros(dim - 3 * n))
+        ):
+            return
+        unit = np.zeros(model.n_parameters)
+        unit[masses] = 1.0
+        self._minus_g0 = model.gravity_vector(unit)[: 3 * n].copy()
+        if not np.array_equal(
+            model.gravity_vector(probe)[: 3 * n], probe.take(mass_rows) * self._minus_g0
+        ):
+            return
+        self._K_o2_lin = np.einsum("bii->bi", lin).reshape(-1).copy()
+        rest = model.inertia(self.theta_nominal)
+        self._M_rest_blocks = rest.blocks[n:].copy()
+        self._M_rest_tail = rest.tail.copy()
+        base = np.zeros((dim, dim))
+        base[3 * n :, 3 * n :] = BlockDiagonal(self._M_rest_blocks, self._M_rest_tail).dense()
+        self._M_base = base
+        self._lin_flat = np.arange(3 * n) * (dim + 1)
+        self._mass_rows = mass_rows
+
+    def _rest_inverse(self, dt: float) -> np.ndarray:
+        """(M_hat + dt K_o2)^-1 outside the linear rows, dense (masses-only shortcut)."""
+        if dt != self._inverse_dt or self._inverse_rest is None:
+            kb = self._K_o2_blocks
+            assert kb is not None
+            n = self.n
+            rest = BlockDiagonal(
+                self._M_rest_blocks + dt * kb.blocks[n:], self._M_rest_tail + dt * kb.tail
+            )
+            self._inverse_rest = rest.inverse().dense()
+            self._inverse_dt = dt
+        return self._inverse_rest
+
+    def _solve_masses(self, m_lin: np.ndarray, dt: float, b: np.ndarray) -> np.ndarray:
+        """The x of (M_hat + dt K_o2) x = b in the masses-only shortcut."""
+        nl = m_lin.shape[0]
+        out = np.empty(self.dim)
+        np.divide(b[:nl], m_lin + dt * self._K_o2_lin, out=out[:nl])
+        np.dot(self._rest_inverse(dt), b[nl:], out=out[nl:])
+        return out
 
     def _regressor(self, a: np.ndarray) -> np.ndarray:
         """The adapted columns of Y(a), shape (dim, p)."""
@@ -325,8 +399,23 @@ class _BacksteppingBase(Controller):
 
         theta = self.theta_nominal.copy()
         theta[self.adapted_index] = theta_hat
-        M_hat = model.inertia(theta)
-        g_hat = model.gravity_vector(theta)
+        mass_rows = self._mass_rows
+        M_dense: np.ndarray
+        if mass_rows is not None:
+            # Only masses adapted: M_hat is a constant plus m_i I3 on the linear rows.
+            m_lin = theta.take(mass_rows)
+            nl = m_lin.shape[0]
+            g_hat = np.zeros(self.dim)
+            np.multiply(m_lin, self._minus_g0, out=g_hat[:nl])
+            M_dense = self._M_base.copy()
+            M_dense.flat[self._lin_flat] = m_lin
+            M_hat = None
+        else:
+            M_hat = model.inertia(theta)
+            g_hat = model.gravity_vector(theta)
+            M_dense = np.zeros((self.dim, self.dim))
+            M_dense.flat[self._block_flat] = M_hat.blocks.reshape(-1)
+            M_dense.flat[self._tail_flat] = M_hat.tail
 
         Jp_v_hat = Jp @ v_hat
         q_hat_dot = Jp_v_hat + mul_K_o1(q_t)  # (19)
@@ -349,13 +438,18 @@ class _BacksteppingBase(Controller):
             rhs -= Yc_obs @ theta
         if dt is None or self.discretization == "euler":
             rhs += self._mul_K_o2(v_t)
-            v_hat_dot = M_hat.solve(rhs)
+            if M_hat is None:
+                v_hat_dot = self._solve_masses(m_lin, 0.0, rhs)
+            else:
+                v_hat_dot = M_hat.solve(rhs)
         else:
             # Semi-implicit in the stiff K_o2 v_t term.
             rhs += self._mul_K_o2(v)
             rhs *= dt
-            rhs += M_hat.dot(v_hat)
-            if self._K_o2_blocks is not None:
+            rhs += M_dense.dot(v_hat)
+            if M_hat is None:
+                v_next = self._solve_masses(m_lin, dt, rhs)
+            elif self._K_o2_blocks is not None:
                 if dt != self._shift_dt or self._shift is None:
                     self._shift = (self._K_o2_blocks.blocks * dt, self._K_o2_blocks.tail * dt)
                     self._shift_dt = dt
@@ -363,7 +457,7 @@ class _BacksteppingBase(Controller):
                 shifted = BlockDiagonal(M_hat.blocks + shift_blocks, M_hat.tail + shift_tail)
                 v_next = shifted.solve(rhs)
             else:
-                v_next = np.linalg.solve(M_hat.dense() + dt * self.g.K_o2, rhs)
+                v_next = np.linalg.solve(M_dense + dt * self.g.K_o2, rhs)
             v_next -= v_hat
             v_next /= dt
             v_hat_dot = v_next
@@ -380,7 +474,7 @@ class _BacksteppingBase(Controller):
         grad += v_t @ Y_vd
         theta_hat_dot = self._mul_minus_Gamma1(grad)
 
-        f_d = M_hat.dot(rho) + g_hat - mul_K_s(v_hat - v_r)  # (16)
+        f_d = M_dense.dot(rho) + g_hat - mul_K_s(v_hat - v_r)  # (16)
         if self.gyroscopic:
             f_d += Yc_fd @ theta
         tau_d = JT @ f_d
@@ -401,7 +495,7 @@ class _BacksteppingBase(Controller):
         rho_dot += Jd_q @ rho_tail
         rho_dot += J @ (q_dddot_d - mul_K_L(x_rho_dot - q_ddot_d))
         f_d_dot = Y_rho @ theta_hat_dot
-        f_d_dot += M_hat.dot(rho_dot)
+        f_d_dot += M_dense.dot(rho_dot)
         f_d_dot -= mul_K_s(v_hat_dot - v_r_dot)
         if self.gyroscopic:
             # d/dt [Y_c(v_hat, v_r) theta]: bilinear in (v_hat, v_r), linear in theta.
@@ -421,7 +515,7 @@ class _BacksteppingBase(Controller):
             "v_r": v_r,
             "v_r_dot": v_r_dot,
             "rho": rho,
-            "M_hat": M_hat,
+            "M_hat": M_dense,
             "theta": theta,
             "q_hat_dot": q_hat_dot,
             "q_hat_ddot": q_hat_ddot,
