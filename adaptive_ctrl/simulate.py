@@ -55,6 +55,7 @@ from .trajectories import Trajectory
 __all__ = ["simulate"]
 
 _INTEGRATORS = ("rk4", "solve_ivp")
+_REFERENCE_BLOCK = 500  # samples of the reference evaluated per vectorised call
 _MODES = ("digital", "continuous")
 
 
@@ -192,7 +193,7 @@ def _run_digital(
     h = T / substeps
     limit_sq = max_state * max_state
     # Locals for the hot loop.
-    evaluate = trajectory.evaluate
+    sample = trajectory.sample
     measure = sensors.measure
     step = controller.step
     saturate = plant.actuator.saturate
@@ -200,18 +201,40 @@ def _run_digital(
     use_rk4 = integrator == "rk4"
     shape_n = (n,)
     has_jerk = order >= 3
-    (L_t, L_q, L_qd, L_tau, L_u, L_qd_, L_qdd_, L_qddd_, L_mq, L_mqd, L_mtau) = log.columns()
+    L_t, L_x, L_u, L_ref, L_meas = log.t, log.x, log.u, log.ref, log.meas
+    meas_width = L_meas.shape[1]
+    with_torque = sensors.has_torque_sensor
+    # Exact sensors return a copy of the true signals: read them as one copy of the state.
+    exact = _exact_sensors(sensors)
+    log.meas_is_state = exact
     log_signals = log.signals
     chunk = max(1, K // 200)
+    # The reference on the sample grid, a block of samples at a time (one vectorised call).
+    block = _REFERENCE_BLOCK
+    R0: Any = None
+    R1: Any = None
+    R2: Any = None
+    R3: Any = None
+    k_block = 0
     x = x0
     for k in range(K + 1):
         t = k * T
-        q = x[:n]
-        q_dot = x[n:n2]
-        tau = x[n2:]
-        values = evaluate(t, order)
-        ref = Reference(values[0], values[1], values[2], values[3] if has_jerk else None)
-        meas = measure(t, q, q_dot, tau)
+        j = k - k_block
+        if R0 is None or j == block:
+            k_block, j = k, 0
+            k_end = min(K + 1, k + block)
+            values = sample(np.arange(k, k_end) * T, order)
+            R0, R1, R2 = values[0], values[1], values[2]
+            R3 = values[3] if has_jerk else None
+            L_ref[k:k_end, :n] = R0
+            L_ref[k:k_end, n:n2] = R1
+            L_ref[k:k_end, n2:] = R2
+        ref = Reference(R0[j], R1[j], R2[j], R3[j] if R3 is not None else None)
+        if exact and k:
+            xm = x.copy()
+            meas = Measurement(xm[:n], xm[n:n2], xm[n2:] if with_torque else None)
+        else:
+            meas = measure(t, x[:n], x[n:n2], x[n2:])
         if k == 0:
             controller.reset(t, meas, ref)
         try:
@@ -227,17 +250,14 @@ def _run_digital(
         if not uu < math.inf:  # non-finite (or overflowing) input
             _check_input(log, controller, k, t, u, x)
         L_t[k] = t
-        L_q[k] = q
-        L_qd[k] = q_dot
-        L_tau[k] = tau
+        L_x[k] = x
         L_u[k] = u
-        L_qd_[k] = values[0]
-        L_qdd_[k] = values[1]
-        L_qddd_[k] = values[2]
-        L_mq[k] = meas.q
-        L_mqd[k] = meas.q_dot
-        if L_mtau is not None:
-            L_mtau[k] = meas.tau
+        if not exact:
+            row = L_meas[k]
+            row[:n] = meas.q
+            row[n:n2] = meas.q_dot
+            if meas_width > n2:
+                row[n2:] = meas.tau
         log_signals(k, controller.signals)
         if k == K:
             break
@@ -252,6 +272,14 @@ def _run_digital(
             bar.update(chunk)
     if bar is not None:
         bar.update(K - bar.n)
+
+
+def _exact_sensors(sensors: Sensors) -> bool:
+    """Whether ``sensors.measure`` returns exact copies of the true signals (ideal channels)."""
+    if type(sensors).measure is not Sensors.measure:
+        return False
+    channels = [sensors.q, sensors.q_dot] + ([sensors.tau] if sensors.tau is not None else [])
+    return all(channel.is_ideal for channel in channels)
 
 
 def _run_continuous(
@@ -423,10 +451,20 @@ class _Log:
     ) -> None:
         self.N = N
         self.t = np.zeros(N)
-        self.q, self.q_dot, self.tau, self.u = (np.zeros((N, n)) for _ in range(4))
-        self.q_d, self.q_d_dot, self.q_d_ddot = (np.zeros((N, n)) for _ in range(3))
-        self.meas_q, self.meas_q_dot = np.zeros((N, n)), np.zeros((N, n))
-        self.meas_tau = np.zeros((N, n)) if with_torque else None
+        # Row-major blocks, so that a whole plant state or reference is one row write; the
+        # named columns are views of them.
+        self.x = np.zeros((N, 3 * n))
+        self.q, self.q_dot, self.tau = self.x[:, :n], self.x[:, n : 2 * n], self.x[:, 2 * n :]
+        self.u = np.zeros((N, n))
+        self.ref = np.zeros((N, 3 * n))
+        self.q_d = self.ref[:, :n]
+        self.q_d_dot = self.ref[:, n : 2 * n]
+        self.q_d_ddot = self.ref[:, 2 * n :]
+        self.meas = np.zeros((N, (3 if with_torque else 2) * n))
+        self.meas_q, self.meas_q_dot = self.meas[:, :n], self.meas[:, n : 2 * n]
+        self.meas_tau = self.meas[:, 2 * n :] if with_torque else None
+        # Exact sensors: the measurement is the state, copied over when the Result is built.
+        self.meas_is_state = False
         self._signals: dict[str, np.ndarray] = {}
         self.arm_name = arm_name
         self.settings = settings
@@ -465,6 +503,8 @@ class _Log:
 
     def result(self, rows: int) -> Result:
         cut = slice(0, rows)
+        if self.meas_is_state:
+            self.meas[cut] = self.x[cut, : self.meas.shape[1]]
         return Result(
             t=self.t[cut].copy(),
             q=self.q[cut].copy(),

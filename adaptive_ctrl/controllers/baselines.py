@@ -35,6 +35,7 @@ from collections.abc import Sequence
 import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike
+from scipy.linalg.blas import daxpy as _daxpy
 
 from ..actuators import Actuator
 from ..exceptions import GainError, ShapeError
@@ -105,8 +106,16 @@ class _RigidBodyBaseline(Controller):
         self._identity_map = not bool(np.any(model.arm.continuous))
         # u = -D^-1 A tau_cmd: one matrix when D is constant (as dc_gain_inverse computes it).
         self._tau_to_u = None if actuator.D is None else np.linalg.solve(actuator.D, -actuator.A)
+        # A multiple of the identity: a scalar product gives the same values, cheaper.
+        self._tau_to_u_scalar: float | None = None
+        if self._tau_to_u is not None:
+            d = _diagonal(self._tau_to_u)
+            if d is not None and np.all(d == d[0]):
+                self._tau_to_u_scalar = float(d[0])
 
     def _input(self, tau_cmd: np.ndarray, meas: Measurement, t: float) -> np.ndarray:
+        if self._tau_to_u_scalar is not None:
+            return self._tau_to_u_scalar * tau_cmd
         if self._tau_to_u is not None:
             return self._tau_to_u @ tau_cmd
         return self.actuator.dc_gain_inverse(tau_cmd, meas.q, meas.q_dot, t)
@@ -218,6 +227,10 @@ class ComputedTorque(_RigidBodyBaseline):
         self.Kd = _gain(Kd, self.n, "Kd")
         self._kp = _diagonal(self.Kp)
         self._kd = _diagonal(self.Kd)
+        self._kp_kd: tuple[int, float, float] | None = None
+        kp, kd = self._kp, self._kd
+        if kp is not None and kd is not None and np.all(kp == kp[0]) and np.all(kd == kd[0]):
+            self._kp_kd = (self.n, -float(kd[0]), -float(kp[0]))
         self._pin_model = model.pinocchio_model(self.theta_hat0)
         self._pin_data = self._pin_model.createData()
 
@@ -231,11 +244,18 @@ class ComputedTorque(_RigidBodyBaseline):
         q, q_dot = meas.q, meas.q_dot
         e = q - ref.q
         e_dot = q_dot - ref.q_dot
-        if self._kp is not None and self._kd is not None:
+        if self._kp_kd is not None:
+            # Scalar gains: a = q_d_ddot - K_d e_dot - K_p e by two BLAS axpy (in place).
+            n, minus_kd, minus_kp = self._kp_kd
+            a = _daxpy(
+                e, _daxpy(e_dot, np.array(ref.q_ddot, dtype=float), n, minus_kd), n, minus_kp
+            )
+        elif self._kp is not None and self._kd is not None:
             a = ref.q_ddot - self._kd * e_dot - self._kp * e
         else:
             a = ref.q_ddot - self.Kd @ e_dot - self.Kp @ e
-        tau_cmd = pin.rnea(self._pin_model, self._pin_data, self._q_pin(q), q_dot, a)
+        q_pin = q if self._identity_map else self._arm.to_pinocchio(q)
+        tau_cmd = pin.rnea(self._pin_model, self._pin_data, q_pin, q_dot, a)
         self.signals = {"tau_cmd": tau_cmd, "e_q": e}
         return self._input(tau_cmd, meas, t), _EMPTY
 
