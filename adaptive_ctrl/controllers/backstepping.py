@@ -34,7 +34,7 @@ from functools import partial
 from typing import Any
 
 import numpy as np
-from scipy.linalg.lapack import dpotrf, dpotrs
+from scipy.linalg.lapack import dposv, dpotrs
 
 from ..actuators import Actuator
 from ..exceptions import GainError, SensorError, ShapeError
@@ -50,15 +50,19 @@ __all__ = [
 ]
 
 
-def _cholesky(matrix: np.ndarray) -> np.ndarray:
-    """Cholesky factor of J^T J (LAPACK directly: numpy's solve costs several times more)."""
-    factor, info = dpotrf(matrix)
+def _pseudo_inverse(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The Cholesky factor of J^T J and J+ = (J^T J)^-1 J^T, from one LAPACK call.
+
+    (LAPACK directly: numpy's solve costs several times more.)
+    """
+    JT = J.T
+    factor, Jp, info = dposv(JT @ J, JT)
     if info != 0:
         raise ArithmeticError(
             "J^T J is not positive definite: the stacked Jacobian lost column rank (a joint "
             "whose axis carries no inertia?)."
         )
-    return factor
+    return factor, Jp
 
 
 def _multiplier(matrix: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
@@ -384,8 +388,7 @@ class _BacksteppingBase(Controller):
 
         J, Jd_q = model.kinematics(q, q_dot)  # J(q), J_dot(q, q_dot)
         JT = J.T
-        chol = _cholesky(JT @ J)
-        Jp = dpotrs(chol, JT)[0]  # J+ = (J^T J)^-1 J^T, Property 1
+        chol, Jp = _pseudo_inverse(J)  # J+ = (J^T J)^-1 J^T, Property 1
         v = J @ q_dot
         e_q = q - q_d
         e_q_dot = q_dot - q_dot_d
