@@ -263,6 +263,17 @@ class Plant:
             _fast_actuator_terms(actuator),
         )
         self._linear = _linear_terms(n, damping_arr, _fast_actuator_terms(actuator))
+        # RK4 with the held-input field written out (see rk4_applied): the linear case without
+        # friction, angle map or payload.
+        self._rk4_inline: tuple[Any, ...] | None = None
+        if (
+            self._linear is not None
+            and not self._has_friction
+            and self._identity_map
+            and payload is None
+        ):
+            W, D_rows, h0_rows, _ = self._linear
+            self._rk4_inline = (n, W.dot, D_rows.dot, h0_rows, self.model, self._data)
 
     # -- layout ---------------------------------------------------------------------------------
     @property
@@ -430,6 +441,68 @@ class Plant:
             return concatenate((q_dot, q_ddot, tau_dot))
 
         return f
+
+    def rk4_applied(
+        self, t0: float, x0: FloatArray, u: FloatArray, dt: float, steps: int
+    ) -> FloatArray:
+        """``rk4(self.held_input(u), t0, x0, dt, steps)`` for an input u already saturated.
+
+        The same operations in the same order (saturation is idempotent), with the vector field
+        written out in the stages when the plant allows it (a linear actuator of constant D, no
+        friction, no angle map, no payload): it saves the per-stage Python calls.
+
+        Args:
+            t0: initial time [s].
+            x0: initial state (3n,), float64.
+            u: the applied input (n,), ``actuator.saturate`` already applied.
+            dt: step [s].
+            steps: number of RK4 steps.
+
+        Returns:
+            The state at t0 + steps * dt (a new array).
+        """
+        inline = self._rk4_inline
+        if inline is None:
+            return rk4(self.held_input(u), t0, x0, dt, steps)
+        n, dot, input_dot, h0_rows, model, data = inline
+        c = input_dot(u)  # [0, 0, 0, D u] (4n,): see held_input
+        if h0_rows is not None:
+            c += h0_rows
+        n2 = 2 * n
+        m = 4 * n
+        m3 = 3 * n
+        aba = pin.aba
+        conv = _ABA_CONVENTION
+        axpy = _daxpy
+        copy = _dcopy
+        half = 0.5 * dt
+        third = dt / 3.0
+        sixth = dt / 6.0
+        x = np.array(x0, dtype=np.float64)
+        for _ in range(steps):
+            z1 = dot(x)
+            axpy(c, z1, m, 1.0)
+            copy(aba(model, data, x[:n], x[n:n2], z1[:n], conv), z1, n, 0, 1, n2, 1)
+            k1 = z1[n:]
+            xs = axpy(k1, x.copy(), m3, half)
+            z2 = dot(xs)
+            axpy(c, z2, m, 1.0)
+            copy(aba(model, data, xs[:n], xs[n:n2], z2[:n], conv), z2, n, 0, 1, n2, 1)
+            k2 = z2[n:]
+            xs = axpy(k2, x.copy(), m3, half)
+            z3 = dot(xs)
+            axpy(c, z3, m, 1.0)
+            copy(aba(model, data, xs[:n], xs[n:n2], z3[:n], conv), z3, n, 0, 1, n2, 1)
+            k3 = z3[n:]
+            xs = axpy(k3, x.copy(), m3, dt)
+            z4 = dot(xs)
+            axpy(c, z4, m, 1.0)
+            copy(aba(model, data, xs[:n], xs[n:n2], z4[:n], conv), z4, n, 0, 1, n2, 1)
+            axpy(k1, x, m3, sixth)
+            axpy(k2, x, m3, third)
+            axpy(k3, x, m3, third)
+            axpy(z4[n:], x, m3, sixth)
+        return x
 
     def integrate(
         self,

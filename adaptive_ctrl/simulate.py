@@ -199,6 +199,9 @@ def _run_digital(
     saturate = plant.actuator.saturate
     held_input = plant.held_input
     use_rk4 = integrator == "rk4"
+    rk4_applied = plant.rk4_applied
+    # The written-out RK4 when the plant's vector field is the stock one.
+    inline_rk4 = use_rk4 and type(plant).held_input is Plant.held_input
     shape_n = (n,)
     has_jerk = order >= 3
     L_t, L_x, L_u, L_ref, L_meas = log.t, log.x, log.u, log.ref, log.meas
@@ -261,7 +264,9 @@ def _run_digital(
         log_signals(k, controller.signals)
         if k == K:
             break
-        if use_rk4:
+        if inline_rk4:
+            x_next = rk4_applied(t, x, u, h, substeps)  # u is saturated already
+        elif use_rk4:
             x_next = rk4(held_input(u), t, x, h, substeps)
         else:
             x_next = solve_ivp_step(held_input(u), t, x, T, ivp_options)
