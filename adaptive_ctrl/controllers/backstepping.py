@@ -65,6 +65,10 @@ def _pseudo_inverse(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return factor, Jp
 
 
+_NEXT = np.array([1, 2, 0])
+_NEXT2 = np.array([2, 0, 1])
+
+
 def _multiplier(matrix: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
     """The map x -> matrix @ x, as an elementwise product when the matrix is diagonal.
 
@@ -198,6 +202,7 @@ class _BacksteppingBase(Controller):
         offset[source[present]] = -Y0[present]
         index = np.where(present, source, dim)
         self._y_index = np.ascontiguousarray(index[:, self.adapted_index])
+        self._adapts_all = np.array_equal(self.adapted_index, np.arange(model.n_parameters))
         self._y_offset = offset
         self._y_values = np.zeros(dim + 1)
         self._y_head = self._y_values[:dim]
@@ -277,6 +282,30 @@ class _BacksteppingBase(Controller):
         out = np.empty(self.dim)
         np.divide(b[:nl], m_lin + dt * self._K_o2_lin, out=out[:nl])
         np.dot(self._rest_inverse(dt), b[nl:], out=out[nl:])
+        return out
+
+    def _gyroscopic_pair(
+        self, inertia: np.ndarray, w1: np.ndarray, y1: np.ndarray, w2: np.ndarray, y2: np.ndarray
+    ) -> np.ndarray:
+        """C(w1) y1 + C(w2) y2, i.e. col[0, y1_i x (I_i w1_i) + y2_i x (I_i w2_i), 0].
+
+        The same as two calls of ``NonMinimalModel.gyroscopic`` (section 7's C(w) y := y x (I w)),
+        with the body inertias ``inertia`` (n, 3, 3) of M_hat, in one pass.
+        """
+        n = self.n
+        rows = slice(3 * n, 6 * n)
+        w = np.empty((2, n, 3))
+        w[0] = w1[rows].reshape(n, 3)
+        w[1] = w2[rows].reshape(n, 3)
+        y = np.empty((2, n, 3))
+        y[0] = y1[rows].reshape(n, 3)
+        y[1] = y2[rows].reshape(n, 3)
+        Iw = np.matmul(inertia, w[..., None]).reshape(2, n, 3)
+        # (y x x)_r = y_{r+1} x_{r+2} - y_{r+2} x_{r+1}
+        cross = y.take(_NEXT, axis=2) * Iw.take(_NEXT2, axis=2)
+        cross -= y.take(_NEXT2, axis=2) * Iw.take(_NEXT, axis=2)
+        out = np.zeros(self.dim)
+        np.add(cross[0], cross[1], out=out[rows].reshape(n, 3))
         return out
 
     def _regressor(self, a: np.ndarray) -> np.ndarray:
@@ -471,8 +500,12 @@ class _BacksteppingBase(Controller):
         if self.gyroscopic:
             # Y_c enters the gradient beside Y(rho) and Y(v_hat_dot), and Y_c(v_hat, v_r)
             # theta_hat_dot beside Y(rho) theta_hat_dot in f_d_dot.
-            Y_rho = Y_rho + Yc_fd[:, self.adapted_index]
-            Y_vd = Y_vd + Yc_obs[:, self.adapted_index]
+            if self._adapts_all:
+                Y_rho += Yc_fd
+                Y_vd += Yc_obs
+            else:
+                Y_rho += Yc_fd[:, self.adapted_index]
+                Y_vd += Yc_obs[:, self.adapted_index]
         grad = s @ Y_rho
         grad += v_t @ Y_vd
         theta_hat_dot = self._mul_minus_Gamma1(grad)
@@ -502,8 +535,8 @@ class _BacksteppingBase(Controller):
         f_d_dot -= mul_K_s(v_hat_dot - v_r_dot)
         if self.gyroscopic:
             # d/dt [Y_c(v_hat, v_r) theta]: bilinear in (v_hat, v_r), linear in theta.
-            f_d_dot += model.gyroscopic(theta, v_hat_dot, v_r)
-            f_d_dot += model.gyroscopic(theta, v_hat, v_r_dot)
+            inertia = M_hat.blocks[self.n :] if M_hat is not None else self._M_rest_blocks
+            f_d_dot += self._gyroscopic_pair(inertia, v_hat_dot, v_r, v_hat, v_r_dot)
         tau_d_dot = Jd_q.T @ f_d
         tau_d_dot += JT @ f_d_dot
 
