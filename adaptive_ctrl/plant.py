@@ -352,9 +352,9 @@ class Plant:
         actuator whose D is constant and whose drift is h_0 + H_v q_dot, every linear term of
         the vector field is one matrix-vector product, z = W x + c with
 
-            z = [tau - b q_dot,  q_dot,  0,  A tau + H_v q_dot + D sat(u) + h_0]
+            z = [q_dot,  0,  A tau + H_v q_dot + D sat(u) + h_0,  tau - b q_dot]
 
-        (the net torque before friction, then x_dot with its q_ddot block still to fill), and
+        (x_dot with its q_ddot block still to fill, then the net torque before friction), and
         c, which holds D sat(u) + h_0, is computed once here instead of at every call.
 
         Args:
@@ -367,7 +367,7 @@ class Plant:
         if fast is None:
             return self._held_input_general(u)
         W, D_rows, h0_rows, saturate = fast
-        c = D_rows.dot(saturate(u))  # [0, 0, 0, D sat(u)] (4n,), constant while u is held
+        c = D_rows.dot(saturate(u))  # [0, 0, D sat(u), 0] (4n,), constant while u is held
         if h0_rows is not None:
             c += h0_rows
         (n, n2, model, data, after, data_after, t_payload, _, _, _, has_friction, friction,
@@ -386,8 +386,8 @@ class Plant:
             def f(t: float, x: FloatArray) -> FloatArray:
                 z = dot(x)
                 axpy(c, z, m, 1.0)  # z += c
-                copy(aba(model, data, x[:n], x[n:n2], z[:n], conv), z, n, 0, 1, n2, 1)
-                return z[n:]
+                copy(aba(model, data, x[:n], x[n:n2], z[n3:], conv), z, n, 0, 1, n, 1)
+                return z[:n3]
 
             return f
 
@@ -395,16 +395,16 @@ class Plant:
             z = dot(x)
             z += c
             q_dot = x[n:n2]
-            net = z[:n]
+            net = z[n3:]
             if has_friction:
                 net = net - friction * tanh(q_dot / v_c)
             q = x[:n]
             q_pin = q if to_pin is None else to_pin(q)
             if t >= t_payload:
-                z[n2:n3] = aba(after, data_after, q_pin, q_dot, net, conv)
+                z[n:n2] = aba(after, data_after, q_pin, q_dot, net, conv)
             else:
-                z[n2:n3] = aba(model, data, q_pin, q_dot, net, conv)
-            return z[n:]
+                z[n:n2] = aba(model, data, q_pin, q_dot, net, conv)
+            return z[:n3]
 
         return f_general
 
@@ -465,7 +465,7 @@ class Plant:
         if inline is None:
             return rk4(self.held_input(u), t0, x0, dt, steps)
         n, dot, input_dot, h0_rows, model, data = inline
-        c = input_dot(u)  # [0, 0, 0, D u] (4n,): see held_input
+        c = input_dot(u)  # [0, 0, D u, 0] (4n,): see held_input
         if h0_rows is not None:
             c += h0_rows
         n2 = 2 * n
@@ -482,26 +482,23 @@ class Plant:
         for _ in range(steps):
             z1 = dot(x)
             axpy(c, z1, m, 1.0)
-            copy(aba(model, data, x[:n], x[n:n2], z1[:n], conv), z1, n, 0, 1, n2, 1)
-            k1 = z1[n:]
-            xs = axpy(k1, x.copy(), m3, half)
+            copy(aba(model, data, x[:n], x[n:n2], z1[m3:], conv), z1, n, 0, 1, n, 1)
+            xs = axpy(z1, x.copy(), m3, half)
             z2 = dot(xs)
             axpy(c, z2, m, 1.0)
-            copy(aba(model, data, xs[:n], xs[n:n2], z2[:n], conv), z2, n, 0, 1, n2, 1)
-            k2 = z2[n:]
-            xs = axpy(k2, x.copy(), m3, half)
+            copy(aba(model, data, xs[:n], xs[n:n2], z2[m3:], conv), z2, n, 0, 1, n, 1)
+            xs = axpy(z2, x.copy(), m3, half)
             z3 = dot(xs)
             axpy(c, z3, m, 1.0)
-            copy(aba(model, data, xs[:n], xs[n:n2], z3[:n], conv), z3, n, 0, 1, n2, 1)
-            k3 = z3[n:]
-            xs = axpy(k3, x.copy(), m3, dt)
+            copy(aba(model, data, xs[:n], xs[n:n2], z3[m3:], conv), z3, n, 0, 1, n, 1)
+            xs = axpy(z3, x.copy(), m3, dt)
             z4 = dot(xs)
             axpy(c, z4, m, 1.0)
-            copy(aba(model, data, xs[:n], xs[n:n2], z4[:n], conv), z4, n, 0, 1, n2, 1)
-            axpy(k1, x, m3, sixth)
-            axpy(k2, x, m3, third)
-            axpy(k3, x, m3, third)
-            axpy(z4[n:], x, m3, sixth)
+            copy(aba(model, data, xs[:n], xs[n:n2], z4[m3:], conv), z4, n, 0, 1, n, 1)
+            axpy(z1, x, m3, sixth)
+            axpy(z2, x, m3, third)
+            axpy(z3, x, m3, third)
+            axpy(z4, x, m3, sixth)
         return x
 
     def integrate(
@@ -622,7 +619,7 @@ def _linear_terms(
 ) -> tuple[Any, ...] | None:
     """The linear part of the held-input vector field (see :meth:`Plant.held_input`).
 
-    Returns (W (4n, 3n), D placed in the last n rows (4n, n), h_0 likewise or ``None``,
+    Returns (W (4n, 3n), D placed in the tau_dot rows (4n, n), h_0 likewise or ``None``,
     saturate), or ``None`` when the actuator is not of the constant-D, affine-drift kind.
     """
     if fast is None:
@@ -630,16 +627,16 @@ def _linear_terms(
     A, _, _, D, h0, H_v, saturate = fast
     eye = np.eye(n)
     W = np.zeros((4 * n, 3 * n))
-    W[:n, n : 2 * n] = -np.diag(damping)  # tau - b q_dot
-    W[:n, 2 * n :] = eye
-    W[n : 2 * n, n : 2 * n] = eye  # q_dot
-    W[3 * n :, 2 * n :] = A  # A tau + H_v q_dot
+    W[:n, n : 2 * n] = eye  # q_dot
+    W[2 * n : 3 * n, 2 * n :] = A  # A tau + H_v q_dot
     if H_v is not None:
-        W[3 * n :, n : 2 * n] = H_v
+        W[2 * n : 3 * n, n : 2 * n] = H_v
+    W[3 * n :, n : 2 * n] = -np.diag(damping)  # tau - b q_dot
+    W[3 * n :, 2 * n :] = eye
     D_rows = np.zeros((4 * n, n))
-    D_rows[3 * n :] = D
+    D_rows[2 * n : 3 * n] = D
     h0_rows = None
     if h0 is not None:
         h0_rows = np.zeros(4 * n)
-        h0_rows[3 * n :] = h0
+        h0_rows[2 * n : 3 * n] = h0
     return W, D_rows, h0_rows, saturate

@@ -82,15 +82,22 @@ def _aba_cost(plant: Plant, result, samples: int = 200, batch: int = 50) -> floa
 
 
 def _plant_cost(plant: Plant, result, substeps: int, periods: int = 2000) -> float:
-    """Median wall time of integrating one period of the run's plant [s] (its own x, u)."""
+    """Median wall time of integrating one period of the run's plant [s] (its own x, u).
+
+    Timed as the digital loop calls it: ``plant.rk4_applied`` on the (saturated) logged input.
+    """
     n = plant.n
     T = float(result.t[1] - result.t[0])
+    h = T / substeps
     rows = np.linspace(0, len(result) - 2, periods).astype(int)
     x = np.concatenate((result.q, result.q_dot, result.tau), axis=1)
+    u = np.array(result.u)
+    advance = plant.rk4_applied
     costs = []
     for k in rows:
+        t_k, x_k, u_k = float(result.t[k]), x[k], u[k]
         start = time.perf_counter()
-        plant.integrate(result.t[k], x[k], result.u[k], T, steps=substeps)
+        advance(t_k, x_k, u_k, h, substeps)
         costs.append(time.perf_counter() - start)
     assert x.shape[1] == 3 * n
     return statistics.median(costs)
