@@ -257,6 +257,9 @@ class ComputedTorque(_RigidBodyBaseline):
         q_pin = q if self._identity_map else self._arm.to_pinocchio(q)
         tau_cmd = pin.rnea(self._pin_model, self._pin_data, q_pin, q_dot, a)
         self.signals = {"tau_cmd": tau_cmd, "e_q": e}
+        scalar = self._tau_to_u_scalar
+        if scalar is not None:
+            return scalar * tau_cmd, _EMPTY
         return self._input(tau_cmd, meas, t), _EMPTY
 
     def step(self, t: float, meas: Measurement, ref: Reference, dt: float) -> np.ndarray:
