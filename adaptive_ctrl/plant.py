@@ -36,6 +36,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.blas import daxpy as _daxpy
 from scipy.linalg.blas import dcopy as _dcopy
+from scipy.linalg.blas import dgemv as _dgemv
 
 from .actuators import Actuator
 from .arm import Arm
@@ -273,7 +274,16 @@ class Plant:
             and payload is None
         ):
             W, D_rows, h0_rows, _ = self._linear
-            self._rk4_inline = (n, W.dot, D_rows.dot, h0_rows, self.model, self._data)
+            # Work buffers of rk4_applied, with their views made once: the state, the stage
+            # state (q and q_dot views for ABA), and the four stage products z (net torque
+            # views). A plant is not re-entrant anyway (it owns one Pinocchio data).
+            X, S = np.zeros(3 * n), np.zeros(3 * n)
+            Z = [np.zeros(4 * n) for _ in range(4)]
+            self._rk4_inline = (
+                n, W.T, D_rows.dot, h0_rows, self.model, self._data,
+                X, X[:n], X[n : 2 * n], S, S[:n], S[n : 2 * n],
+                *Z, *(z[3 * n :] for z in Z),
+            )  # fmt: skip
 
     # -- layout ---------------------------------------------------------------------------------
     @property
@@ -464,42 +474,43 @@ class Plant:
         inline = self._rk4_inline
         if inline is None:
             return rk4(self.held_input(u), t0, x0, dt, steps)
-        n, dot, input_dot, h0_rows, model, data = inline
+        (n, W_T, input_dot, h0_rows, model, data, X, Xq, Xv, S, Sq, Sv,
+         Z1, Z2, Z3, Z4, N1, N2, N3, N4) = inline  # fmt: skip
         c = input_dot(u)  # [0, 0, D u, 0] (4n,): see held_input
         if h0_rows is not None:
             c += h0_rows
-        n2 = 2 * n
         m = 4 * n
         m3 = 3 * n
         aba = pin.aba
         conv = _ABA_CONVENTION
         axpy = _daxpy
         copy = _dcopy
+        gemv = _dgemv  # z <- W x into a buffer: (W^T)^T x, the product numpy's W.dot(x) makes
         half = 0.5 * dt
         third = dt / 3.0
         sixth = dt / 6.0
-        x = np.array(x0, dtype=np.float64)
+        copy(np.asarray(x0, dtype=np.float64), X, m3)
         for _ in range(steps):
-            z1 = dot(x)
-            axpy(c, z1, m, 1.0)
-            copy(aba(model, data, x[:n], x[n:n2], z1[m3:], conv), z1, n, 0, 1, n, 1)
-            xs = axpy(z1, x.copy(), m3, half)
-            z2 = dot(xs)
-            axpy(c, z2, m, 1.0)
-            copy(aba(model, data, xs[:n], xs[n:n2], z2[m3:], conv), z2, n, 0, 1, n, 1)
-            xs = axpy(z2, x.copy(), m3, half)
-            z3 = dot(xs)
-            axpy(c, z3, m, 1.0)
-            copy(aba(model, data, xs[:n], xs[n:n2], z3[m3:], conv), z3, n, 0, 1, n, 1)
-            xs = axpy(z3, x.copy(), m3, dt)
-            z4 = dot(xs)
-            axpy(c, z4, m, 1.0)
-            copy(aba(model, data, xs[:n], xs[n:n2], z4[m3:], conv), z4, n, 0, 1, n, 1)
-            axpy(z1, x, m3, sixth)
-            axpy(z2, x, m3, third)
-            axpy(z3, x, m3, third)
-            axpy(z4, x, m3, sixth)
-        return x
+            gemv(1.0, W_T, X, 0.0, Z1, 0, 1, 0, 1, 1, 1)
+            axpy(c, Z1, m, 1.0)
+            copy(aba(model, data, Xq, Xv, N1, conv), Z1, n, 0, 1, n, 1)
+            axpy(Z1, copy(X, S, m3), m3, half)
+            gemv(1.0, W_T, S, 0.0, Z2, 0, 1, 0, 1, 1, 1)
+            axpy(c, Z2, m, 1.0)
+            copy(aba(model, data, Sq, Sv, N2, conv), Z2, n, 0, 1, n, 1)
+            axpy(Z2, copy(X, S, m3), m3, half)
+            gemv(1.0, W_T, S, 0.0, Z3, 0, 1, 0, 1, 1, 1)
+            axpy(c, Z3, m, 1.0)
+            copy(aba(model, data, Sq, Sv, N3, conv), Z3, n, 0, 1, n, 1)
+            axpy(Z3, copy(X, S, m3), m3, dt)
+            gemv(1.0, W_T, S, 0.0, Z4, 0, 1, 0, 1, 1, 1)
+            axpy(c, Z4, m, 1.0)
+            copy(aba(model, data, Sq, Sv, N4, conv), Z4, n, 0, 1, n, 1)
+            axpy(Z1, X, m3, sixth)
+            axpy(Z2, X, m3, third)
+            axpy(Z3, X, m3, third)
+            axpy(Z4, X, m3, sixth)
+        return X.copy()
 
     def integrate(
         self,
