@@ -1,6 +1,6 @@
 """Cost of one digital step of controller (a), beside the cost of the Pinocchio calls it makes.
 
-For paper_2dof (the paper's study) and panda (all 70 parameters adapted, gyroscopic extension on,
+For paper_2dof (the paper's study) and panda (all 49 parameters adapted, gyroscopic extension on,
 and masses only), the median over repeats of one ``ObserverBacksteppingController.step`` at a
 state taken from a short closed-loop run, beside the time of replaying exactly the Pinocchio calls
 that one step makes (recorded by wrapping the ``pinocchio`` functions for one step), and their
@@ -146,7 +146,7 @@ def main() -> int:
     cases = [
         ("paper_2dof", "masses", False, "paper's study, masses adapted"),
         ("panda", "masses", False, "masses adapted"),
-        ("panda", "all", True, "all 70 parameters, gyroscopic on"),
+        ("panda", "all", True, "all 49 parameters, gyroscopic on"),
     ]
     print(
         f"{'robot':<12s} {'case':<36s} {'step [us]':>10s} {'pinocchio [us]':>14s} "
