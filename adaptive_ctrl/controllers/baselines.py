@@ -139,7 +139,32 @@ class _RigidBodyBaseline(Controller):
         return f"{type(self).__name__}({self.model.arm.name!r}, {gains})"
 
 
-class PDGravity(_RigidBodyBaseline):
+class _PDBaseline(_RigidBodyBaseline):
+    """A stateless baseline with gains K_p, K_d and a Pinocchio model of the believed parameters."""
+
+    def __init__(
+        self,
+        model: NonMinimalModel,
+        actuator: Actuator,
+        Kp: ArrayLike,
+        Kd: ArrayLike,
+        theta_hat: ArrayLike | None = None,
+    ) -> None:
+        super().__init__(model, actuator, theta_hat)
+        self.Kp = _gain(Kp, self.n, "Kp")
+        self.Kd = _gain(Kd, self.n, "Kd")
+        self._pin_model = model.pinocchio_model(self.theta_hat0)
+        self._pin_data = self._pin_model.createData()
+
+    def _gains(self) -> dict[str, np.ndarray]:
+        return {"Kp": self.Kp, "Kd": self.Kd}
+
+    def step(self, t: float, meas: Measurement, ref: Reference, dt: float) -> np.ndarray:
+        """Return u at the sample (the controller has no state)."""
+        return self.evaluate(t, _EMPTY, meas, ref)[0]
+
+
+class PDGravity(_PDBaseline):
     """PD control with gravity compensation: tau_cmd = g_hat(q) - K_p e - K_d e_dot.
 
     Args:
@@ -159,23 +184,6 @@ class PDGravity(_RigidBodyBaseline):
 
     name = "PD+gravity"
 
-    def __init__(
-        self,
-        model: NonMinimalModel,
-        actuator: Actuator,
-        Kp: ArrayLike,
-        Kd: ArrayLike,
-        theta_hat: ArrayLike | None = None,
-    ) -> None:
-        super().__init__(model, actuator, theta_hat)
-        self.Kp = _gain(Kp, self.n, "Kp")
-        self.Kd = _gain(Kd, self.n, "Kd")
-        self._pin_model = model.pinocchio_model(self.theta_hat0)
-        self._pin_data = self._pin_model.createData()
-
-    def _gains(self) -> dict[str, np.ndarray]:
-        return {"Kp": self.Kp, "Kd": self.Kd}
-
     def evaluate(
         self, t: float, x_c: np.ndarray, meas: Measurement, ref: Reference
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -186,12 +194,8 @@ class PDGravity(_RigidBodyBaseline):
         self.signals = {"tau_cmd": tau_cmd, "e_q": e}
         return self._input(tau_cmd, meas, t), _EMPTY
 
-    def step(self, t: float, meas: Measurement, ref: Reference, dt: float) -> np.ndarray:
-        """Return u at the sample (the controller has no state)."""
-        return self.evaluate(t, _EMPTY, meas, ref)[0]
 
-
-class ComputedTorque(_RigidBodyBaseline):
+class ComputedTorque(_PDBaseline):
     """Computed torque: tau_cmd = M_hat(q) (q_d_ddot - K_d e_dot - K_p e) + n_hat(q, q_dot).
 
     Evaluated as one RNEA call on ``model.pinocchio_model(theta_hat)`` with the commanded
@@ -222,20 +226,13 @@ class ComputedTorque(_RigidBodyBaseline):
         Kd: ArrayLike,
         theta_hat: ArrayLike | None = None,
     ) -> None:
-        super().__init__(model, actuator, theta_hat)
-        self.Kp = _gain(Kp, self.n, "Kp")
-        self.Kd = _gain(Kd, self.n, "Kd")
+        super().__init__(model, actuator, Kp, Kd, theta_hat)
         self._kp = _diagonal(self.Kp)
         self._kd = _diagonal(self.Kd)
         self._kp_kd: tuple[int, float, float] | None = None
         kp, kd = self._kp, self._kd
         if kp is not None and kd is not None and np.all(kp == kp[0]) and np.all(kd == kd[0]):
             self._kp_kd = (self.n, -float(kd[0]), -float(kp[0]))
-        self._pin_model = model.pinocchio_model(self.theta_hat0)
-        self._pin_data = self._pin_model.createData()
-
-    def _gains(self) -> dict[str, np.ndarray]:
-        return {"Kp": self.Kp, "Kd": self.Kd}
 
     def evaluate(
         self, t: float, x_c: np.ndarray, meas: Measurement, ref: Reference
@@ -261,10 +258,6 @@ class ComputedTorque(_RigidBodyBaseline):
         if scalar is not None:
             return scalar * tau_cmd, _EMPTY
         return self._input(tau_cmd, meas, t), _EMPTY
-
-    def step(self, t: float, meas: Measurement, ref: Reference, dt: float) -> np.ndarray:
-        """Return u at the sample (the controller has no state)."""
-        return self.evaluate(t, _EMPTY, meas, ref)[0]
 
 
 class SlotineLi(_RigidBodyBaseline):
