@@ -250,6 +250,17 @@ def _reproduce(args: argparse.Namespace) -> int:
         f"  final theta_hat (masses, true {comparison['theta_true']}): (a) "
         f"{np.round(theta['a'], 4).tolist()}, (b) {np.round(theta['b'], 4).tolist()}"
     )
+    # The sufficient condition of the paper's proof, for the gains of the run (eq. (32)).
+    from .lyapunov import gain_condition
+
+    built = studies["a"].build()
+    report = gain_condition(built.controller, built.trajectory, t_end=args.duration)
+    condition = "satisfied" if report.satisfied else "NOT satisfied (the loop converges anyway)"
+    print(
+        f"  gain condition H1 > 0 of eq. (32) for the paper's gains: {condition}; smallest "
+        f"eigenvalue {report.min_eigenvalue:.4g} (k_Jm = {report.k_Jm:.3g}, "
+        f"k_JM = {report.k_JM:.3g} sampled over the joint range)"
+    )
     same = comparison["a_identical_without_noise"]
     print(
         "  (a) with and without the sensor noise and fault: "
