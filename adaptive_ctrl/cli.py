@@ -255,7 +255,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 
     built = studies["a"].build()
     report = gain_condition(built.controller, built.trajectory, t_end=args.duration)
-    condition = "satisfied" if report.satisfied else "NOT satisfied (the loop converges anyway)"
+    condition = "satisfied" if report.satisfied else "NOT satisfied"
     print(
         f"  gain condition H1 > 0 of eq. (32) for the paper's gains: {condition}; smallest "
         f"eigenvalue {report.min_eigenvalue:.4g} (k_Jm = {report.k_Jm:.3g}, "
