@@ -138,6 +138,7 @@ def _relative(paths: Sequence[Path], out: Path) -> str:
 def _reproduce(args: argparse.Namespace) -> int:
     from .plotting import (
         fig_control_inputs,
+        fig_lyapunov,
         fig_torque_estimation_error,
         fig_tracking_errors,
         save_figure,
@@ -187,6 +188,11 @@ def _reproduce(args: argparse.Namespace) -> int:
         "fig2_tracking_errors": fig_tracking_errors(ra, rb),
         "fig3_control_inputs": fig_control_inputs(ra, rb),
     }
+    # V(t) and the terms of V_dot of controller (a)'s noisy run: the truth is known here.
+    from .lyapunov import lyapunov_terms
+
+    controller_a = studies["a"].build().controller
+    figures["fig4_lyapunov"] = fig_lyapunov(lyapunov_terms(ra, controller_a), ra.t)
     for name, fig in figures.items():
         written.extend(save_figure(fig, out / name))
     # (a)'s figures from the exact-sensor run, compared byte for byte with the ones above.

@@ -30,6 +30,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = [
     "fig_control_inputs",
+    "fig_lyapunov",
     "fig_torque_estimation_error",
     "fig_tracking_errors",
     "plot_comparison",
@@ -125,6 +126,55 @@ def fig_torque_estimation_error(
     ax.set_title(title or "Fig. 1: joint torque estimation error, controller (a)")
     ax.legend(loc="upper right")
     ax.grid(alpha=0.3)
+    return fig
+
+
+_TERM_LABELS = {
+    "s_Ks_s": r"$-s^T K_s s$",
+    "z1_c1_z1": r"$-z_1^T c_1 z_1$",
+    "qt_KqKo1_qt": r"$-\tilde q^T K_q K_{o1} \tilde q$",
+    "vt_Ko2_vt": r"$-\tilde v^T K_{o2} \tilde v$",
+    "taut_Q_taut": r"$-\frac{1}{2}\tilde\tau^T Q \tilde\tau$",
+    "eq_KL_eq": r"$-e_q^T K_\Lambda e_q$",
+    "eq_Jp_s": r"$e_q^T J^+ s$",
+    "cross_rho": r"$-s^T M \partial_q(v_r) \dot{\tilde q}$",
+    "vt_Jperp_f": r"$\tilde v^T J_\perp f$",
+}
+
+
+def fig_lyapunov(
+    terms: Mapping[str, np.ndarray], t: np.ndarray, *, title: str | None = None
+) -> Figure:
+    """V(t) and the terms of V_dot along a run (design note, section 7).
+
+    Args:
+        terms: the output of :func:`adaptive_ctrl.lyapunov.lyapunov_terms`.
+        t: the run's sample times (N,) [s].
+        title: the figure title.
+
+    Raises:
+        ShapeError: ``terms`` lacks ``"V"`` or a term of V_dot.
+    """
+    missing = [k for k in ("V", "V_dot", *_TERM_LABELS) if k not in terms]
+    if missing:
+        raise ShapeError(f"the Lyapunov terms lack {missing}; use lyapunov_terms(result, ...).")
+    fig = Figure(figsize=(6.4, 6.0), layout="constrained")
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    top.semilogy(t, np.maximum(terms["V"], 1e-300), color="C0", lw=1.2, label="$V$")
+    top.set_ylabel("V")
+    top.grid(alpha=0.3, which="both")
+    top.legend(loc="upper right")
+    top.set_title("Lyapunov function (33) along the run", fontsize=10)
+    for j, (key, label) in enumerate(_TERM_LABELS.items()):
+        bottom.plot(t, terms[key], _style(j), color=_COLORS[j % len(_COLORS)], lw=0.9,
+                    label=label)  # fmt: skip
+    bottom.plot(t, terms["V_dot"], color="k", lw=1.2, label=r"$\dot V$ (sum)")
+    bottom.set_yscale("symlog", linthresh=1e-3)
+    bottom.set_ylabel(r"terms of $\dot V$")
+    bottom.set_xlabel("t [s]")
+    bottom.grid(alpha=0.3)
+    bottom.legend(loc="lower right", fontsize=7, ncol=2)
+    fig.suptitle(title or "Lyapunov function and the terms of its derivative, controller (a)")
     return fig
 
 

@@ -181,3 +181,21 @@ def test_save_figure_writes_png_and_svg_atomically(tmp_path):
     first = {p.name: p.read_bytes() for p in paths}
     save_figure(fig_tracking_errors(_result("a"), _result("b")), tmp_path / "figs" / "fig2")
     assert {p.name: p.read_bytes() for p in paths} == first
+
+
+def test_lyapunov_figure_draws_v_and_every_term():
+    """fig_lyapunov draws V on a log axis and the nine terms of V_dot plus their sum."""
+    import numpy as np
+
+    from adaptive_ctrl.lyapunov import lyapunov_terms
+    from adaptive_ctrl.plotting import fig_lyapunov
+    from adaptive_ctrl.studies import paper_study
+
+    study = paper_study("a", noisy=False, duration=0.2)
+    result = study.run()
+    terms = lyapunov_terms(result, study.build().controller)
+    fig = fig_lyapunov(terms, result.t)
+    top, bottom = fig.axes
+    assert top.get_yscale() == "log"
+    assert len(bottom.get_lines()) == 10
+    np.testing.assert_allclose(bottom.get_lines()[-1].get_ydata(), terms["V_dot"])
