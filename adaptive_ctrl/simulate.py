@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -77,6 +77,7 @@ def simulate(
     progress: bool | None = None,
     max_state: float = 1e6,
     ivp_options: Mapping[str, Any] | None = None,
+    callback: Callable[[float, np.ndarray, np.ndarray], Any] | None = None,
 ) -> Result:
     """Simulate the closed loop (see the module docstring for the two loops).
 
@@ -105,6 +106,10 @@ def simulate(
             always, ``False`` never.
         max_state: divergence threshold on every entry of the plant state, > 0.
         ivp_options: keyword arguments for ``scipy.integrate.solve_ivp``.
+        callback: called as ``callback(t, q, q_d)`` at every logged sample, with the true q and
+            the desired q_d (both (n,), copies); for example
+            ``adaptive_ctrl.viewer.LiveView(arm).as_callback()`` streams the run to a meshcat
+            server as it is computed.
 
     Returns:
         The :class:`~adaptive_ctrl.results.Result`, K + 1 samples at t_k = k T.
@@ -156,13 +161,14 @@ def simulate(
                 _run_digital(
                     plant, controller, trajectory, sensors, x0, log, bar,
                     T=T, K=K, order=order, substeps=substeps, integrator=integrator,
-                    ivp_options=ivp_options, max_state=max_state,
+                    ivp_options=ivp_options, max_state=max_state, callback=callback,
                 )  # fmt: skip
             else:
                 _run_continuous(
                     plant, controller, trajectory, x0, log, bar,
                     T=T, K=K, order=order, substeps=substeps, integrator=integrator,
                     ivp_options=ivp_options, max_state=max_state, with_torque=with_torque,
+                    callback=callback,
                 )  # fmt: skip
     finally:
         if bar is not None:
@@ -187,6 +193,7 @@ def _run_digital(
     integrator: str,
     ivp_options: Mapping[str, Any] | None,
     max_state: float,
+    callback: Callable[[float, np.ndarray, np.ndarray], Any] | None = None,
 ) -> None:
     n = plant.n
     n2 = 2 * n
@@ -262,6 +269,8 @@ def _run_digital(
             if meas_width > n2:
                 row[n2:] = meas.tau
         log_signals(k, controller.signals)
+        if callback is not None:
+            callback(t, x[:n].copy(), np.array(R0[j]))
         if k == K:
             break
         if inline_rk4:
@@ -303,6 +312,7 @@ def _run_continuous(
     ivp_options: Mapping[str, Any] | None,
     max_state: float,
     with_torque: bool,
+    callback: Callable[[float, np.ndarray, np.ndarray], Any] | None = None,
 ) -> None:
     n = plant.n
     n2, n3 = 2 * n, 3 * n
@@ -362,6 +372,8 @@ def _run_continuous(
         if L_mtau is not None:
             L_mtau[k] = meas.tau
         log.signals(k, controller.signals)
+        if callback is not None:
+            callback(t, x[:n].copy(), np.array(values[0]))
         if k == K:
             break
         if integrator == "rk4":

@@ -379,3 +379,18 @@ def test_continuous_mode_refuses_noisy_sensors(paper):
     with pytest.raises(SimulationError, match="exact measurements"):
         simulate(arm, Actuator.paper(2), _pd(model), PaperTrajectory(), duration=0.1,
                  mode="continuous", sensors=Sensors(Channel(noise_std=0.1)))  # fmt: skip
+
+
+@pytest.mark.parametrize("mode", ["digital", "continuous"])
+def test_callback_sees_every_logged_sample(paper, mode):
+    """callback(t, q, q_d) is called at every logged sample with the logged q and q_d."""
+    arm, model = paper
+    seen = []
+    result = simulate(
+        arm, Actuator.paper(), _pd(model), PaperTrajectory(), duration=0.05, mode=mode,
+        callback=lambda t, q, q_d: seen.append((t, q, q_d)),
+    )  # fmt: skip
+    assert len(seen) == len(result)
+    np.testing.assert_array_equal([s[0] for s in seen], result.t)
+    np.testing.assert_array_equal(np.array([s[1] for s in seen]), result.q)
+    np.testing.assert_allclose(np.array([s[2] for s in seen]), result.q_d, rtol=0, atol=1e-15)

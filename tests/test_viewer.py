@@ -579,3 +579,22 @@ def test_live_view_throttles_and_shows_the_last_state(paper_arm):
         assert ghost_visible[-1] is True
         with pytest.raises(ShapeError, match=r"q has shape \(3,\)"):
             live.update(2.0, [0.0, 0.0, 0.0])
+
+
+def test_a_running_simulation_streams_to_the_live_view(paper_arm):
+    """simulate(..., callback=LiveView(arm).as_callback()) draws the run while it is computed."""
+    from adaptive_ctrl.actuators import Actuator
+    from adaptive_ctrl.controllers.baselines import PDGravity
+    from adaptive_ctrl.nonminimal import NonMinimalModel
+    from adaptive_ctrl.simulate import simulate
+    from adaptive_ctrl.trajectories import PaperTrajectory
+
+    model = NonMinimalModel(paper_arm)
+    controller = PDGravity(model, Actuator.paper(), Kp=50.0, Kd=10.0)
+    with LiveView(paper_arm) as live:
+        result = simulate(
+            paper_arm, Actuator.paper(), controller, PaperTrajectory(), duration=0.5,
+            callback=live.as_callback(rate_hz=1000.0),
+        )  # fmt: skip
+        assert live.updates >= 2
+        assert live.time == pytest.approx(result.t[-1], abs=0.1)
