@@ -272,6 +272,10 @@ class Result:
         try:
             with os.fdopen(fd, "wb") as fh:
                 np.savez(fh, allow_pickle=False, **arrays)
+            # mkstemp makes the file 0600; give it the mode of a normally created file.
+            mask = os.umask(0o022)
+            os.umask(mask)
+            os.chmod(tmp, 0o666 & ~mask)
             os.replace(tmp, target)
         except BaseException:
             if os.path.exists(tmp):

@@ -192,3 +192,14 @@ def _fields(rng, N=5, n=3):
     }
     out["t"] = np.arange(N, dtype=float)
     return out
+
+
+def test_saved_file_has_the_normal_mode(tmp_path):
+    """A saved Result gets the mode of a normally created file (not mkstemp's 0600)."""
+    probe = tmp_path / "probe"
+    probe.write_text("")
+    t = np.linspace(0.0, 1.0, 3)
+    z = np.zeros((3, 2))
+    result = Result(t, z, z, z, z, z, z, z, z, z)
+    path = result.save(tmp_path / "run.npz")
+    assert os.stat(path).st_mode & 0o777 == os.stat(probe).st_mode & 0o777
