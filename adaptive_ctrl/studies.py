@@ -523,6 +523,29 @@ class RobotSpec:
         return _section_dict(self)
 
 
+def _kind_section(
+    d: Any, path: str, parameters: Mapping[str, Mapping[str, Any]], label: str
+) -> tuple[str, FrozenDict]:
+    """Check a section of the form {kind = ..., parameters = {...}}: the kind, then its keys."""
+    table = _table(d, path, {"kind": _Key(_choice(tuple(parameters))), "parameters": _Key(_raw)})
+    kind = table.get("kind", "paper")
+    params = _table(
+        table.get("parameters", {}),
+        f"{path}.parameters",
+        parameters[kind],
+        what=f"{label} kind {kind!r}",
+    )
+    return kind, _freeze(params)
+
+
+def _kind_dict(kind: str, parameters: Mapping[str, Any]) -> dict[str, Any]:
+    """A {kind, parameters} section as plain values."""
+    out: dict[str, Any] = {"kind": kind}
+    if parameters:
+        out["parameters"] = _thaw(parameters)
+    return out
+
+
 @dataclass(frozen=True)
 class ActuatorSpec:
     """The true actuator (the controller believes the same one).
@@ -540,24 +563,11 @@ class ActuatorSpec:
     @classmethod
     def from_dict(cls, d: Any, path: str = "actuator") -> ActuatorSpec:
         """Check and build the section."""
-        table = _table(
-            d, path, {"kind": _Key(_choice(tuple(_ACTUATOR_PARAMETERS))), "parameters": _Key(_raw)}
-        )
-        kind = table.get("kind", "paper")
-        params = _table(
-            table.get("parameters", {}),
-            f"{path}.parameters",
-            _ACTUATOR_PARAMETERS[kind],
-            what=f"actuator kind {kind!r}",
-        )
-        return cls(kind, _freeze(params))
+        return cls(*_kind_section(d, path, _ACTUATOR_PARAMETERS, "actuator"))
 
     def to_dict(self) -> dict[str, Any]:
         """The section as plain values."""
-        out: dict[str, Any] = {"kind": self.kind}
-        if self.parameters:
-            out["parameters"] = _thaw(self.parameters)
-        return out
+        return _kind_dict(self.kind, self.parameters)
 
 
 @dataclass(frozen=True)
@@ -653,26 +663,11 @@ class TrajectorySpec:
     @classmethod
     def from_dict(cls, d: Any, path: str = "trajectory") -> TrajectorySpec:
         """Check and build the section."""
-        table = _table(
-            d,
-            path,
-            {"kind": _Key(_choice(tuple(_TRAJECTORY_PARAMETERS))), "parameters": _Key(_raw)},
-        )
-        kind = table.get("kind", "paper")
-        params = _table(
-            table.get("parameters", {}),
-            f"{path}.parameters",
-            _TRAJECTORY_PARAMETERS[kind],
-            what=f"trajectory kind {kind!r}",
-        )
-        return cls(kind, _freeze(params))
+        return cls(*_kind_section(d, path, _TRAJECTORY_PARAMETERS, "trajectory"))
 
     def to_dict(self) -> dict[str, Any]:
         """The section as plain values."""
-        out: dict[str, Any] = {"kind": self.kind}
-        if self.parameters:
-            out["parameters"] = _thaw(self.parameters)
-        return out
+        return _kind_dict(self.kind, self.parameters)
 
 
 @dataclass(frozen=True)
