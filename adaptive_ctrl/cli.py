@@ -91,12 +91,6 @@ def _chmod_default(path: Path) -> None:
     os.chmod(path, 0o666 & ~mask)
 
 
-def _save_result(result: Result, path: Path) -> Path:
-    result.save(path)  # atomic (temporary file + os.replace)
-    _chmod_default(path)
-    return path
-
-
 def _save_replay(result: Result, path: Path, title: str) -> Path | None:
     """Write the meshcat HTML replay atomically; None (with a note) without the viewer extra."""
     from .exceptions import MissingExtraError
@@ -181,7 +175,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     for name, study in studies.items():
         written.append(write_atomic(out / f"study_{name}.toml", study.to_toml()))
     for name, result in results.items():
-        written.append(_save_result(result, out / f"{name}.npz"))
+        written.append(result.save(out / f"{name}.npz"))
 
     figures = {
         "fig1_torque_estimation_error": fig_torque_estimation_error(ra),
@@ -338,14 +332,14 @@ def _run(args: argparse.Namespace) -> int:
         result = study.run(progress=args.progress)
     except SimulationDiverged as err:
         if err.result is not None and len(err.result) > 0:
-            written.append(_save_result(err.result, out / "result_partial.npz"))
+            written.append(err.result.save(out / "result_partial.npz"))
         print(f"adaptive-ctrl: the run diverged: {err}", file=sys.stderr)
         print(f"Wrote to {out}/: {_relative(written, out)}")
         return 1
     elapsed = time.perf_counter() - start
     outputs = study.outputs
     if outputs.result:
-        written.append(_save_result(result, out / "result.npz"))
+        written.append(result.save(out / "result.npz"))
     t_end = float(result.t[-1])
     metrics = {}
     for t0, t1 in study.metric_windows():

@@ -48,7 +48,7 @@ import webbrowser
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from string import Template
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 import pinocchio as pin
@@ -884,7 +884,24 @@ def _page(
 
 
 # -- replay ----------------------------------------------------------------------------------
-class Replay:
+class _OwnsServer:
+    """A context manager that stops the meshcat server it started (a given viewer keeps running)."""
+
+    _server: Any = None
+
+    def close(self) -> None:
+        """Stop the meshcat server this object started (a given viewer is left running)."""
+        if self._server is not None:
+            self._server.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class Replay(_OwnsServer):
     """A run replayed in meshcat: the page of a meshcat server, and the same scene as HTML.
 
     Build one with :func:`replay`. The animation runs at real time (the slider shows the time
@@ -960,17 +977,6 @@ class Replay:
         if self.url is None:
             raise RuntimeError("an offline replay has no server page; use save_html() instead.")
         webbrowser.open(self.url, new=2)
-
-    def close(self) -> None:
-        """Stop the meshcat server this replay started (a given viewer is left running)."""
-        if self._server is not None:
-            self._server.close()
-
-    def __enter__(self) -> Replay:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def __repr__(self) -> str:
         where = self.url or "offline"
@@ -1189,7 +1195,7 @@ def export_html(
 
 
 # -- live view -------------------------------------------------------------------------------
-class LiveView:
+class LiveView(_OwnsServer):
     """The arm drawn live in meshcat while a simulation runs.
 
     ``LiveView(arm)`` starts a meshcat server on localhost (see :attr:`url`); each
@@ -1314,17 +1320,6 @@ class LiveView:
             self.update(t, q, q_d)
 
         return callback
-
-    def close(self) -> None:
-        """Stop the meshcat server this view started (a given viewer is left running)."""
-        if self._server is not None:
-            self._server.close()
-
-    def __enter__(self) -> LiveView:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def __repr__(self) -> str:
         return f"LiveView({self.arm.name!r}, {self.url}, updates={self.updates})"
