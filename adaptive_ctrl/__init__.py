@@ -30,6 +30,7 @@ from .exceptions import (
     TrajectoryError,
     UnsupportedJointError,
 )
+from .friction import JointFriction
 from .gains import BacksteppingGains
 from .lyapunov import gain_condition, lyapunov_terms
 from .nonminimal import BlockDiagonal, NonMinimalModel
@@ -65,6 +66,7 @@ __all__ = [
     "GainError",
     "Hold",
     "InertiaError",
+    "JointFriction",
     "Measurement",
     "MissingExtraError",
     "NonMinimalModel",

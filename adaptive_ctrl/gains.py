@@ -87,6 +87,7 @@ class ResolvedGains:
         Gamma1: (p, p), eq. (20), p = number of adapted parameters.
         Gamma2: (pa, pa) or None, eq. (21).
         P_inv: inverse of P.
+        Gamma_f: (2n, 2n) or None, the friction adaptation gain.
     """
 
     K_L: np.ndarray
@@ -100,6 +101,7 @@ class ResolvedGains:
     Gamma1: np.ndarray
     Gamma2: np.ndarray | None
     P_inv: np.ndarray
+    Gamma_f: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -121,6 +123,8 @@ class BacksteppingGains:
         P: torque observer weight (18); P A + A^T P must be negative definite.
         Gamma1: adaptation gain of the rigid-body parameters (20).
         Gamma2: adaptation gain of the actuator parameters (21).
+        Gamma_f: adaptation gain of the joint friction [b_1..b_n, f_c,1..f_c,n] (2n x 2n), used
+            with ``friction="adapt"`` only.
     """
 
     K_L: Any = 150.0
@@ -132,6 +136,7 @@ class BacksteppingGains:
     P: Any = 0.1
     Gamma1: Any = 1e-3
     Gamma2: Any = None
+    Gamma_f: Any = None
     _tags: tuple[str, ...] = field(default=(), repr=False, compare=False)
 
     @classmethod
@@ -153,6 +158,110 @@ class BacksteppingGains:
             _tags=("paper",),
         )
 
+    @classmethod
+    def for_arm(
+        cls,
+        model: Any,
+        actuator: Any = None,
+        *,
+        theta_nominal: np.ndarray | None = None,
+        adapted: Any = "masses",
+        control_period: float = 1e-3,
+        tracking: float = 150.0,
+        velocity: float = 5.0,
+        torque: float = 1.0,
+        observer: float = 100.0,
+        position_observer: float = 0.1,
+        torque_observer: float = 10.0,
+        observer_coupling: float = 1.0,
+        adaptation: float = 1e-2,
+        friction_adaptation: float = 1.0,
+    ) -> BacksteppingGains:
+        """Gains for any arm, from bandwidths and the arm's nominal inertia.
+
+        Every argument after ``control_period`` is a rate in 1/s (or rad/s) that a control
+        engineer would choose; the matrices follow from the arm's nominal parameters, so the
+        same numbers suit a 1 kg planar arm and a 7-joint arm with 1e-4 kg m^2 wrists:
+
+        - K_L = tracking I: e_q decays at this rate once s = 0 (14).
+        - K_s = velocity M_nom: s decays at this rate (16); inertia-weighted, so that J^T K_s J
+          = velocity J^T M_nom J, a rate on every joint whatever its inertia.
+        - c1 = torque I: the torque error z1 decays at this rate (23).
+        - K_o2 = observer M_nom: the observer's velocity error decays at this rate (17).
+        - K_o1 = position_observer I (19).
+        - P = diag(1 / (torque_observer^2 m_ii)), m_ii the diagonal of the joint-space mass
+          matrix J^T M_nom J at the arm's neutral configuration: the torque observer (18) and the
+          velocity observer then couple at about ``torque_observer`` rad/s on every joint.
+        - K_q = diag(observer_coupling^2 m_ii) (17): q_tilde couples into the observer at
+          about ``observer_coupling`` rad/s.
+        - Gamma1 = adaptation diag(scale_j^2) (20), scale_j the nominal size of parameter j
+          (its mass, the mean principal moment of its body, its armature): every estimate then
+          moves at a comparable relative rate.
+        - Gamma_f = friction_adaptation I, for ``friction="adapt"``.
+
+        Args:
+            model: the arm's :class:`~adaptive_ctrl.nonminimal.NonMinimalModel`.
+            actuator: the actuator (unused by the rule today; P's condition P A + A^T P < 0 is
+                checked when a controller resolves the gains).
+            theta_nominal: the parameters the controller believes; default the model's.
+            adapted: the adapted subset (as for the controllers), which sizes Gamma1.
+            control_period: the controller's period T [s]: every rate must be at most
+                2 pi / (10 T) (a tenth of the sampling frequency in rad/s).
+            tracking, velocity, torque, observer, position_observer: rates [1/s].
+            torque_observer, observer_coupling: natural frequencies [rad/s].
+            adaptation: relative adaptation rate (Gamma1 in units of scale_j^2).
+            friction_adaptation: friction adaptation gain.
+
+        Raises:
+            GainError: a rate is not a positive number, or is faster than the control rate
+                can carry.
+        """
+        if not (np.isfinite(control_period) and control_period > 0.0):
+            raise GainError(
+                f"control_period must be a positive number of seconds; got {control_period!r}."
+            )
+        limit = 2.0 * np.pi / (10.0 * control_period)
+        rates = {
+            "tracking": tracking,
+            "velocity": velocity,
+            "torque": torque,
+            "observer": observer,
+            "position_observer": position_observer,
+            "torque_observer": torque_observer,
+            "observer_coupling": observer_coupling,
+        }
+        for name, value in {**rates, "adaptation": adaptation}.items():
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise GainError(f"for_arm: {name} must be a number; got {value!r}.")
+            if not (np.isfinite(value) and value > 0.0):
+                raise GainError(f"for_arm: {name} must be positive and finite; got {value!r}.")
+        for name, value in rates.items():
+            if value > limit:
+                raise GainError(
+                    f"for_arm: {name} = {value:g} 1/s is faster than the control rate can carry: "
+                    f"at a period of {control_period:g} s the limit is 2 pi / (10 T) = "
+                    f"{limit:.4g} 1/s. Lower {name} or shorten the control period."
+                )
+        theta = model.true_parameters() if theta_nominal is None else np.asarray(theta_nominal)
+        theta = model.check_parameters(theta, "theta_nominal")
+        M_nom = model.mass_matrix(theta)
+        q0 = model.arm.neutral()
+        m_q = np.diag(model.joint_mass_matrix(q0, theta)).copy()
+        index = model.select(adapted)
+        scale = _parameter_scales(model, theta)
+        return cls(
+            K_L=float(tracking),
+            K_s=velocity * M_nom,
+            c1=float(torque),
+            K_o1=float(position_observer),
+            K_o2=observer * M_nom,
+            K_q=observer_coupling**2 * m_q,
+            P=1.0 / (torque_observer**2 * m_q),
+            Gamma1=adaptation * scale[index] ** 2,
+            Gamma_f=float(friction_adaptation),
+            _tags=("for_arm",),
+        )
+
     def to_dict(self) -> dict[str, Any]:
         """The gains as plain Python values (for saving a study's settings)."""
         out: dict[str, Any] = {}
@@ -164,7 +273,13 @@ class BacksteppingGains:
         return out
 
     def resolve(
-        self, n: int, dim: int, n_adapted: int, A: np.ndarray, n_actuator_params: int = 0
+        self,
+        n: int,
+        dim: int,
+        n_adapted: int,
+        A: np.ndarray,
+        n_actuator_params: int = 0,
+        n_friction_params: int = 0,
     ) -> ResolvedGains:
         """Matrices of the right sizes, with every design condition checked.
 
@@ -174,6 +289,7 @@ class BacksteppingGains:
             n_adapted: number of adapted rigid-body parameters (size of Gamma1).
             A: the actuator's (Hurwitz) A matrix, for the condition on P.
             n_actuator_params: size of Gamma2 when actuator parameters are adapted.
+            n_friction_params: size of Gamma_f when friction is adapted (2n).
 
         Raises:
             GainError: a gain has the wrong size, is not symmetric positive definite where the
@@ -190,6 +306,9 @@ class BacksteppingGains:
         Gamma2 = None
         if self.Gamma2 is not None and n_actuator_params:
             Gamma2 = as_gain_matrix(self.Gamma2, n_actuator_params, "Gamma2")
+        Gamma_f = None
+        if self.Gamma_f is not None and n_friction_params:
+            Gamma_f = as_gain_matrix(self.Gamma_f, n_friction_params, "Gamma_f")
         A = np.asarray(A, dtype=float)
         Q = -(P @ A + A.T @ P)
         q_low = float(np.linalg.eigvalsh(0.5 * (Q + Q.T)).min())
@@ -203,4 +322,19 @@ class BacksteppingGains:
         Q.setflags(write=False)
         P_inv = scipy.linalg.inv(P)
         P_inv.setflags(write=False)
-        return ResolvedGains(K_L, K_s, c1, K_o1, K_o2, K_q, P, Q, Gamma1, Gamma2, P_inv)
+        return ResolvedGains(K_L, K_s, c1, K_o1, K_o2, K_q, P, Q, Gamma1, Gamma2, P_inv, Gamma_f)
+
+
+def _parameter_scales(model: Any, theta: np.ndarray) -> np.ndarray:
+    """The nominal size of each parameter: its body's mass, its body's mean principal moment
+    (for the six inertia entries, off-diagonal ones included), or its armature."""
+    n = model.n
+    scale = np.empty(model.n_parameters)
+    for i in range(n):
+        block = theta[7 * i : 7 * i + 7]
+        Ixx, Iyy, Izz = block[1], block[4], block[6]
+        scale[7 * i] = abs(block[0])
+        scale[7 * i + 1 : 7 * i + 7] = abs(Ixx + Iyy + Izz) / 3.0
+    scale[7 * n :] = np.abs(theta[7 * n :])
+    tiny = np.finfo(float).tiny
+    return np.where(scale > tiny, scale, 1.0)

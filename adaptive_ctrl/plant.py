@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
+import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.blas import daxpy as _daxpy
 from scipy.linalg.blas import dcopy as _dcopy
@@ -264,6 +265,14 @@ class Plant:
             _fast_actuator_terms(actuator),
         )
         self._linear = _linear_terms(n, damping_arr, _fast_actuator_terms(actuator))
+        # Stiff joint friction (a light wrist with URDF damping): the fastest friction rate at
+        # the neutral pose decides whether rk4_applied steps implicitly.
+        self.friction_rate = 0.0
+        if self._has_damping or self._has_friction:
+            q0 = arm.to_pinocchio(arm.neutral())
+            M_inv = pin.computeMinverse(self.model, self._data, q0)
+            slope = self.damping + self.friction / v_c
+            self.friction_rate = float(np.max(slope * np.diag(M_inv)))
         # RK4 with the held-input field written out (see rk4_applied): the linear case without
         # friction, angle map or payload.
         self._rk4_inline: tuple[Any, ...] | None = None
@@ -471,6 +480,8 @@ class Plant:
         Returns:
             The state at t0 + steps * dt (a new array).
         """
+        if self.friction_is_stiff(dt):
+            return self._rosenbrock(t0, x0, u, dt, steps)
         inline = self._rk4_inline
         if inline is None:
             return rk4(self.held_input(u), t0, x0, dt, steps)
@@ -511,6 +522,52 @@ class Plant:
             axpy(Z3, X, m3, third)
             axpy(Z4, X, m3, sixth)
         return X.copy()
+
+    def friction_is_stiff(self, dt: float) -> bool:
+        """Whether the joint friction is too stiff for an explicit RK4 step of dt [s].
+
+        The friction's fastest rate is about max_i (b_i + f_c,i / v_c) (M^-1)_ii at the neutral
+        pose (:attr:`friction_rate`, 1/s); above 1 / dt, :meth:`rk4_applied` takes linearly
+        implicit steps instead (see :meth:`_rosenbrock`).
+        """
+        return self.friction_rate * dt > 1.0
+
+    def _rosenbrock(
+        self, t0: float, x0: FloatArray, u: FloatArray, dt: float, steps: int
+    ) -> FloatArray:
+        """The plant over ``steps`` steps of dt by ROS2, a linearly implicit Rosenbrock-W method.
+
+        ROS2 (Verwer, Spee, Blom and Hundsdorfer, SIAM J. Sci. Comput. 20, 1999) is of order 2
+        and L-stable for any approximation W of the Jacobian; here W is the linear part
+        [[0, I, 0], [0, -M^-1 diag(F'(q_dot)), M^-1], [0, 0, A]] at the start of each step, with
+        F' the slope of the joint friction. A light wrist with URDF damping has friction rates
+        up to 1e6 1/s, which an explicit step would have to resolve in microseconds.
+        """
+        n = self.n
+        f = self.held_input(u)
+        gamma = 1.0 + 1.0 / np.sqrt(2.0)
+        b, fc, v_c = self.damping, self.friction, self.coulomb_velocity
+        A = np.asarray(self.actuator.A, dtype=float)
+        W = np.zeros((3 * n, 3 * n))
+        W[:n, n : 2 * n] = np.eye(n)
+        W[2 * n :, 2 * n :] = A
+        eye = np.eye(3 * n)
+        x = np.array(x0, dtype=float)
+        for k in range(steps):
+            t = t0 + k * dt
+            model = self.model_at(t)
+            data = self._data_after if model is self.model_with_payload else self._data
+            M_inv = pin.computeMinverse(model, data, self.arm.to_pinocchio(x[:n]))
+            M_inv = np.triu(M_inv) + np.triu(M_inv, 1).T
+            th = np.tanh(x[n : 2 * n] / v_c)
+            slope = b + fc * (1.0 - th * th) / v_c
+            W[n : 2 * n, n : 2 * n] = -M_inv * slope
+            W[n : 2 * n, 2 * n :] = M_inv
+            lu = scipy.linalg.lu_factor(eye - (gamma * dt) * W, check_finite=False)
+            k1 = scipy.linalg.lu_solve(lu, f(t, x), check_finite=False)
+            k2 = scipy.linalg.lu_solve(lu, f(t + dt, x + dt * k1) - 2.0 * k1, check_finite=False)
+            x = x + (1.5 * dt) * k1 + (0.5 * dt) * k2
+        return x
 
     def integrate(
         self,

@@ -25,7 +25,12 @@ e_dot = q_dot - q_d_dot:
 
 Every baseline takes ``theta_hat`` (default ``model.true_parameters()``): the parameters it
 believes (for Slotine-Li, the initial estimate and the values of the parameters it does not
-adapt).
+adapt). Every baseline also adds the joint friction it believes, ``friction`` (default the arm's
+URDF damping and Coulomb friction, :meth:`~adaptive_ctrl.friction.JointFriction.of_arm`; pass
+``JointFriction.none(n)`` for none): as a feedforward F_hat(q_dot_d) for PD + gravity and computed
+torque (at the measured q_dot it would close a loop of gain f_c / v_c through the actuator lag,
+unstable on a light wrist), and F_hat(q_dot_r) for Slotine-Li (where it keeps V_dot <= 0 for a
+monotone friction law).
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ from scipy.linalg.blas import daxpy as _daxpy
 
 from ..actuators import Actuator
 from ..exceptions import GainError, ShapeError
+from ..friction import JointFriction
 from ..nonminimal import NonMinimalModel
 from ..sensors import Measurement
 from .base import Controller, Reference
@@ -89,7 +95,11 @@ class _RigidBodyBaseline(Controller):
     needs_torque = False
 
     def __init__(
-        self, model: NonMinimalModel, actuator: Actuator, theta_hat: ArrayLike | None
+        self,
+        model: NonMinimalModel,
+        actuator: Actuator,
+        theta_hat: ArrayLike | None,
+        friction: JointFriction | None = None,
     ) -> None:
         super().__init__()
         if actuator.n != model.n:
@@ -103,6 +113,10 @@ class _RigidBodyBaseline(Controller):
         self.theta_hat0 = np.array(model.check_parameters(theta, "theta_hat"), dtype=float)
         self.theta_hat0.setflags(write=False)
         self._arm = model.arm
+        self.friction = JointFriction.of_arm(model.arm) if friction is None else friction
+        if self.friction.n != model.n:
+            raise ShapeError(f"friction has {self.friction.n} joints; the arm has {model.n}.")
+        self._friction_torque = None if self.friction.is_zero else self.friction.torque
         self._identity_map = not bool(np.any(model.arm.continuous))
         # u = -D^-1 A tau_cmd: one matrix when D is constant (as dc_gain_inverse computes it).
         self._tau_to_u = None if actuator.D is None else np.linalg.solve(actuator.D, -actuator.A)
@@ -149,8 +163,10 @@ class _PDBaseline(_RigidBodyBaseline):
         Kp: ArrayLike,
         Kd: ArrayLike,
         theta_hat: ArrayLike | None = None,
+        *,
+        friction: JointFriction | None = None,
     ) -> None:
-        super().__init__(model, actuator, theta_hat)
+        super().__init__(model, actuator, theta_hat, friction)
         self.Kp = _gain(Kp, self.n, "Kp")
         self.Kd = _gain(Kd, self.n, "Kd")
         self._pin_model = model.pinocchio_model(self.theta_hat0)
@@ -191,6 +207,8 @@ class PDGravity(_PDBaseline):
         e = meas.q - ref.q
         g_hat = pin.computeGeneralizedGravity(self._pin_model, self._pin_data, self._q_pin(meas.q))
         tau_cmd = g_hat - self.Kp @ e - self.Kd @ (meas.q_dot - ref.q_dot)
+        if self._friction_torque is not None:
+            tau_cmd = tau_cmd + self._friction_torque(ref.q_dot)
         self.signals = {"tau_cmd": tau_cmd, "e_q": e}
         return self._input(tau_cmd, meas, t), _EMPTY
 
@@ -225,8 +243,10 @@ class ComputedTorque(_PDBaseline):
         Kp: ArrayLike,
         Kd: ArrayLike,
         theta_hat: ArrayLike | None = None,
+        *,
+        friction: JointFriction | None = None,
     ) -> None:
-        super().__init__(model, actuator, Kp, Kd, theta_hat)
+        super().__init__(model, actuator, Kp, Kd, theta_hat, friction=friction)
         self._kp = _diagonal(self.Kp)
         self._kd = _diagonal(self.Kd)
         self._kp_kd: tuple[int, float, float] | None = None
@@ -253,6 +273,8 @@ class ComputedTorque(_PDBaseline):
             a = ref.q_ddot - self.Kd @ e_dot - self.Kp @ e
         q_pin = q if self._identity_map else self._arm.to_pinocchio(q)
         tau_cmd = pin.rnea(self._pin_model, self._pin_data, q_pin, q_dot, a)
+        if self._friction_torque is not None:
+            tau_cmd = tau_cmd + self._friction_torque(ref.q_dot)
         self.signals = {"tau_cmd": tau_cmd, "e_q": e}
         scalar = self._tau_to_u_scalar
         if scalar is not None:
@@ -303,8 +325,10 @@ class SlotineLi(_RigidBodyBaseline):
         Gamma: ArrayLike,
         adapted: str | Sequence[str] = "masses",
         theta_hat: ArrayLike | None = None,
+        *,
+        friction: JointFriction | None = None,
     ) -> None:
-        super().__init__(model, actuator, theta_hat)
+        super().__init__(model, actuator, theta_hat, friction)
         self.adapted_index = model.select(adapted)
         self.adapted_names = tuple(model.parameter_names[i] for i in self.adapted_index)
         p = int(self.adapted_index.size)
@@ -391,6 +415,8 @@ class SlotineLi(_RigidBodyBaseline):
             # the rotational inertias are the fixed believed ones: C(v) v_r directly.
             f = Y @ theta + self._gyroscopic(v, v_r)
         tau_cmd = J.T @ f - self.K_D @ s
+        if self._friction_torque is not None:
+            tau_cmd = tau_cmd + self._friction_torque(q_dot_r)
         theta_hat_dot = -self.Gamma @ ((J.T @ Y[:, idx]).T @ s)
         theta_t = x_c - self._theta_true[self.adapted_index]
         M_s = J.T @ self._M_true.dot(J @ s)
