@@ -69,6 +69,10 @@ def bundled_robots() -> tuple[str, ...]:
     return tuple(sorted(p.parent.name for p in root.glob("*/robot.toml")))
 
 
+_ERD_LOADER_FIXES = {"ur3": "UR3Loader"}
+"""example-robot-data names whose registered loader loads another robot, and the right one."""
+
+
 def _example_robot_data_names() -> tuple[str, ...]:
     try:
         from example_robot_data.robots_loader import ROBOTS
@@ -379,9 +383,11 @@ def _resolve(source: str | Path) -> tuple[pin.Model, dict[str, Any]]:
     if not looks_like_path:
         erd_names = _example_robot_data_names()
         if text in erd_names:
-            from example_robot_data.robots_loader import loader
+            from example_robot_data import robots_loader as erd
 
-            robot_loader = loader(text)
+            # example-robot-data-loaders 5.0 maps "ur3" to its UR5 loader; load the UR3 files.
+            fixed = _ERD_LOADER_FIXES.get(text)
+            robot_loader = getattr(erd, fixed)() if fixed else erd.loader(text)
             model = robot_loader.robot.model.copy()
             urdf = Path(robot_loader.df_path)
             return model, {

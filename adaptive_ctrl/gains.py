@@ -168,13 +168,13 @@ class BacksteppingGains:
         adapted: Any = "masses",
         control_period: float = 1e-3,
         tracking: float = 150.0,
-        velocity: float = 5.0,
+        velocity: float = 10.0,
         torque: float = 1.0,
         observer: float = 100.0,
         position_observer: float = 0.1,
         torque_observer: float = 10.0,
         observer_coupling: float = 1.0,
-        adaptation: float = 1e-2,
+        adaptation: float = 0.1,
         friction_adaptation: float = 1.0,
     ) -> BacksteppingGains:
         """Gains for any arm, from bandwidths and the arm's nominal inertia.

@@ -14,15 +14,20 @@ and every term of its derivative along the loop can be computed from a run:
     \dot V = -s^T K_s s - z_1^T c_1 z_1 - \tilde q^T K_q K_{o1} \tilde q
              - \tilde v^T K_{o2} \tilde v - \tfrac12 \tilde\tau^T Q \tilde\tau
              - e_q^T K_\Lambda e_q + e_q^T J^+ s
-             - s^T M \tfrac{\partial}{\partial q}(v_d - \Lambda e_q) \dot{\tilde q}
-             + \tilde v^T J_\perp f .
+             - s^T \hat M \tfrac{\partial}{\partial q}(v_d - \Lambda e_q) \dot{\tilde q}
+             + \tilde v^T J_\perp f + (\text{friction terms}) .
 
-Two details differ from the paper's (36). The cross term carries the true M, not M_hat: with the
-adaptation (20) driven by Y(rho), M s_dot = -M_tilde rho - g_tilde - M (v_r_dot - rho) + ...
-exactly. And the term v_tilde^T J_perp f that the paper drops (it vanishes only when v_hat lies
-in the range of J) is kept. The identity holds for a planar arm (no gyroscopic term), a known
-actuator, no friction, and the non-adapted parameters at their true values; it is checked in the
-tests against the numerical derivative of V.
+Three details differ from the paper's (36). The cross term carries M_hat, as in the paper's
+(31), (36): with the adaptation (20) driven by Y(v_r_dot), M s_dot = -M_tilde v_r_dot - g_tilde
+- M_hat (v_r_dot - rho) + ... exactly. The term v_tilde^T J_perp f that the paper drops is kept
+(it vanishes exactly with the range observer, whose v_hat lies in the range of J). And joint
+friction F in the plant adds two terms, each <= 0 when the controller's friction is the true
+one (a monotone law): s_q^T (F_hat(q_dot_r) - F(q_dot)) from the desired torque and
+(q_dot - w)^T (F_hat(w) - F(q_dot)) from the observer, w = J+ v_hat. With friction adapted,
+V gains 1/2 theta_f_tilde^T Gamma_f^-1 theta_f_tilde, whose derivative turns both terms into
+their true-friction form. The identity holds for a planar arm (no gyroscopic term), a known
+actuator, and the non-adapted parameters at their true values; it is checked in the tests
+against the numerical derivative of V.
 
 :func:`gain_condition` evaluates the sufficient condition H1 > 0 of eq. (32) and the inner
 estimate (49) of the region of attraction, with k_Jm and k_JM estimated over the joint range.
@@ -36,6 +41,8 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from .friction import JointFriction
+
 __all__ = ["GainConditionReport", "gain_condition", "lyapunov_terms"]
 
 _TERMS = (
@@ -48,24 +55,35 @@ _TERMS = (
     "eq_Jp_s",
     "cross_rho",
     "vt_Jperp_f",
+    "friction_s",
+    "friction_vt",
 )
 
 
-def lyapunov_terms(result: Any, controller: Any, *, q_ddot: np.ndarray | None = None) -> dict:
+def lyapunov_terms(
+    result: Any,
+    controller: Any,
+    *,
+    q_ddot: np.ndarray | None = None,
+    plant_friction: JointFriction | None = None,
+) -> dict:
     """V(t) and every term of V_dot(t) of the design note's section 7, from a run.
 
     Args:
         result: a Result of a run of controller (a) (signals s, z1, q_t, v_t, e_q, tau_hat,
-            theta_hat, d_rho logged).
-        controller: the controller that ran (its model, gains and adapted subset).
+            theta_hat, d_rho, v_hat logged).
+        controller: the controller that ran (its model, gains, adapted subset and friction).
         q_ddot: true joint accelerations (N, n); default from Pinocchio's ABA at the logged
-            (q, q_dot, tau), which is right for a plant without friction or damping.
+            (q, q_dot, tau) less ``plant_friction``.
+        plant_friction: the plant's joint friction (:attr:`Plant.damping`, ``friction``,
+            ``coulomb_velocity``); default none.
 
     Returns:
         A dict of (N,) arrays: ``"V"``, each term of V_dot (``"s_Ks_s"``, ``"z1_c1_z1"``,
         ``"qt_KqKo1_qt"``, ``"vt_Ko2_vt"``, ``"taut_Q_taut"``, ``"eq_KL_eq"``, ``"eq_Jp_s"``,
-        ``"cross_rho"``, ``"vt_Jperp_f"``), their sum ``"V_dot"``, and ``"V_dot_numeric"``
-        (np.gradient of V over t) for comparison; each term of V itself under ``"V_<part>"``.
+        ``"cross_rho"``, ``"vt_Jperp_f"``, ``"friction_s"``, ``"friction_vt"``), their sum
+        ``"V_dot"``, and ``"V_dot_numeric"`` (np.gradient of V over t) for comparison; each term
+        of V itself under ``"V_<part>"``.
     """
     model = controller.model
     g = controller.g
@@ -77,14 +95,19 @@ def lyapunov_terms(result: Any, controller: Any, *, q_ddot: np.ndarray | None = 
     M = model.inertia(theta)
     idx = controller.adapted_index
     gamma_inv = np.linalg.inv(g.Gamma1)
+    truth = JointFriction.none(arm.n) if plant_friction is None else plant_friction
+    adapts_friction = controller.friction_mode == "adapt"
     data = arm.model.createData()
     out = {name: np.zeros(N) for name in _TERMS}
-    parts = {name: np.zeros(N) for name in ("s", "z1", "qt", "taut", "vt", "eq", "theta")}
+    names = ("s", "z1", "qt", "taut", "vt", "eq", "theta", "theta_f")
+    parts = {name: np.zeros(N) for name in names}
     for k in range(N):
         q, q_dot, tau = result.q[k], result.q_dot[k], result.tau[k]
         s, z1, q_t, v_t, e_q = (sig[name][k] for name in ("s", "z1", "q_t", "v_t", "e_q"))
         tau_t = tau - sig["tau_hat"][k]
         theta_t = theta[idx] - sig["theta_hat"][k]
+        theta_hat = controller.theta_nominal.copy()
+        theta_hat[idx] = sig["theta_hat"][k]
         parts["s"][k] = 0.5 * s @ M.dot(s)
         parts["z1"][k] = 0.5 * z1 @ z1
         parts["qt"][k] = 0.5 * q_t @ g.K_q @ q_t
@@ -99,12 +122,13 @@ def lyapunov_terms(result: Any, controller: Any, *, q_ddot: np.ndarray | None = 
         out["taut_Q_taut"][k] = -0.5 * tau_t @ g.Q @ tau_t
         out["eq_KL_eq"][k] = -e_q @ g.K_L @ e_q
         out["eq_Jp_s"][k] = sig["cross_eq_s"][k][0]
-        out["cross_rho"][k] = -s @ M.dot(sig["d_rho"][k])
+        out["cross_rho"][k] = -s @ model.inertia(theta_hat).dot(sig["d_rho"][k])
         # v_t^T J_perp f with f = M v_dot + c + g the true generalized force.
+        net = tau - truth.torque(q_dot)
         acc = (
             q_ddot[k]
             if q_ddot is not None
-            else pin.aba(arm.model, data, arm.to_pinocchio(q), q_dot, tau)
+            else pin.aba(arm.model, data, arm.to_pinocchio(q), q_dot, net)
         )
         J, J_dot = model.kinematics(q, q_dot)
         v = J @ q_dot
@@ -115,6 +139,19 @@ def lyapunov_terms(result: Any, controller: Any, *, q_ddot: np.ndarray | None = 
         )
         Jp = model.pseudo_inverse(J)
         out["vt_Jperp_f"][k] = v_t @ (f - Jp.T @ (J.T @ f))
+        # Friction: the desired torque's F_hat(q_dot_r) and the observer's F_hat(w) against
+        # the plant's F(q_dot); with adaptation the estimate's share cancels against V_theta_f.
+        believed = controller.friction_nominal
+        if adapts_friction:
+            theta_f_t = truth.parameters - sig["theta_f_hat"][k]
+            parts["theta_f"][k] = 0.5 * theta_f_t @ np.linalg.solve(g.Gamma_f, theta_f_t)
+            believed = truth
+        s_q = Jp @ s
+        e_w = Jp @ v_t
+        w = q_dot - e_w
+        q_dot_r = q_dot - s_q
+        out["friction_s"][k] = s_q @ (believed.torque(q_dot_r) - truth.torque(q_dot))
+        out["friction_vt"][k] = e_w @ (believed.torque(w) - truth.torque(q_dot))
     V = np.sum(list(parts.values()), axis=0)
     result_terms: dict[str, np.ndarray] = {"V": V}
     result_terms.update({f"V_{name}": value for name, value in parts.items()})

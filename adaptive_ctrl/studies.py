@@ -370,7 +370,9 @@ _CONTROLLER_GAINS: dict[str, dict[str, _Key]] = {
     **{
         kind: {
             name: _GAIN
-            for name in ("K_L", "K_s", "c1", "K_o1", "K_o2", "K_q", "P", "Gamma1", "Gamma2")
+            for name in (
+                "K_L", "K_s", "c1", "K_o1", "K_o2", "K_q", "P", "Gamma1", "Gamma2", "Gamma_f",
+            )  # fmt: skip
         }
         for kind in _BACKSTEPPING
     },
@@ -395,7 +397,17 @@ _CONTROLLER_INITIAL: dict[str, dict[str, _Key]] = {
     "pd_gravity": {},
     "slotine_li": {},
 }
+_GAIN_RULE = {
+    name: _Key(_number(positive=True))
+    for name in (
+        "tracking", "velocity", "torque", "observer", "position_observer", "torque_observer",
+        "observer_coupling", "adaptation", "friction_adaptation",
+    )  # fmt: skip
+}
+"""The bandwidths of BacksteppingGains.for_arm, the rule used when a study gives no gains."""
 _BACKSTEPPING_OPTIONS = {
+    "observer": _Key(_choice(("range", "paper"))),
+    "friction": _Key(_choice(("nominal", "adapt", "none"))),
     "rho_velocity": _Key(_choice(("observer", "measured"))),
     "gyroscopic": _Key(_boolean),
     "discretization": _Key(_choice(("semi-implicit", "euler"))),
@@ -578,20 +590,27 @@ class ControllerSpec:
         kind: ``"observer_backstepping"`` (controller (a)), ``"torque_sensing_backstepping"``
             (controller (b)), ``"computed_torque"``, ``"pd_gravity"`` or ``"slotine_li"``.
         gains: the gains of that kind (backstepping: K_L, K_s, c1, K_o1, K_o2, K_q, P, Gamma1,
-            Gamma2, each a scalar, a diagonal or a matrix, defaults as
+            Gamma2, Gamma_f, each a scalar, a diagonal or a matrix, defaults as
             :class:`~adaptive_ctrl.gains.BacksteppingGains`; computed torque and PD + gravity:
-            Kp, Kd; Slotine-Li: K_D, Lambda, Gamma).
+            Kp, Kd; Slotine-Li: K_D, Lambda, Gamma). A backstepping controller without gains
+            takes them from the arm: :meth:`~adaptive_ctrl.gains.BacksteppingGains.for_arm` at
+            the study's rate, with the bandwidths of ``gain_rule``.
+        gain_rule: the bandwidths of ``for_arm`` (tracking, velocity, torque, observer,
+            position_observer, torque_observer, observer_coupling, adaptation,
+            friction_adaptation); only without ``gains``.
         adapted: the adapted parameters (backstepping, Slotine-Li): ``"masses"``, ``"all"``,
             ``"inertias"``, ``"armature"`` or a list of names.
         theta_nominal: the believed parameters (n_parameters,); default the true ones.
         theta_nominal_scale: a factor on the believed parameters (1.2 for a 20 % mismatch).
         initial: initial estimates (backstepping: q_hat, v_hat, tau_hat, theta_hat; see
             :class:`~adaptive_ctrl.controllers.backstepping.ObserverInitialState`).
-        options: backstepping options rho_velocity, gyroscopic, discretization.
+        options: backstepping options observer, friction, rho_velocity, gyroscopic,
+            discretization.
     """
 
     kind: str = "observer_backstepping"
     gains: Mapping[str, Any] = field(default_factory=FrozenDict)
+    gain_rule: Mapping[str, Any] = field(default_factory=FrozenDict)
     adapted: Any = None
     theta_nominal: tuple[float, ...] | None = None
     theta_nominal_scale: float = 1.0
@@ -604,6 +623,7 @@ class ControllerSpec:
         schema = {
             "kind": _Key(_choice(tuple(_CONTROLLER_GAINS))),
             "gains": _Key(_raw),
+            "gain_rule": _Key(_raw),
             "adapted": _Key(_strings_or_keyword(_PARAMETER_SUBSETS)),
             "theta_nominal": _Key(_vector),
             "theta_nominal_scale": _Key(_number(positive=True)),
@@ -618,6 +638,20 @@ class ControllerSpec:
                 f"{path}.adapted", f"{what} adapts no parameter; only {', '.join(_ADAPTS)} do."
             )
         gains = _table(table.get("gains", {}), f"{path}.gains", _CONTROLLER_GAINS[kind], what=what)
+        rule: dict[str, Any] = {}
+        if "gain_rule" in table:
+            if kind not in _BACKSTEPPING:
+                raise _error(
+                    f"{path}.gain_rule",
+                    f"{what} has no gain rule; only {', '.join(_BACKSTEPPING)} do.",
+                )
+            if gains:
+                raise _error(
+                    f"{path}.gain_rule",
+                    "give either gains (the matrices) or gain_rule (the bandwidths of "
+                    "BacksteppingGains.for_arm), not both.",
+                )
+            rule = _table(table["gain_rule"], f"{path}.gain_rule", _GAIN_RULE, what=what)
         initial = _table(
             table.get("initial", {}), f"{path}.initial", _CONTROLLER_INITIAL[kind], what=what
         )
@@ -627,6 +661,7 @@ class ControllerSpec:
         return cls(
             kind=kind,
             gains=_freeze(gains),
+            gain_rule=_freeze(rule),
             adapted=_freeze(table.get("adapted")),
             theta_nominal=table.get("theta_nominal"),
             theta_nominal_scale=table.get("theta_nominal_scale", 1.0),
@@ -637,7 +672,7 @@ class ControllerSpec:
     def to_dict(self) -> dict[str, Any]:
         """The section as plain values."""
         out = _section_dict(self)
-        for key in ("gains", "initial", "options"):
+        for key in ("gains", "gain_rule", "initial", "options"):
             if not out[key]:
                 del out[key]
         if self.theta_nominal_scale == 1.0:
@@ -1167,10 +1202,22 @@ class Study:
                         "parameters)."
                     )
             with _at("controller"), _at("controller.gains", gains=True):
+                chosen = (
+                    BacksteppingGains(**gains)
+                    if gains
+                    else BacksteppingGains.for_arm(
+                        model,
+                        actuator,
+                        theta_nominal=theta,
+                        adapted=adapted,
+                        control_period=1.0 / self.rate,
+                        **_thaw(c.gain_rule),
+                    )
+                )
                 return cls(
                     model,
                     actuator,
-                    BacksteppingGains(**gains),
+                    chosen,
                     adapted=adapted,
                     theta_nominal=theta,
                     initial=initial,
@@ -1439,6 +1486,7 @@ def paper_study(
                 "adapted": "masses",
                 "gains": gains,
                 "initial": {k: v for k, v in init.items() if v is not None},
+                "options": {"observer": "paper", "friction": "none"},
             },
             "trajectory": {"kind": "paper"},
             "sensors": {"tau": tau},

@@ -21,6 +21,7 @@ from adaptive_ctrl.controllers.backstepping import (
 )
 from adaptive_ctrl.controllers.base import Reference
 from adaptive_ctrl.exceptions import GainError, TrajectoryError
+from adaptive_ctrl.friction import JointFriction
 from adaptive_ctrl.gains import BacksteppingGains
 from adaptive_ctrl.lyapunov import gain_condition, lyapunov_terms
 from adaptive_ctrl.nonminimal import NonMinimalModel
@@ -32,9 +33,16 @@ from adaptive_ctrl.trajectories import FunctionTrajectory, PaperTrajectory, Sinu
 class ClosedLoop:
     """The closed-loop vector field of a plant and a controller (exact measurements)."""
 
-    def __init__(self, arm, actuator, controller, trajectory):
+    def __init__(self, arm, actuator, controller, trajectory, friction=None):
         self.arm, self.controller, self.trajectory = arm, controller, trajectory
-        self.plant = Plant(arm, actuator, damping=0.0, friction=0.0)
+        self.friction = JointFriction.none(arm.n) if friction is None else friction
+        self.plant = Plant(
+            arm,
+            actuator,
+            damping=self.friction.damping,
+            friction=self.friction.coulomb,
+            coulomb_velocity=self.friction.velocity_scale,
+        )
         self.n = arm.n
 
     def measurement(self, X):
@@ -67,15 +75,20 @@ class ClosedLoop:
         return np.concatenate((x0, self.controller.state))
 
 
-def paper_loop(kind="a", **options):
+def paper_loop(kind="a", plant_friction=None, gains=None, **options):
     arm = load_arm("paper_2dof")
     model = NonMinimalModel(arm)
     actuator = Actuator.paper()
     cls = ObserverBacksteppingController if kind == "a" else TorqueSensingBacksteppingController
+    options.setdefault("observer", "paper")
     controller = cls(
-        model, actuator, BacksteppingGains.paper(), initial=ObserverInitialState.paper(), **options
+        model,
+        actuator,
+        BacksteppingGains.paper() if gains is None else gains,
+        initial=ObserverInitialState.paper(),
+        **options,
     )
-    loop = ClosedLoop(arm, actuator, controller, PaperTrajectory())
+    loop = ClosedLoop(arm, actuator, controller, PaperTrajectory(), plant_friction)
     X0 = loop.initial(np.array([1.6 - np.pi / 4, 1 - np.pi / 6]))
     return loop, X0
 
@@ -142,11 +155,30 @@ def test_z1_identity_3d_arm_full_adaptation_gyroscopic(name):
         assert np.abs(got - expected).max() <= 1e-6 * np.abs(expected).max()
 
 
-def test_lyapunov_derivative_equals_its_terms():
-    """dV/dt along the loop equals the sum of the section-7 terms (planar arm, exact structure)."""
+_PLANT_FRICTION = JointFriction([0.3, 0.2], [0.4, 0.25], 0.05)
+_BELIEVED_FRICTION = JointFriction([0.2, 0.3], [0.3, 0.3], 0.05)
+
+
+@pytest.mark.parametrize("observer", ["paper", "range"])
+@pytest.mark.parametrize("friction", ["none", "nominal", "adapt"])
+def test_lyapunov_derivative_equals_its_terms(observer, friction):
+    """dV/dt along the loop equals the sum of the section-7 terms (planar arm, exact structure).
+
+    For both observer forms, and with joint friction in the plant compensated by a wrong
+    nominal friction or by the adapted one.
+    """
     import types
 
-    loop, X0 = paper_loop("a")
+    plant_friction = None if friction == "none" else _PLANT_FRICTION
+    gains = BacksteppingGains(**{**BacksteppingGains.paper().to_dict(), "Gamma_f": 0.5})
+    loop, X0 = paper_loop(
+        "a",
+        plant_friction,
+        gains,
+        observer=observer,
+        friction=friction,
+        friction_nominal=None if friction == "none" else _BELIEVED_FRICTION,
+    )
     ctrl = loop.controller
     n = 2
 
@@ -161,14 +193,22 @@ def test_lyapunov_derivative_equals_its_terms():
             signals=signals,
         )
 
+    def terms_at(t, X):
+        return lyapunov_terms(run_at(t, X), ctrl, plant_friction=plant_friction)
+
     rng = np.random.default_rng(3)
     for t in (0.4, 2.2):
         X = _perturbed(loop, X0, rng)
-        terms = lyapunov_terms(run_at(t, X), ctrl)
-        numeric = loop.directional(t, X, lambda tt, XX: lyapunov_terms(run_at(tt, XX), ctrl)["V"])
+        terms = terms_at(t, X)
+        numeric = loop.directional(t, X, lambda tt, XX: terms_at(tt, XX)["V"])
         assert numeric[0] == pytest.approx(terms["V_dot"][0], rel=1e-6)
         # The cross terms are not negligible: the identity is tested, not a trivial sum.
         assert abs(terms["cross_rho"][0]) > 1.0
+        if friction != "none":
+            assert abs(terms["friction_s"][0]) + abs(terms["friction_vt"][0]) > 1e-3
+        if observer == "range":
+            # v_hat = J w: the term the paper drops is exactly zero.
+            assert abs(terms["vt_Jperp_f"][0]) <= 1e-9 * abs(terms["V_dot"][0])
 
 
 def test_paper_gains_fail_the_sufficient_condition():

@@ -436,7 +436,9 @@ class _BacksteppingBase(Controller):
             tau_d_dot = tau_d_dot + friction.regressor_product(q_dot_r, theta_f_hat_dot)
             extra_dot["theta_f_hat"] = theta_f_hat_dot
         observer_dot = w_dot if self.observer == "range" else v_hat_dot
+        out = {} if self.friction_mode != "adapt" else {"theta_f_hat": friction.parameters}
         return {
+            **out,
             "J": J,
             "v": v,
             "s": s,
@@ -491,6 +493,7 @@ class _BacksteppingBase(Controller):
             # as the cross term -s^T M_hat (v_r_dot - rho) (design note, section 7).
             "d_rho": c["v_r_dot"] - c["rho"],
             "cross_eq_s": np.array([c["e_q"] @ c["s_q"]]),
+            **({"theta_f_hat": c["theta_f_hat"]} if "theta_f_hat" in c else {}),
             **extra,
         }
 
