@@ -481,6 +481,36 @@ def _sweep_noise(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep_any_arm(args: argparse.Namespace) -> int:
+    from .plotting import save_figure
+    from .studies import write_atomic
+    from .sweeps import any_arm_figure, any_arm_sweep, any_arm_table
+
+    out = _out_dir(args.out)
+    sweep = any_arm_sweep(
+        args.arms, args.controllers, args.seeds, duration=args.duration, rate=args.rate
+    )
+    df, written, _ = _run_sweep_command(sweep, out, args)
+    table = any_arm_table(df)
+    half = 0.5 * args.duration
+    text = (
+        "# Every fixed-base arm: the paper's controllers against the baselines\n\n"
+        f"{args.duration:g} s at {args.rate:g} Hz, seeds {list(args.seeds)}: every inertial "
+        "parameter 20 % too large (adapted by (a), (b) and Slotine-Li), the URDF's friction in "
+        "the plant, a torque source of bandwidth 20 pi, a random spline in the middle of the "
+        "joint ranges. (a) and (b) take their gains from the arm (BacksteppingGains.for_arm); "
+        "the baselines have fixed gains. RMS ‖e_q‖ [rad] over "
+        f"[{half:g}, {args.duration:g}] s and the peak |u_i| of the run (peak u).\n\n"
+        + _markdown_table(table.to_dict("records"), [(c, c) for c in table.columns])
+    )
+    written.append(write_atomic(out / "any_arm.md", text))
+    written.append(write_atomic(out / "any_arm.csv", table.to_csv(index=False)))
+    written.extend(save_figure(any_arm_figure(df), out / "any_arm"))
+    print(text.split("\n\n", 2)[-1].rstrip())
+    print(f"Wrote to {out}/: {_relative(written, out)} and runs/")
+    return 0
+
+
 def _parse_vary(items: Sequence[str]) -> dict[str, list[Any]]:
     from .exceptions import StudyError
 
@@ -603,6 +633,29 @@ def _parser() -> argparse.ArgumentParser:
     noise.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz]")
     _add_sweep_options(noise)
     noise.set_defaults(func=_sweep_noise)
+    from .sweeps import ANY_ARM_CONTROLLERS, FIXED_BASE_ARMS
+
+    arms = kinds.add_parser(
+        "any-arm",
+        help="every fixed-base arm against the paper's controllers and the baselines",
+        description="Controllers (a) and (b) with the gains they pick for each arm, computed "
+        "torque, Slotine-Li and PD + gravity, on every fixed-base arm of example-robot-data. "
+        "Writes any_arm.md, any_arm.csv and the figure any_arm.png/.svg; every run is stored as "
+        "it finishes (rerun to resume).",
+    )
+    arms.add_argument("--out", default="results/any_arm", help="output folder (default: %(default)s)")
+    arms.add_argument(
+        "--arms", nargs="+", default=list(FIXED_BASE_ARMS), help="(default: every fixed-base arm)"
+    )
+    arms.add_argument(
+        "--controllers", nargs="+", default=list(ANY_ARM_CONTROLLERS),
+        choices=list(ANY_ARM_CONTROLLERS), help="(default: all five)",
+    )  # fmt: skip
+    arms.add_argument("--seeds", type=int, nargs="+", default=[0], help="(default: 0)")
+    arms.add_argument("--duration", type=float, default=5.0, help="run length [s] (default: 5)")
+    arms.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz]")
+    _add_sweep_options(arms)
+    arms.set_defaults(func=_sweep_any_arm)
     grid = kinds.add_parser(
         "study",
         help="any grid over a study file",

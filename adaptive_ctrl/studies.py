@@ -1201,11 +1201,11 @@ class Study:
                         f"(arm '{model.arm.name}', {len(model.select(adapted))} adapted "
                         "parameters)."
                     )
-            with _at("controller"), _at("controller.gains", gains=True):
-                chosen = (
-                    BacksteppingGains(**gains)
-                    if gains
-                    else BacksteppingGains.for_arm(
+            if gains:
+                chosen = BacksteppingGains(**gains)
+            else:
+                with _at("controller.gain_rule"):
+                    chosen = BacksteppingGains.for_arm(
                         model,
                         actuator,
                         theta_nominal=theta,
@@ -1213,7 +1213,7 @@ class Study:
                         control_period=1.0 / self.rate,
                         **_thaw(c.gain_rule),
                     )
-                )
+            with _at("controller"), _at("controller.gains", gains=True):
                 return cls(
                     model,
                     actuator,
@@ -1516,7 +1516,8 @@ def summary_metrics(result: Result, window: tuple[float | None, float | None]) -
     error of the torque the controller uses, ``rms_torque_error_norm`` and per joint (tau_hat -
     tau for (a), the sensor's tau_m - tau for (b), ``None`` for controllers that use neither)
     [N m]; ``rms_u_norm``, ``rms_u``; ``chatter_total`` and ``chatter`` (total variation of u
-    per second) [unit of u / s]; the ``window`` actually covered [s].
+    per second) [unit of u / s]; ``max_abs_u``, the peak input max_t max_i |u_i| [unit of u];
+    the ``window`` actually covered [s].
     """
     m = result.metrics(window=window)
     lo, hi = m["window"]
@@ -1538,6 +1539,7 @@ def summary_metrics(result: Result, window: tuple[float | None, float | None]) -
         "rms_u": np.asarray(m["rms_u"]).tolist(),
         "chatter_total": float(np.sum(m["chatter"])),
         "chatter": np.asarray(m["chatter"]).tolist(),
+        "max_abs_u": float(np.max(np.abs(result.u[mask]))) if np.any(mask) else float("nan"),
         "window": list(m["window"]),
     }
 

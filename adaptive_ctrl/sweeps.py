@@ -46,6 +46,12 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = [
     "Sweep",
     "SweepRun",
+    "ANY_ARM_CONTROLLERS",
+    "FIXED_BASE_ARMS",
+    "any_arm_figure",
+    "any_arm_study",
+    "any_arm_sweep",
+    "any_arm_table",
     "noise_figures",
     "noise_sensitivity",
     "noise_summary",
@@ -568,3 +574,172 @@ def _window_bounds(df: pd.DataFrame, window: str) -> tuple[str, str]:
     if lo is None or hi is None:
         return ("t0", "t1")
     return (f"{float(lo.min()):g}", f"{float(hi.max()):g}")
+
+
+# ---------------------------------------------------------------------------------------------
+# Every fixed-base arm of example-robot-data
+# ---------------------------------------------------------------------------------------------
+
+FIXED_BASE_ARMS = (
+    "paper_2dof",
+    "asr_twodof",
+    "double_pendulum",
+    "double_pendulum_continuous",
+    "double_pendulum_simple",
+    "finger_edu",
+    "bravo7_no_ee",
+    "kinova",
+    "panda",
+    "talos_arm",
+    "ur3",
+    "ur5",
+    "ur10",
+    "xarm7",
+    "z1",
+)
+"""The bundled arm and every fixed-base serial arm of example-robot-data (the tree-shaped robots,
+hands and mobile bases, and the floating-base ones, are left out)."""
+
+#: The controllers of the any-arm comparison: the paper's two with the gains they pick for the
+#: arm, and the baselines with the fixed gains a new user would try first.
+ANY_ARM_CONTROLLERS: dict[str, dict[str, Any]] = {
+    "(a) observer": {
+        "kind": "observer_backstepping",
+        "adapted": "all",
+        "theta_nominal_scale": 1.2,
+        "options": {"gyroscopic": True},
+    },
+    "(b) sensor": {
+        "kind": "torque_sensing_backstepping",
+        "adapted": "all",
+        "theta_nominal_scale": 1.2,
+        "options": {"gyroscopic": True},
+    },
+    "computed torque": {
+        "kind": "computed_torque",
+        "theta_nominal_scale": 1.2,
+        "gains": {"Kp": 400.0, "Kd": 40.0},
+    },
+    "Slotine-Li": {
+        "kind": "slotine_li",
+        "adapted": "all",
+        "theta_nominal_scale": 1.2,
+        "gains": {"K_D": 10.0, "Lambda": 20.0, "Gamma": 1e-3},
+    },
+    "PD + gravity": {
+        "kind": "pd_gravity",
+        "theta_nominal_scale": 1.2,
+        "gains": {"Kp": 100.0, "Kd": 10.0},
+    },
+}
+
+
+def any_arm_study(robot: str = "kinova", *, duration: float = 5.0, rate: float = 1000.0) -> Study:
+    """Controller (a) on one arm as a new user would run it (the base of :func:`any_arm_sweep`).
+
+    The gains of :meth:`~adaptive_ctrl.gains.BacksteppingGains.for_arm`, every inertial parameter
+    adapted from a 20 % overestimate, the gyroscopic term, a torque source of bandwidth 20 pi,
+    the URDF's damping and friction in the plant and in the controller, an exact torque sensor
+    (read by (b) only), and a random spline through 6 waypoints in the middle 10 % of each
+    joint's range (seeded by the study's seed), at rest at both ends.
+    """
+    return Study.from_dict(
+        {
+            "name": f"any_arm_{robot}",
+            "description": "A new user's first run: gains from the arm, 20 % parameter error.",
+            "duration": duration,
+            "rate": rate,
+            "robot": {"source": robot},
+            "actuator": {"kind": "torque_source", "parameters": {"bandwidth": 20 * math.pi}},
+            "controller": ANY_ARM_CONTROLLERS["(a) observer"],
+            "trajectory": {
+                "kind": "random_spline",
+                "parameters": {"n_waypoints": 6, "margin": 0.45, "boundary": "rest"},
+            },
+            "sensors": {"tau": {}},
+            "outputs": {"windows": [[0.0, duration], [0.5 * duration, duration]]},
+        }
+    )
+
+
+def any_arm_sweep(
+    arms: Sequence[str] = FIXED_BASE_ARMS,
+    controllers: Sequence[str] = tuple(ANY_ARM_CONTROLLERS),
+    seeds: Sequence[int] = (0,),
+    *,
+    duration: float = 5.0,
+    rate: float = 1000.0,
+) -> Sweep:
+    """Every arm against every controller of :data:`ANY_ARM_CONTROLLERS` (base
+    :func:`any_arm_study`); windows ``"all"`` and ``"late"`` = [duration / 2, duration]."""
+    unknown = [c for c in controllers if c not in ANY_ARM_CONTROLLERS]
+    if unknown:
+        raise StudyError(
+            f"controllers: unknown {unknown}; allowed values: {list(ANY_ARM_CONTROLLERS)}."
+        )
+    return Sweep(
+        any_arm_study(arms[0], duration=duration, rate=rate),
+        {
+            "robot.source": list(arms),
+            "controller": [ANY_ARM_CONTROLLERS[c] for c in controllers],
+        },
+        seeds=tuple(seeds),
+        windows={"all": (0.0, duration), "late": (0.5 * duration, duration)},
+    )
+
+
+def _controller_label(kind: str) -> str:
+    for label, spec in ANY_ARM_CONTROLLERS.items():
+        if spec["kind"] == kind:
+            return label
+    return kind
+
+
+def any_arm_table(df: pd.DataFrame) -> pd.DataFrame:
+    """One row per arm, for each controller: RMS ||e_q|| over the late window, peak |u|, and
+    "diverged at t" where it diverged."""
+    import pandas as pd
+
+    rows: dict[str, dict[str, Any]] = {}
+    kinds = df["controller"].map(lambda c: c["kind"])
+    arms = df["robot.source"]
+    for arm, kind, (_, row) in zip(arms, kinds, df.iterrows(), strict=True):
+        label = _controller_label(kind)
+        entry = rows.setdefault(arm, {"arm": arm})
+        if row["status"] == "ok":
+            entry[f"{label} RMS e_q"] = row["late.rms_e_q_norm"]
+            entry[f"{label} peak u"] = row["all.max_abs_u"]
+        else:
+            entry[f"{label} RMS e_q"] = f"diverged at {row['diverged_at']:.3g} s"
+            entry[f"{label} peak u"] = float("nan")
+    return pd.DataFrame(list(rows.values()))
+
+
+def any_arm_figure(df: pd.DataFrame) -> Figure:
+    """RMS ||e_q|| over the late window per arm and controller (log scale; x marks a divergence)."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    table = any_arm_table(df)
+    labels = [c[: -len(" RMS e_q")] for c in table.columns if c.endswith(" RMS e_q")]
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.7 * len(table)), 4.0), layout="constrained")
+    width = 0.8 / max(1, len(labels))
+    x = np.arange(len(table))
+    top = 1.0
+    for i, label in enumerate(labels):
+        values = table[f"{label} RMS e_q"]
+        ok = np.array([isinstance(v, float) and np.isfinite(v) for v in values])
+        heights = np.where(ok, [v if isinstance(v, float) else np.nan for v in values], np.nan)
+        ax.bar(x[ok] + (i - 0.5 * (len(labels) - 1)) * width, heights[ok], width, label=label)
+        ax.plot(
+            x[~ok] + (i - 0.5 * (len(labels) - 1)) * width,
+            np.full(int((~ok).sum()), top),
+            "kx",
+            markersize=7,
+        )
+    ax.set_yscale("log")
+    ax.set_xticks(x, list(table["arm"]), rotation=45, ha="right")
+    ax.set_ylabel("RMS ‖e_q‖, second half [rad]")
+    ax.set_title("Every fixed-base arm, a new user's gains (x: diverged)")
+    ax.legend(fontsize="small", ncols=3)
+    return fig

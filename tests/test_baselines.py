@@ -5,6 +5,7 @@ import pinocchio as pin
 import pytest
 
 from adaptive_ctrl.actuators import Actuator
+from adaptive_ctrl.friction import JointFriction
 from adaptive_ctrl.arm import load_arm
 from adaptive_ctrl.controllers.base import Reference
 from adaptive_ctrl.controllers.baselines import ComputedTorque, PDGravity, SlotineLi
@@ -58,6 +59,8 @@ def test_computed_torque_is_the_believed_inverse_dynamics(panda_model):
     e, e_dot = meas.q - ref.q, meas.q_dot - ref.q_dot
     a = ref.q_ddot - 20.0 * e_dot - Kp @ e
     expected = _nonminimal_torque(panda_model, theta, meas.q, meas.q_dot, a)
+    # plus the URDF's friction as a feedforward at the desired velocity
+    expected += JointFriction.of_arm(panda_model.arm).torque(ref.q_dot)
     np.testing.assert_allclose(ct.signals["tau_cmd"], expected, rtol=1e-10, atol=1e-10)
     np.testing.assert_array_equal(ct.signals["e_q"], e)
 
@@ -73,6 +76,7 @@ def test_pd_gravity_is_the_believed_gravity_minus_pd(panda_model):
     J = panda_model.jacobian(meas.q)
     expected = J.T @ panda_model.gravity_vector(theta)
     expected -= 30.0 * (meas.q - ref.q) + 3.0 * (meas.q_dot - ref.q_dot)
+    expected += JointFriction.of_arm(panda_model.arm).torque(ref.q_dot)
     np.testing.assert_allclose(pd.signals["tau_cmd"], expected, rtol=1e-10, atol=1e-10)
 
 

@@ -13,12 +13,14 @@ nbclient = pytest.importorskip("nbclient")
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 
 
-def test_the_three_notebooks_are_there():
-    """The paper reproduction, the Panda comparison and the noise study ship as notebooks."""
+def test_the_four_notebooks_are_there():
+    """The paper reproduction, the Panda comparison, the noise study and every arm side by side
+    ship as notebooks."""
     assert [p.name for p in NOTEBOOKS] == [
         "01_paper_reproduction.ipynb",
         "02_panda_tracking.ipynb",
         "03_noise_sensitivity.ipynb",
+        "04_any_arm.ipynb",
     ]
 
 

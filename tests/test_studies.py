@@ -86,6 +86,37 @@ def test_shipped_paper_files_equal_the_preset(letter):
     assert Study.from_toml(STUDIES / f"paper_{letter}.toml") == paper_study(letter)
 
 
+def test_shipped_any_arm_file_equals_the_preset():
+    """studies/any_arm.toml is any_arm_study('kinova'): no gains, so the rule at the study's rate."""
+    from adaptive_ctrl.sweeps import any_arm_study
+
+    study = Study.from_toml(STUDIES / "any_arm.toml")
+    assert study == any_arm_study("kinova")
+    _, _, controller, _, _, _ = study.build()
+    rule = BacksteppingGains.for_arm(
+        controller.model,
+        controller.actuator,
+        theta_nominal=controller.theta_nominal,
+        adapted="all",
+    )
+    np.testing.assert_allclose(controller.g.K_s, np.asarray(rule.K_s))
+    assert controller.observer == "range" and controller.friction_mode == "nominal"
+
+
+def test_gain_rule_section_sets_the_bandwidths_and_excludes_gains():
+    base = Study.from_toml(STUDIES / "any_arm.toml").with_values({"robot.source": "paper_2dof"})
+    tuned = base.with_values({"controller.gain_rule": {"velocity": 20.0}, "rate": 500.0})
+    _, _, controller, _, _, _ = tuned.build()
+    M = controller.model.mass_matrix(controller.theta_nominal)
+    np.testing.assert_allclose(controller.g.K_s, 20.0 * M)
+    with pytest.raises(StudyError, match="gain_rule.*faster than the control rate"):
+        base.with_values({"controller.gain_rule": {"observer": 400.0}, "rate": 500.0}).build()
+    with pytest.raises(StudyError, match="give either gains"):
+        base.with_values(
+            {"controller.gain_rule": {"velocity": 20.0}, "controller.gains": {"K_s": 5.0}}
+        )
+
+
 def test_shipped_panda_study_builds():
     """The Panda study: 7 joints, all 49 parameters adapted from a 20 % overestimate, gyroscopic."""
     study = Study.from_toml(STUDIES / "panda_tracking.toml")

@@ -1,0 +1,160 @@
+"""The gain rule BacksteppingGains.for_arm and the joint friction model."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.integrate
+
+import adaptive_ctrl as ac
+from adaptive_ctrl.exceptions import GainError
+
+
+@pytest.fixture(scope="module")
+def kinova():
+    arm = ac.load_arm("kinova")
+    return arm, ac.NonMinimalModel(arm), ac.Actuator.torque_source(arm.n, 20 * math.pi)
+
+
+def test_rule_weights_by_the_nominal_inertia(kinova):
+    arm, model, actuator = kinova
+    theta = 1.2 * model.true_parameters()
+    gains = ac.BacksteppingGains.for_arm(
+        model, actuator, theta_nominal=theta, adapted="all", velocity=7.0, observer=80.0
+    )
+    M = model.mass_matrix(theta)
+    np.testing.assert_allclose(gains.K_s, 7.0 * M)
+    np.testing.assert_allclose(gains.K_o2, 80.0 * M)
+    # J^T K_s J = velocity times the joint-space mass matrix: a rate on every joint.
+    q = arm.neutral()
+    J = model.jacobian(q)
+    np.testing.assert_allclose(J.T @ gains.K_s @ J, 7.0 * model.joint_mass_matrix(q, theta))
+    m_q = np.diag(model.joint_mass_matrix(q, theta))
+    np.testing.assert_allclose(gains.P, 1.0 / (10.0**2 * m_q))
+    np.testing.assert_allclose(gains.K_q, m_q)
+    assert np.shape(gains.Gamma1) == (model.n_parameters,)
+    # Masses scale with their square, inertia entries with their body's mean moment squared.
+    assert gains.Gamma1[0] == pytest.approx(0.1 * theta[0] ** 2)
+    mean = (theta[1] + theta[4] + theta[6]) / 3.0
+    assert gains.Gamma1[2] == pytest.approx(0.1 * mean**2)  # Ixy, zero in the URDF
+
+
+def test_controller_without_gains_uses_the_rule(kinova):
+    _, model, actuator = kinova
+    ctrl = ac.ObserverBacksteppingController(model, actuator)
+    rule = ac.BacksteppingGains.for_arm(model, actuator)
+    np.testing.assert_allclose(ctrl.g.K_s, np.asarray(rule.K_s))
+    assert ctrl.observer == "range" and ctrl.friction_mode == "nominal"
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"observer": 700.0}, "observer = 700 1/s is faster than the control rate can carry"),
+        ({"tracking": 200.0, "control_period": 1e-2}, "limit is 2 pi / \\(10 T\\) = 62.83"),
+        ({"velocity": -1.0}, "velocity must be positive"),
+        ({"torque": "fast"}, "torque must be a number"),
+        ({"control_period": 0.0}, "control_period must be a positive number"),
+    ],
+)
+def test_rule_refuses_what_the_rate_cannot_carry(kinova, kwargs, message):
+    _, model, actuator = kinova
+    with pytest.raises(GainError, match=message):
+        ac.BacksteppingGains.for_arm(model, actuator, **kwargs)
+
+
+def test_unknown_options_are_refused(kinova):
+    _, model, actuator = kinova
+    with pytest.raises(GainError, match="observer must be one of 'range', 'paper'"):
+        ac.ObserverBacksteppingController(model, actuator, observer="full")
+    with pytest.raises(GainError, match="friction must be one of"):
+        ac.ObserverBacksteppingController(model, actuator, friction="coulomb")
+
+
+# -- friction --------------------------------------------------------------------------------
+
+
+def test_friction_slope_and_regressor_against_finite_differences():
+    rng = np.random.default_rng(0)
+    F = ac.JointFriction(rng.uniform(0, 2, 4), rng.uniform(0, 1, 4), 0.05)
+    x = rng.normal(scale=0.1, size=4)
+    h = 1e-6
+    numeric = np.array(
+        [(F.torque(x + h * e)[i] - F.torque(x - h * e)[i]) / (2 * h) for i, e in enumerate(np.eye(4))]
+    )
+    np.testing.assert_allclose(F.slope(x), numeric, rtol=1e-7)
+    d_theta = rng.normal(size=8)
+    changed = F.with_parameters(F.parameters + d_theta)
+    np.testing.assert_allclose(changed.torque(x) - F.torque(x), F.regressor_product(x, d_theta))
+    y = rng.normal(size=4)
+    # Y_f^T y is the gradient of y^T F(x) in theta_f.
+    grad = np.array([y @ F.regressor_product(x, e) for e in np.eye(8)])
+    np.testing.assert_allclose(F.regressor_transpose(x, y), grad)
+
+
+def test_friction_is_monotone():
+    """(x - y)^T (F(x) - F(y)) >= 0: what makes the compensation terms of V_dot dissipative."""
+    rng = np.random.default_rng(1)
+    F = ac.JointFriction(rng.uniform(0, 2, 5), rng.uniform(0, 1, 5), 0.01)
+    for _ in range(200):
+        x, y = rng.normal(size=5), rng.normal(size=5)
+        assert (x - y) @ (F.torque(x) - F.torque(y)) >= 0.0
+
+
+def test_bad_friction_is_refused():
+    with pytest.raises(GainError, match="velocity_scale must be a positive"):
+        ac.JointFriction([1.0], [1.0], 0.0)
+    with pytest.raises(GainError, match="damping has 2 entries and coulomb 1"):
+        ac.JointFriction([1.0, 2.0], [1.0])
+
+
+# -- the plant with stiff friction -------------------------------------------------------------
+
+
+def test_stiff_friction_plant_matches_an_implicit_reference():
+    """xarm7's wrist (1.4e-4 kg m^2, damping 2, Coulomb 1 N m): friction rate about 7e5 1/s.
+
+    From a state on the slow manifold (1 ms of SciPy's Radau from a random one), the plant's
+    linearly implicit ROS2 steps agree with Radau at tight tolerances over the next 1 ms, with
+    q and tau converging at second order in the step (q_dot, the stiff component, to 1e-2)."""
+    arm = ac.load_arm("xarm7")
+    actuator = ac.Actuator.torque_source(arm.n, 20 * math.pi)
+    plant = ac.Plant(arm, actuator)
+    assert plant.friction_is_stiff(2.5e-4)
+    rng = np.random.default_rng(2)
+    x0 = plant.state(arm.neutral(), rng.normal(scale=0.3, size=7), rng.normal(size=7))
+    u = rng.normal(size=7)
+    field = plant.held_input(u)
+
+    def radau(x, T):
+        return scipy.integrate.solve_ivp(
+            field, (0.0, T), x, method="Radau", rtol=1e-12, atol=1e-12
+        ).y[:, -1]
+
+    x1 = radau(x0, 1e-3)
+    reference = radau(x1, 1e-3)
+    errors = {k: plant.rk4_applied(0.0, x1, u, 1e-3 / k, k) - reference for k in (1, 4)}
+    q_err = {k: np.abs(e[:7]).max() for k, e in errors.items()}
+    tau_err = {k: np.abs(e[14:]).max() for k, e in errors.items()}
+    assert q_err[4] < 1e-5 and tau_err[4] < 1e-4
+    assert np.abs(errors[4][7:14]).max() < 1e-2
+    assert q_err[1] / q_err[4] > 8.0 and tau_err[1] / tau_err[4] > 8.0
+
+
+def test_baselines_compensate_the_urdf_friction():
+    arm = ac.load_arm("xarm7")
+    model = ac.NonMinimalModel(arm)
+    actuator = ac.Actuator.torque_source(arm.n, 20 * math.pi)
+    ct = ac.ComputedTorque(model, actuator, 400.0, 40.0)
+    bare = ac.ComputedTorque(model, actuator, 400.0, 40.0, friction=ac.JointFriction.none(arm.n))
+    q = arm.neutral()
+    ref = ac.Reference(q, np.full(arm.n, 0.2), np.zeros(arm.n), np.zeros(arm.n))
+    meas = ac.Measurement(q, np.full(arm.n, 0.2), None)
+    ct.evaluate(0.0, np.zeros(0), meas, ref)
+    bare.evaluate(0.0, np.zeros(0), meas, ref)
+    friction = ac.JointFriction.of_arm(arm)
+    np.testing.assert_allclose(
+        ct.signals["tau_cmd"] - bare.signals["tau_cmd"], friction.torque(ref.q_dot)
+    )
