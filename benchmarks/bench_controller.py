@@ -4,8 +4,9 @@ For paper_2dof (the paper's study) and panda (all 49 parameters adapted, gyrosco
 and masses only), the median over repeats of one ``ObserverBacksteppingController.step`` at a
 state taken from a short closed-loop run, beside the time of replaying exactly the Pinocchio calls
 that one step makes (recorded by wrapping the ``pinocchio`` functions for one step), and their
-ratio, measured in the same run. The target is 100 us for panda (a 1 kHz loop with ten times
-headroom).
+ratio, measured in the same run, and the step as a multiple of one ``pin.aba`` call on the Panda
+(fingers locked), timed interleaved with the steps. The target is 100 us for panda (a 1 kHz loop
+with ten times headroom).
 
 Run: ``python benchmarks/bench_controller.py [--repeats 7] [--calls 300]``.
 """
@@ -46,15 +47,18 @@ def _case(name: str, adapted: str, gyroscopic: bool):
     actuator = ac.Actuator.paper(arm.n)
     if name == "paper_2dof":
         controller = ac.ObserverBacksteppingController(
-            model, actuator, ac.BacksteppingGains.paper(), initial=ac.ObserverInitialState.paper()
+            model,
+            actuator,
+            ac.BacksteppingGains.paper(),
+            initial=ac.ObserverInitialState.paper(),
+            observer="paper",
         )
         trajectory = ac.PaperTrajectory()
         initial = {"q": [1.6 - np.pi / 4, 1 - np.pi / 6]}
     else:
         nominal = model.true_parameters() * 1.2
-        gains = ac.BacksteppingGains(K_L=20.0, K_s=5.0, K_o2=100.0, Gamma1=1e-5)
-        controller = ac.ObserverBacksteppingController(
-            model, actuator, gains, adapted=adapted, theta_nominal=nominal, gyroscopic=gyroscopic
+        controller = ac.ObserverBacksteppingController(  # the gains of BacksteppingGains.for_arm
+            model, actuator, adapted=adapted, theta_nominal=nominal, gyroscopic=gyroscopic
         )
         q0 = arm.neutral() + 0.3 * np.clip(arm.upper - arm.lower, 0, 2)
         q0 = np.clip(q0, arm.lower + 0.1, arm.upper - 0.1)
@@ -73,18 +77,35 @@ def _case(name: str, adapted: str, gyroscopic: bool):
     return controller, samples
 
 
-def _time_steps(controller, inputs, calls: int, repeats: int) -> float:
+def _aba_panda():
+    """One pin.aba call on the Panda (fingers locked) at a fixed random state: the unit."""
+    arm = ac.load_arm("panda")
+    model, data = arm.model, arm.model.createData()
+    rng = np.random.default_rng(0)
+    q = arm.to_pinocchio(arm.random_configuration(rng))
+    v, tau = rng.normal(size=arm.n), rng.normal(size=arm.n)
+    return lambda: pin.aba(model, data, q, v, tau)
+
+
+def _time_steps(controller, inputs, calls: int, repeats: int, aba) -> tuple[float, float]:
+    """Median step time [us] and median ratio to one pin.aba(panda), timed interleaved."""
     state = controller.state.copy()
-    samples = []
+    samples, ratios = [], []
     for _ in range(repeats):
         start = time.perf_counter()
         for i in range(calls):
             t, meas, ref = inputs[i % 2]
             controller.state = state
             controller.step(t, meas, ref, 1e-3)
-        samples.append((time.perf_counter() - start) / calls * 1e6)
+        step = (time.perf_counter() - start) / calls
+        start = time.perf_counter()
+        for _ in range(10 * calls):
+            aba()
+        unit = (time.perf_counter() - start) / (10 * calls)
+        samples.append(step * 1e6)
+        ratios.append(step / unit)
     controller.state = state
-    return float(np.median(samples))
+    return float(np.median(samples)), float(np.median(ratios))
 
 
 def _pinocchio_calls(controller, inputs, repeats: int) -> tuple[float, int]:
@@ -149,16 +170,17 @@ def main() -> int:
         ("panda", "all", True, "all 49 parameters, gyroscopic on"),
     ]
     print(
-        f"{'robot':<12s} {'case':<36s} {'step [us]':>10s} {'pinocchio [us]':>14s} "
-        f"{'calls':>10s} {'ratio':>10s}"
+        f"{'robot':<12s} {'case':<36s} {'step [us]':>10s} {'x aba(panda)':>12s} "
+        f"{'pinocchio [us]':>14s} {'calls':>6s} {'step/pin':>9s}"
     )
+    aba = _aba_panda()
     for name, adapted, gyro, label in cases:
         controller, inputs = _case(name, adapted, gyro)
-        step_us = _time_steps(controller, inputs, args.calls, args.repeats)
+        step_us, step_aba = _time_steps(controller, inputs, args.calls, args.repeats, aba)
         pin_us, pin_calls = _pinocchio_calls(controller, inputs, args.repeats)
         print(
-            f"{name:<12s} {label:<36s} {step_us:10.1f} {pin_us:14.1f} {pin_calls:10d} "
-            f"{step_us / pin_us:10.1f}"
+            f"{name:<12s} {label:<36s} {step_us:10.1f} {step_aba:12.1f} {pin_us:14.1f} "
+            f"{pin_calls:6d} {step_us / pin_us:9.1f}"
         )
     print("target: <= 100 us for panda (1 kHz with ten times headroom)")
     return 0

@@ -8,6 +8,7 @@ from adaptive_ctrl.actuators import Actuator
 from adaptive_ctrl.arm import load_arm
 from adaptive_ctrl.controllers.base import Controller
 from adaptive_ctrl.controllers.baselines import ComputedTorque, PDGravity, SlotineLi
+from adaptive_ctrl.friction import JointFriction
 from adaptive_ctrl.exceptions import (
     SensorError,
     ShapeError,
@@ -131,7 +132,7 @@ def test_computed_torque_with_a_perfect_model_tracks_up_to_the_actuator_lag(pand
     for bandwidth, substeps in ((2e3, 2), (1e4, 8)):
         actuator = Actuator.torque_source(arm.n, bandwidth)
         plant = Plant(arm, actuator, damping=0.0, friction=0.0)
-        ct = ComputedTorque(model, actuator, Kp=400.0, Kd=40.0)
+        ct = ComputedTorque(model, actuator, Kp=400.0, Kd=40.0, friction=JointFriction.none(arm.n))
         result = simulate(
             arm, actuator, ct, trajectory, duration=0.3, plant=plant, mode="continuous",
             substeps=substeps, initial_state={"tau": tau0},
@@ -147,7 +148,7 @@ def test_computed_torque_digital_loop_tracks_panda(panda):
     trajectory = _panda_trajectory()
     actuator = Actuator.torque_source(arm.n, 1e4)
     plant = Plant(arm, actuator, damping=0.0, friction=0.0)
-    ct = ComputedTorque(model, actuator, Kp=400.0, Kd=40.0)
+    ct = ComputedTorque(model, actuator, Kp=400.0, Kd=40.0, friction=JointFriction.none(arm.n))
     result = simulate(
         arm, actuator, ct, trajectory, duration=1.0, plant=plant, substeps=8,
         initial_state={"tau": _holding_torque(arm, trajectory)},
