@@ -643,7 +643,9 @@ def _parser() -> argparse.ArgumentParser:
         "Writes any_arm.md, any_arm.csv and the figure any_arm.png/.svg; every run is stored as "
         "it finishes (rerun to resume).",
     )
-    arms.add_argument("--out", default="results/any_arm", help="output folder (default: %(default)s)")
+    arms.add_argument(
+        "--out", default="results/any_arm", help="output folder (default: %(default)s)"
+    )
     arms.add_argument(
         "--arms", nargs="+", default=list(FIXED_BASE_ARMS), help="(default: every fixed-base arm)"
     )

@@ -184,8 +184,9 @@ class BacksteppingGains:
         same numbers suit a 1 kg planar arm and a 7-joint arm with 1e-4 kg m^2 wrists:
 
         - K_L = tracking I: e_q decays at this rate once s = 0 (14).
-        - K_s = velocity M_nom: s decays at this rate (16); inertia-weighted, so that J^T K_s J
-          = velocity J^T M_nom J, a rate on every joint whatever its inertia.
+        - K_s = velocity M_nom (M_nom floored at 1e-9 of its largest entry): s decays at this
+          rate (16); inertia-weighted, so that J^T K_s J = velocity J^T M_nom J, a rate on
+          every joint whatever its inertia.
         - c1 = torque I: the torque error z1 decays at this rate (23).
         - K_o2 = observer M_nom: the observer's velocity error decays at this rate (17).
         - K_o1 = position_observer I (19).
@@ -207,8 +208,13 @@ class BacksteppingGains:
             adapted: the adapted subset (as for the controllers), which sizes Gamma1.
             control_period: the controller's period T [s]: every rate must be at most
                 2 pi / (10 T) (a tenth of the sampling frequency in rad/s).
-            tracking, velocity, torque, observer, position_observer: rates [1/s].
-            torque_observer, observer_coupling: natural frequencies [rad/s].
+            tracking: rate of e_q once s = 0 [1/s].
+            velocity: rate of s [1/s].
+            torque: rate of z1 [1/s].
+            observer: rate of the observer's velocity error [1/s].
+            position_observer: K_o1 [1/s].
+            torque_observer: natural frequency of the torque observer's coupling [rad/s].
+            observer_coupling: natural frequency of the q_tilde coupling [rad/s].
             adaptation: relative adaptation rate (Gamma1 in units of scale_j^2).
             friction_adaptation: friction adaptation gain.
 
@@ -245,6 +251,10 @@ class BacksteppingGains:
         theta = model.true_parameters() if theta_nominal is None else np.asarray(theta_nominal)
         theta = model.check_parameters(theta, "theta_nominal")
         M_nom = model.mass_matrix(theta)
+        # A rotor row of zero armature (talos_arm's last joint) leaves M_nom singular: a floor of
+        # 1e-9 of its largest entry keeps K_s and K_o2 positive definite, and changes nothing
+        # the range observer or J^T K_s J sees.
+        M_nom = M_nom + 1e-9 * float(np.max(np.diag(M_nom))) * np.eye(M_nom.shape[0])
         q0 = model.arm.neutral()
         m_q = np.diag(model.joint_mass_matrix(q0, theta)).copy()
         index = model.select(adapted)
@@ -326,8 +336,11 @@ class BacksteppingGains:
 
 
 def _parameter_scales(model: Any, theta: np.ndarray) -> np.ndarray:
-    """The nominal size of each parameter: its body's mass, its body's mean principal moment
-    (for the six inertia entries, off-diagonal ones included), or its armature."""
+    """The nominal size of each parameter, the scale of its adaptation gain.
+
+    Its body's mass, its body's mean principal moment (for the six inertia entries, off-diagonal
+    ones included), or its armature.
+    """
     n = model.n
     scale = np.empty(model.n_parameters)
     for i in range(n):

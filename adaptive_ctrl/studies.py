@@ -371,7 +371,16 @@ _CONTROLLER_GAINS: dict[str, dict[str, _Key]] = {
         kind: {
             name: _GAIN
             for name in (
-                "K_L", "K_s", "c1", "K_o1", "K_o2", "K_q", "P", "Gamma1", "Gamma2", "Gamma_f",
+                "K_L",
+                "K_s",
+                "c1",
+                "K_o1",
+                "K_o2",
+                "K_q",
+                "P",
+                "Gamma1",
+                "Gamma2",
+                "Gamma_f",
             )  # fmt: skip
         }
         for kind in _BACKSTEPPING
@@ -400,8 +409,15 @@ _CONTROLLER_INITIAL: dict[str, dict[str, _Key]] = {
 _GAIN_RULE = {
     name: _Key(_number(positive=True))
     for name in (
-        "tracking", "velocity", "torque", "observer", "position_observer", "torque_observer",
-        "observer_coupling", "adaptation", "friction_adaptation",
+        "tracking",
+        "velocity",
+        "torque",
+        "observer",
+        "position_observer",
+        "torque_observer",
+        "observer_coupling",
+        "adaptation",
+        "friction_adaptation",
     )  # fmt: skip
 }
 """The bandwidths of BacksteppingGains.for_arm, the rule used when a study gives no gains."""

@@ -670,8 +670,11 @@ def any_arm_sweep(
     duration: float = 5.0,
     rate: float = 1000.0,
 ) -> Sweep:
-    """Every arm against every controller of :data:`ANY_ARM_CONTROLLERS` (base
-    :func:`any_arm_study`); windows ``"all"`` and ``"late"`` = [duration / 2, duration]."""
+    """Every arm against every controller of :data:`ANY_ARM_CONTROLLERS`.
+
+    The base is :func:`any_arm_study`; the windows are ``"all"`` and ``"late"`` = [duration / 2,
+    duration].
+    """
     unknown = [c for c in controllers if c not in ANY_ARM_CONTROLLERS]
     if unknown:
         raise StudyError(
@@ -696,8 +699,10 @@ def _controller_label(kind: str) -> str:
 
 
 def any_arm_table(df: pd.DataFrame) -> pd.DataFrame:
-    """One row per arm, for each controller: RMS ||e_q|| over the late window, peak |u|, and
-    "diverged at t" where it diverged."""
+    """One row per arm; per controller its late RMS ||e_q|| and peak |u| (or its divergence).
+
+    Where a run diverged, its RMS cell reads "diverged at t s".
+    """
     import pandas as pd
 
     rows: dict[str, dict[str, Any]] = {}

@@ -85,8 +85,10 @@ def computed_torque_error():
 def test_tracks_every_listed_arm_with_its_own_gains(
     name, kind, actuator_name, computed_torque_error
 ):
-    """No divergence in 5 s; RMS ||e_q|| over [2.5, 5] s <= 5e-3 rad and <= half of computed
-    torque's with the same wrong model (Kp 400, Kd 40)."""
+    """No divergence in 5 s, and RMS ||e_q|| over [2.5, 5] s <= 5e-3 rad.
+
+    And at most half of computed torque's with the same wrong model (Kp 400, Kd 40).
+    """
     arm = ac.load_arm(name)
     error = new_user_run(arm, kind, ACTUATORS[actuator_name](arm.n))
     reference = computed_torque_error(name, actuator_name)
@@ -162,8 +164,10 @@ def random_arms(draw):
 )
 @given(urdf=random_arms())
 def test_random_arms_do_not_diverge_with_the_rule(urdf, tmp_path_factory):
-    """2 to 7 joints, revolute and prismatic, random axes, 0.05-20 kg, inertias to 1e-5 kg m^2:
-    controller (a) with its own gains does not diverge in 2 s at 1 kHz."""
+    """Controller (a) with its own gains does not diverge in 2 s at 1 kHz on random arms.
+
+    2 to 7 joints, revolute and prismatic, random axes, 0.05-20 kg, inertias to 1e-5 kg m^2.
+    """
     path = Path(tmp_path_factory.mktemp("arm")) / "random_arm.urdf"
     path.write_text(urdf)
     arm = ac.load_arm(path)

@@ -126,9 +126,13 @@ def test_tau_d_dot_is_the_derivative_of_tau_d():
         np.testing.assert_allclose(numeric, logged, rtol=1e-6, atol=1e-6 * np.abs(logged).max())
 
 
-@pytest.mark.parametrize("name", ["panda", "ur5"])
-def test_z1_identity_3d_arm_full_adaptation_gyroscopic(name):
-    """On 3-D arms with all parameters adapted and the gyroscopic extension, tau_d_dot is exact."""
+@pytest.mark.parametrize("observer", ["range", "paper"])
+@pytest.mark.parametrize("name", ["panda", "ur5", "xarm7"])
+def test_z1_identity_3d_arm_full_adaptation_gyroscopic(name, observer):
+    """On 3-D arms with all parameters adapted and the gyroscopic extension, tau_d_dot is exact.
+
+    For both observers, with the URDF's friction compensated (xarm7: damping 10, Coulomb 1).
+    """
     arm = load_arm(name)
     model = NonMinimalModel(arm)
     actuator = Actuator.torque_source(arm.n, 50.0)
@@ -141,6 +145,7 @@ def test_z1_identity_3d_arm_full_adaptation_gyroscopic(name):
         adapted="all",
         theta_nominal=nominal,
         gyroscopic=True,
+        observer=observer,
     )
     q0 = arm.random_configuration(rng)
     trajectory = Sinusoids(q0, 0.2, 0.3)

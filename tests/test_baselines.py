@@ -5,11 +5,11 @@ import pinocchio as pin
 import pytest
 
 from adaptive_ctrl.actuators import Actuator
-from adaptive_ctrl.friction import JointFriction
 from adaptive_ctrl.arm import load_arm
 from adaptive_ctrl.controllers.base import Reference
 from adaptive_ctrl.controllers.baselines import ComputedTorque, PDGravity, SlotineLi
 from adaptive_ctrl.exceptions import GainError, ParameterError, ShapeError
+from adaptive_ctrl.friction import JointFriction
 from adaptive_ctrl.nonminimal import NonMinimalModel
 from adaptive_ctrl.sensors import Measurement
 

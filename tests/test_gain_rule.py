@@ -25,12 +25,14 @@ def test_rule_weights_by_the_nominal_inertia(kinova):
         model, actuator, theta_nominal=theta, adapted="all", velocity=7.0, observer=80.0
     )
     M = model.mass_matrix(theta)
-    np.testing.assert_allclose(gains.K_s, 7.0 * M)
-    np.testing.assert_allclose(gains.K_o2, 80.0 * M)
+    floor = 1e-8 * np.abs(M).max()  # the rule floors M_nom at 1e-9 of its largest entry
+    np.testing.assert_allclose(gains.K_s, 7.0 * M, rtol=0, atol=7.0 * floor)
+    np.testing.assert_allclose(gains.K_o2, 80.0 * M, rtol=0, atol=80.0 * floor)
     # J^T K_s J = velocity times the joint-space mass matrix: a rate on every joint.
     q = arm.neutral()
     J = model.jacobian(q)
-    np.testing.assert_allclose(J.T @ gains.K_s @ J, 7.0 * model.joint_mass_matrix(q, theta))
+    M_q = model.joint_mass_matrix(q, theta)
+    np.testing.assert_allclose(J.T @ gains.K_s @ J, 7.0 * M_q, rtol=0, atol=1e-6 * M_q.max())
     m_q = np.diag(model.joint_mass_matrix(q, theta))
     np.testing.assert_allclose(gains.P, 1.0 / (10.0**2 * m_q))
     np.testing.assert_allclose(gains.K_q, m_q)
@@ -39,6 +41,19 @@ def test_rule_weights_by_the_nominal_inertia(kinova):
     assert gains.Gamma1[0] == pytest.approx(0.1 * theta[0] ** 2)
     mean = (theta[1] + theta[4] + theta[6]) / 3.0
     assert gains.Gamma1[2] == pytest.approx(0.1 * mean**2)  # Ixy, zero in the URDF
+
+
+def test_rule_on_an_arm_with_a_rotor_row_of_zero_armature():
+    """talos_arm's last joint has armature 0: M_nom is singular, the rule's gains are not.
+
+    Its rotor row carries no inertia; the rule floors M_nom.
+    """
+    arm = ac.load_arm("talos_arm")
+    model = ac.NonMinimalModel(arm)
+    actuator = ac.Actuator.torque_source(arm.n, 20 * math.pi)
+    assert np.linalg.eigvalsh(model.mass_matrix(model.true_parameters())).min() == 0.0
+    ctrl = ac.ObserverBacksteppingController(model, actuator)
+    assert np.linalg.eigvalsh(ctrl.g.K_s).min() > 0.0
 
 
 def test_controller_without_gains_uses_the_rule(kinova):
@@ -82,7 +97,10 @@ def test_friction_slope_and_regressor_against_finite_differences():
     x = rng.normal(scale=0.1, size=4)
     h = 1e-6
     numeric = np.array(
-        [(F.torque(x + h * e)[i] - F.torque(x - h * e)[i]) / (2 * h) for i, e in enumerate(np.eye(4))]
+        [
+            (F.torque(x + h * e)[i] - F.torque(x - h * e)[i]) / (2 * h)
+            for i, e in enumerate(np.eye(4))
+        ]
     )
     np.testing.assert_allclose(F.slope(x), numeric, rtol=1e-7)
     d_theta = rng.normal(size=8)
@@ -118,7 +136,8 @@ def test_stiff_friction_plant_matches_an_implicit_reference():
 
     From a state on the slow manifold (1 ms of SciPy's Radau from a random one), the plant's
     linearly implicit ROS2 steps agree with Radau at tight tolerances over the next 1 ms, with
-    q and tau converging at second order in the step (q_dot, the stiff component, to 1e-2)."""
+    q and tau converging at second order in the step (q_dot, the stiff component, to 1e-2).
+    """
     arm = ac.load_arm("xarm7")
     actuator = ac.Actuator.torque_source(arm.n, 20 * math.pi)
     plant = ac.Plant(arm, actuator)

@@ -14,8 +14,7 @@ NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.i
 
 
 def test_the_four_notebooks_are_there():
-    """The paper reproduction, the Panda comparison, the noise study and every arm side by side
-    ship as notebooks."""
+    """The paper reproduction, Panda, noise and any-arm studies ship as notebooks."""
     assert [p.name for p in NOTEBOOKS] == [
         "01_paper_reproduction.ipynb",
         "02_panda_tracking.ipynb",

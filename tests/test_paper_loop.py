@@ -91,7 +91,8 @@ def test_digital_1khz_matches_the_continuous_loop(setup, continuous_run):
     """At 1 kHz the semi-implicit digital controller tracks the continuous loop to about 1%.
 
     Over the whole run the deviation is under 2 % of each joint's largest error; over [5, 6] s,
-    where the error is down to about 1e-3 rad, under 10 % (measured: 5.4 %)."""
+    where the error is down to about 1e-3 rad, under 10 % (measured: 5.4 %).
+    """
     _, cont = continuous_run
     digital = _run(setup, _controller(setup), duration=6.0)
     np.testing.assert_allclose(digital.t, cont.t)
@@ -147,7 +148,8 @@ def test_clean_torque_sensing_tracks_about_as_well(setup):
     """With a clean sensor, (b) reads the true torque and tracks about as well as (a).
 
     Not better: with the paper's adaptation law, (a) tracks slightly better (over [5, 10] s of
-    the paper's study 1.217e-3 rad against 1.303e-3)."""
+    the paper's study 1.217e-3 rad against 1.303e-3).
+    """
     a = _run(setup, _controller(setup), duration=5.0)
     b = _run(setup, _controller(setup, "b"), duration=5.0, sensors=Sensors(tau=Channel()))
     window = (4.0, 5.0)
@@ -194,10 +196,12 @@ def test_controller_a_tracks_on_3d_arms(name):
 
 @pytest.mark.slow
 def test_the_paper_study_matches_an_independent_implementation():
-    """The paper's study at 1 kHz, (a) and (b) with an exact sensor, against the figures of an
-    independent implementation of the paper's example with the paper's law (20): RMS ||e_q||
+    """The paper's study matches an independent implementation of the paper's example.
+
+    At 1 kHz, (a) and (b) with an exact sensor, with the paper's law (20): RMS ||e_q||
     over [5, 10] s 1.217e-3 rad (a), 1.303e-3 (b), theta_hat(10) of (a) (1.403, 1.031); within
-    10 %. The law driven by Y(rho) instead gave 5.9e-3 and (1.402, 1.954)."""
+    10 %. The law driven by Y(rho) instead gave 5.9e-3 and (1.402, 1.954).
+    """
     from adaptive_ctrl.studies import paper_study
 
     a = paper_study("a", noisy=False).run()

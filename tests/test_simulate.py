@@ -8,7 +8,6 @@ from adaptive_ctrl.actuators import Actuator
 from adaptive_ctrl.arm import load_arm
 from adaptive_ctrl.controllers.base import Controller
 from adaptive_ctrl.controllers.baselines import ComputedTorque, PDGravity, SlotineLi
-from adaptive_ctrl.friction import JointFriction
 from adaptive_ctrl.exceptions import (
     SensorError,
     ShapeError,
@@ -16,6 +15,7 @@ from adaptive_ctrl.exceptions import (
     SimulationError,
     TrajectoryError,
 )
+from adaptive_ctrl.friction import JointFriction
 from adaptive_ctrl.nonminimal import NonMinimalModel
 from adaptive_ctrl.plant import Plant
 from adaptive_ctrl.sensors import Channel, Sensors

@@ -87,7 +87,7 @@ def test_shipped_paper_files_equal_the_preset(letter):
 
 
 def test_shipped_any_arm_file_equals_the_preset():
-    """studies/any_arm.toml is any_arm_study('kinova'): no gains, so the rule at the study's rate."""
+    """studies/any_arm.toml is any_arm_study('kinova'): no gains, so the rule at its rate."""
     from adaptive_ctrl.sweeps import any_arm_study
 
     study = Study.from_toml(STUDIES / "any_arm.toml")
@@ -108,7 +108,7 @@ def test_gain_rule_section_sets_the_bandwidths_and_excludes_gains():
     tuned = base.with_values({"controller.gain_rule": {"velocity": 20.0}, "rate": 500.0})
     _, _, controller, _, _, _ = tuned.build()
     M = controller.model.mass_matrix(controller.theta_nominal)
-    np.testing.assert_allclose(controller.g.K_s, 20.0 * M)
+    np.testing.assert_allclose(controller.g.K_s, 20.0 * M, rtol=0, atol=1e-7 * np.abs(M).max())
     with pytest.raises(StudyError, match="gain_rule.*faster than the control rate"):
         base.with_values({"controller.gain_rule": {"observer": 400.0}, "rate": 500.0}).build()
     with pytest.raises(StudyError, match="give either gains"):

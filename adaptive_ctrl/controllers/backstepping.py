@@ -229,7 +229,9 @@ class _BacksteppingBase(Controller):
         else:
             v_hat = self._vector(init.v_hat, J @ q_dot, self.dim, "v_hat")
         if self.observer == "range":
-            parts["w"] = q_dot.copy() if init.v_hat is None else self.model.pseudo_inverse(J) @ v_hat
+            parts["w"] = (
+                q_dot.copy() if init.v_hat is None else self.model.pseudo_inverse(J) @ v_hat
+            )
         else:
             parts["v_hat"] = v_hat
         if self._has_torque_observer:
@@ -279,7 +281,12 @@ class _BacksteppingBase(Controller):
 
     # -- the shared computation -----------------------------------------------------------------
     def _core(
-        self, x_c: np.ndarray, tau_obs: np.ndarray, meas: Measurement, ref: Reference, dt: float | None
+        self,
+        x_c: np.ndarray,
+        tau_obs: np.ndarray,
+        meas: Measurement,
+        ref: Reference,
+        dt: float | None,
     ) -> dict[str, Any]:
         """Everything up to tau_d and tau_d_dot; ``tau_obs`` is tau_hat (a) or tau_m (b).
 
@@ -413,11 +420,7 @@ class _BacksteppingBase(Controller):
             + Jd @ rho_tail
             + J @ (q_dddot_d - g.K_L @ (x_rho_dot - q_ddot_d))
         )
-        f_d_dot = (
-            Y_rho[:, idx] @ theta_hat_dot
-            + M_hat.dot(rho_dot)
-            - g.K_s @ (v_hat_dot - v_r_dot)
-        )
+        f_d_dot = Y_rho[:, idx] @ theta_hat_dot + M_hat.dot(rho_dot) - g.K_s @ (v_hat_dot - v_r_dot)
         if self.gyroscopic:
             # d/dt [Y_c(v_hat, v_r) theta] at fixed theta: bilinear in (v_hat, v_r).
             f_d_dot += model.gyroscopic(theta, v_hat_dot, v_r) + model.gyroscopic(
@@ -429,6 +432,7 @@ class _BacksteppingBase(Controller):
         if self.friction_mode == "adapt":
             # Friction adaptation: s_q^T Y_f(q_dot_r) and (J+ v_t)^T Y_f(J+ v_hat) cancel the
             # friction-estimate terms of V_dot (README, "friction").
+            assert g.Gamma_f is not None  # checked in __init__
             theta_f_hat_dot = -g.Gamma_f @ (
                 friction.regressor_transpose(q_dot_r, s_q)
                 + friction.regressor_transpose(Jp_v_hat, q_dot - Jp_v_hat)
@@ -511,8 +515,9 @@ class ObserverBacksteppingController(_BacksteppingBase):
         actuator: the actuator model the controller believes (A, D_hat, h_hat); A must be the true
             one (the design assumes A known), D_hat and h_hat are nominal values.
         gains: the gains (see :class:`~adaptive_ctrl.gains.BacksteppingGains`); default
-            :meth:`BacksteppingGains.for_arm` (bandwidths in 1/s, weighted by the arm's nominal
-            inertia). The paper's own values are :meth:`BacksteppingGains.paper`.
+            :meth:`BacksteppingGains.for_arm` for a 1 ms period (bandwidths in 1/s, weighted by
+            the arm's nominal inertia ``theta_nominal``; call it with your ``control_period``
+            for another rate). The paper's own values are :meth:`BacksteppingGains.paper`.
         adapted: the adapted subset of theta (``"masses"`` as in the paper, ``"all"``, or
             parameter names); the rest is held at ``theta_nominal``.
         theta_nominal: the parameters the controller believes for the non-adapted part (and the
