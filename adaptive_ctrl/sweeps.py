@@ -746,5 +746,5 @@ def any_arm_figure(df: pd.DataFrame) -> Figure:
     ax.set_xticks(x, list(table["arm"]), rotation=45, ha="right")
     ax.set_ylabel("RMS ‖e_q‖, second half [rad]")
     ax.set_title("Every fixed-base arm, a new user's gains (x: diverged)")
-    ax.legend(fontsize="small", ncols=3)
+    fig.legend(loc="outside upper center", ncols=len(labels), fontsize="small")
     return fig
