@@ -175,7 +175,7 @@ class BacksteppingGains:
         torque_observer: float = 10.0,
         observer_coupling: float = 1.0,
         adaptation: float = 0.1,
-        friction_adaptation: float = 1.0,
+        friction_adaptation: float = 10.0,
     ) -> BacksteppingGains:
         """Gains for any arm, from bandwidths and the arm's nominal inertia.
 
@@ -198,7 +198,9 @@ class BacksteppingGains:
         - Gamma1 = adaptation diag(scale_j^2) (20), scale_j the nominal size of parameter j
           (its mass, the mean principal moment of its body, its armature): every estimate then
           moves at a comparable relative rate.
-        - Gamma_f = friction_adaptation I, for ``friction="adapt"``.
+        - Gamma_f = friction_adaptation diag(m_11..m_nn, m_11..m_nn), for ``friction="adapt"``
+          (the damping and the Coulomb coefficient of a joint adapt in proportion to its
+          inertia).
 
         Args:
             model: the arm's :class:`~adaptive_ctrl.nonminimal.NonMinimalModel`.
@@ -236,7 +238,8 @@ class BacksteppingGains:
             "torque_observer": torque_observer,
             "observer_coupling": observer_coupling,
         }
-        for name, value in {**rates, "adaptation": adaptation}.items():
+        others = {"adaptation": adaptation, "friction_adaptation": friction_adaptation}
+        for name, value in {**rates, **others}.items():
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise GainError(f"for_arm: {name} must be a number; got {value!r}.")
             if not (np.isfinite(value) and value > 0.0):
@@ -268,7 +271,7 @@ class BacksteppingGains:
             K_q=observer_coupling**2 * m_q,
             P=1.0 / (torque_observer**2 * m_q),
             Gamma1=adaptation * scale[index] ** 2,
-            Gamma_f=float(friction_adaptation),
+            Gamma_f=friction_adaptation * np.concatenate((m_q, m_q)),
             _tags=("for_arm",),
         )
 

@@ -177,3 +177,19 @@ def test_baselines_compensate_the_urdf_friction():
     np.testing.assert_allclose(
         ct.signals["tau_cmd"] - bare.signals["tau_cmd"], friction.torque(ref.q_dot)
     )
+
+
+def test_adapted_friction_stays_physical():
+    """friction="adapt" from zero friction on a frictionless plant: the estimates are pushed
+    both ways, and the projection holds every one at b, f_c >= 0 (kinova diverged without it)."""
+    arm = ac.load_arm("paper_2dof")
+    model = ac.NonMinimalModel(arm)
+    actuator = ac.Actuator.torque_source(arm.n, 20 * math.pi)
+    ctrl = ac.ObserverBacksteppingController(model, actuator, friction="adapt")
+    trajectory = ac.Sinusoids(arm.neutral() + 0.3, 0.3, 0.7)
+    result = ac.simulate(arm, actuator, ctrl, trajectory, duration=1.0, progress=False)
+    estimates = result.signals["theta_f_hat"]
+    assert estimates.min() >= 0.0
+    assert estimates.max() > 0.0  # some estimates moved up ...
+    held = (estimates[1:] == 0.0) & (estimates[:-1] == 0.0)
+    assert held.any()  # ... and some were pushed below zero and held there

@@ -297,6 +297,9 @@ class _BacksteppingBase(Controller):
         """
         u, x_dot = self._evaluate(t, self.state, meas, ref, dt)
         self.state = self.state + dt * x_dot
+        if self.friction_mode == "adapt":
+            friction = self.state[self._layout["theta_f_hat"]]
+            np.maximum(friction, 0.0, out=friction)  # the projection of the friction estimates
         return u
 
     def _evaluate(
@@ -463,6 +466,15 @@ class _BacksteppingBase(Controller):
             theta_f_hat_dot = -g.Gamma_f @ (
                 friction.regressor_transpose(q_dot_r, s_q)
                 + friction.regressor_transpose(Jp_v_hat, q_dot - Jp_v_hat)
+            )
+            # Friction is physical only with b, f_c >= 0 (a negative coefficient injects energy
+            # and breaks the monotonicity the V_dot terms rely on): the standard projection onto
+            # the positive orthant stops an estimate at zero. It only removes a term
+            # -theta_f_tilde^T Gamma_f^-1 (...) <= 0 from V_dot (diagonal Gamma_f, true values
+            # >= 0); step() clips the digital update too.
+            theta_f_hat = friction.parameters
+            theta_f_hat_dot = np.where(
+                (theta_f_hat <= 0.0) & (theta_f_hat_dot < 0.0), 0.0, theta_f_hat_dot
             )
             tau_d_dot = tau_d_dot + friction.regressor_product(q_dot_r, theta_f_hat_dot)
             extra_dot["theta_f_hat"] = theta_f_hat_dot
