@@ -180,8 +180,10 @@ def test_baselines_compensate_the_urdf_friction():
 
 
 def test_adapted_friction_stays_physical():
-    """friction="adapt" from zero friction on a frictionless plant: the estimates are pushed
-    both ways, and the projection holds every one at b, f_c >= 0 (kinova diverged without it)."""
+    """friction="adapt" keeps every estimate at b, f_c >= 0 (kinova diverged without it).
+
+    From zero friction on a frictionless plant the estimates are pushed both ways.
+    """
     arm = ac.load_arm("paper_2dof")
     model = ac.NonMinimalModel(arm)
     actuator = ac.Actuator.torque_source(arm.n, 20 * math.pi)
