@@ -180,7 +180,7 @@ def test_baselines_compensate_the_urdf_friction():
 
 
 def test_adapted_friction_stays_physical():
-    """friction="adapt" keeps every estimate at b, f_c >= 0 (kinova diverged without it).
+    """friction="adapt" keeps every estimate at b, f_c >= 0 (the projection).
 
     From zero friction on a frictionless plant the estimates are pushed both ways.
     """
