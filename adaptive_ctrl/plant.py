@@ -42,6 +42,7 @@ from scipy.linalg.blas import dgemv as _dgemv
 from .actuators import Actuator
 from .arm import Arm
 from .exceptions import ShapeError, SimulationError
+from .friction import JointFriction
 
 __all__ = ["Payload", "Plant", "rk4"]
 
@@ -193,6 +194,7 @@ class Plant:
         damping: (n,) viscous damping [N m s/rad].
         friction: (n,) Coulomb friction [N m].
         coulomb_velocity: v_c [rad/s].
+        joint_friction: the same law as a :class:`~adaptive_ctrl.friction.JointFriction`.
         payload: the payload or ``None``.
         model: the Pinocchio model before the payload (the arm's own model).
         model_with_payload: the model after the payload is attached (``None`` without payload).
@@ -226,6 +228,7 @@ class Plant:
         if not (np.isfinite(v_c) and v_c > 0.0):
             raise SimulationError(f"coulomb_velocity must be positive [rad/s]; got {v_c}.")
         self.coulomb_velocity = v_c
+        self.joint_friction = JointFriction(self.damping, self.friction, v_c)
         if payload is not None and not isinstance(payload, Payload):
             raise SimulationError(f"payload must be a Payload or None; got {payload!r}.")
         self.payload = payload
@@ -271,7 +274,7 @@ class Plant:
         if self._has_damping or self._has_friction:
             q0 = arm.to_pinocchio(arm.neutral())
             M_inv = pin.computeMinverse(self.model, self._data, q0)
-            slope = self.damping + self.friction / v_c
+            slope = self.joint_friction.slope(np.zeros(n))  # the steepest: at rest
             self.friction_rate = float(np.max(slope * np.diag(M_inv)))
         # RK4 with the held-input field written out (see rk4_applied): the linear case without
         # friction, angle map or payload.
@@ -329,12 +332,9 @@ class Plant:
     # -- dynamics -------------------------------------------------------------------------------
     def joint_torque(self, q_dot: FloatArray, tau: FloatArray) -> FloatArray:
         """The net joint torque tau - b q_dot - f_c tanh(q_dot / v_c) [N m]."""
-        net = np.array(tau, dtype=float)
-        if self._has_damping:
-            net = net - self.damping * q_dot
-        if self._has_friction:
-            net = net - self.friction * np.tanh(q_dot / self.coulomb_velocity)
-        return net
+        if not (self._has_damping or self._has_friction):
+            return np.array(tau, dtype=float)
+        return tau - self.joint_friction.torque(q_dot)
 
     def acceleration(
         self, t: float, q: FloatArray, q_dot: FloatArray, tau: FloatArray
@@ -546,7 +546,6 @@ class Plant:
         n = self.n
         f = self.held_input(u)
         gamma = 1.0 + 1.0 / np.sqrt(2.0)
-        b, fc, v_c = self.damping, self.friction, self.coulomb_velocity
         A = np.asarray(self.actuator.A, dtype=float)
         W = np.zeros((3 * n, 3 * n))
         W[:n, n : 2 * n] = np.eye(n)
@@ -559,9 +558,7 @@ class Plant:
             data = self._data_after if model is self.model_with_payload else self._data
             M_inv = pin.computeMinverse(model, data, self.arm.to_pinocchio(x[:n]))
             M_inv = np.triu(M_inv) + np.triu(M_inv, 1).T
-            th = np.tanh(x[n : 2 * n] / v_c)
-            slope = b + fc * (1.0 - th * th) / v_c
-            W[n : 2 * n, n : 2 * n] = -M_inv * slope
+            W[n : 2 * n, n : 2 * n] = -M_inv * self.joint_friction.slope(x[n : 2 * n])
             W[n : 2 * n, 2 * n :] = M_inv
             lu = scipy.linalg.lu_factor(eye - (gamma * dt) * W, check_finite=False)
             k1 = scipy.linalg.lu_solve(lu, f(t, x), check_finite=False)
