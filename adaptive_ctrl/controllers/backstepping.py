@@ -70,7 +70,7 @@ _OBSERVERS = ("range", "paper")
 _FRICTION = ("nominal", "adapt", "none")
 
 
-def _cholesky(gram: np.ndarray) -> tuple[np.ndarray, bool]:
+def _cholesky(gram: np.ndarray) -> tuple[np.ndarray, bool]:  # (factor, lower), for cho_solve
     """The Cholesky factor of J^T J, with a clear error when J lost column rank."""
     try:
         return scipy.linalg.cho_factor(gram, check_finite=False)
@@ -482,8 +482,6 @@ class _BacksteppingBase(Controller):
         out = {} if self.friction_mode != "adapt" else {"theta_f_hat": friction.parameters}
         return {
             **out,
-            "J": J,
-            "v": v,
             "s": s,
             "s_q": s_q,
             "e_q": e_q,
@@ -492,10 +490,8 @@ class _BacksteppingBase(Controller):
             "v_hat": v_hat,
             "v_t": v_t,
             "Jp_v_t": q_dot - Jp_v_hat,
-            "v_r": v_r,
             "v_r_dot": v_r_dot,
             "rho": rho,
-            "theta": theta,
             "theta_hat": theta_hat,
             "q_hat_dot": q_hat_dot,
             "observer_dot": observer_dot,
