@@ -331,6 +331,11 @@ class Actuator:
         return self._D_fun is None
 
     @property
+    def has_callable_drift(self) -> bool:
+        """Whether h has a callable part h_f(q, q_dot, t) (else h = h_0 + H_v q_dot)."""
+        return self._h_fun is not None
+
+    @property
     def is_constant(self) -> bool:
         """Whether D and h are both constant (independent of q, q_dot and t)."""
         return self._D_fun is None and self._h_fun is None and self._H_v is None

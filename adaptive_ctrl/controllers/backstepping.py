@@ -58,7 +58,9 @@ from ..friction import JointFriction
 from ..gains import BacksteppingGains, ResolvedGains
 from ..nonminimal import BlockDiagonal, NonMinimalModel
 from ..sensors import Measurement
+from . import compiled
 from .base import Controller, Reference
+from .compiled import CompiledStep
 
 __all__ = [
     "ObserverBacksteppingController",
@@ -153,6 +155,7 @@ class _BacksteppingBase(Controller):
         gyroscopic: bool = False,
         discretization: str = "semi-implicit",
         adapt_actuator: bool = False,
+        kernel: str = "auto",
     ) -> None:
         super().__init__()
         if actuator.n != model.n:
@@ -161,6 +164,7 @@ class _BacksteppingBase(Controller):
         _check_choice("friction", friction, _FRICTION)
         _check_choice("rho_velocity", rho_velocity, ("observer", "measured"))
         _check_choice("discretization", discretization, ("semi-implicit", "euler"))
+        _check_choice("kernel", kernel, ("auto", "numba", "numpy"))
         self.model = model
         self.actuator = actuator
         self.n = n = model.n
@@ -214,6 +218,36 @@ class _BacksteppingBase(Controller):
         self._K_s = _operator(self.g.K_s, 2 * n)  # symmetric (checked), so K_s^T = K_s
         self._K_o2 = _operator(self.g.K_o2, 2 * n)
         self._layout = self._state_layout()
+        self.kernel = self._resolve_kernel(kernel)
+        self._compiled: CompiledStep | None = None
+        self.signal_row: np.ndarray | None = None
+        self.signal_layout: dict[str, slice] | None = None
+
+    def _resolve_kernel(self, kernel: str) -> str:
+        """``"numba"`` or ``"numpy"``: the one asked for, or for ``"auto"`` numba where it applies."""
+        if kernel == "numpy":
+            return kernel
+        reason = compiled.unsupported(self)
+        if kernel == "numba":
+            if reason is not None:
+                raise GainError(f"kernel='numba' does not cover {reason}; use kernel='numpy'.")
+            if not compiled.available():
+                raise GainError(
+                    "kernel='numba' needs numba (pip install numba); kernel='numpy' runs the "
+                    "same equations without it."
+                )
+            return kernel
+        return "numba" if reason is None and compiled.available() else "numpy"
+
+    def compiled_step(self, *, quiet: bool = False) -> CompiledStep:
+        """The compiled step (built on first use; ``kernel="numba"`` only)."""
+        if self._compiled is None:
+            if self.kernel != "numba":
+                raise GainError(f"{self.name} runs kernel={self.kernel!r}, not the compiled step.")
+            self._compiled = compiled.CompiledStep(self, quiet=quiet)
+            self.signal_row = self._compiled.row
+            self.signal_layout = self._compiled.layout
+        return self._compiled
 
     # -- state ----------------------------------------------------------------------------------
     def _state_layout(self) -> dict[str, slice]:
@@ -285,7 +319,22 @@ class _BacksteppingBase(Controller):
         self, t: float, x_c: np.ndarray, meas: Measurement, ref: Reference
     ) -> tuple[np.ndarray, np.ndarray]:
         """Continuous-time form: u and the state derivative (eqs. (17)-(20), (23))."""
+        if self.kernel == "numba":
+            self._check_inputs(meas, ref)
+            kernel = self.compiled_step()
+            u, x_dot = kernel.evaluate(x_c, t, meas, ref)
+            self.signals = kernel.signals
+            return u, x_dot
         return self._evaluate(t, x_c, meas, ref, None)
+
+    def _check_inputs(self, meas: Measurement, ref: Reference) -> None:
+        """What the numpy path checks on the way in: the reference order, a torque for (b)."""
+        self.check_reference(ref)
+        if self.needs_torque and meas.tau is None:
+            raise SensorError(
+                f"{self.name} reads the joint torque, but the measurement has no torque: fit a "
+                "torque sensor (Sensors(tau=Channel(...)))."
+            )
 
     def step(self, t: float, meas: Measurement, ref: Reference, dt: float) -> np.ndarray:
         """Digital form at period dt [s]: semi-implicit in the stiff observer term (section 5).
@@ -295,6 +344,12 @@ class _BacksteppingBase(Controller):
         M_hat v_hat + dt (...) (range form: (M_q + dt J^T K_o2 J) w_next = M_q w + dt (...)),
         whose increment is also the v_hat_dot used in (20) and in tau_d_dot.
         """
+        if self.kernel == "numba":
+            self._check_inputs(meas, ref)
+            kernel = self.compiled_step()
+            u, self.state = kernel.step(self.state, t, meas, ref, dt)
+            self.signals = kernel.signals
+            return u
         u, x_dot = self._evaluate(t, self.state, meas, ref, dt)
         self.state = self.state + dt * x_dot
         if self.friction_mode == "adapt":

@@ -1,0 +1,282 @@
+"""The compiled step of controllers (a) and (b): when it applies, how it is built, cached and called.
+
+A backstepping controller with ``kernel="numba"`` (or ``"auto"``, the default, where numba is
+installed and the options are supported) packs its constants once into flat buffers and calls
+:func:`adaptive_ctrl.controllers._kernel.backstepping` at every evaluation. The kernel is
+compiled on first use (about a minute, with a one-line message on stderr) and cached on disk by
+numba: next to the package when it is writable, else in the user's cache folder (set
+``NUMBA_CACHE_DIR`` to choose), else, on a read-only system, in memory for the process.
+``adaptive-ctrl warmup`` fills the cache ahead of time.
+
+What the kernel covers: both observers, every friction mode, the gyroscopic term, both
+discretizations and both rho velocities, with a constant D and an affine drift h = h_0 + H_v q_dot
+(every built-in actuator) and gains K_s, K_o2 in M's block layout (the paper's and
+:meth:`~adaptive_ctrl.gains.BacksteppingGains.for_arm`'s). ``adapt_actuator=True``, a callable D
+or h, and dense K_s / K_o2 stay on the numpy path (:func:`unsupported` says why).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pinocchio as pin
+
+from ..exceptions import GainError
+from ..nonminimal import BlockDiagonal
+
+if TYPE_CHECKING:
+    from ..sensors import Measurement
+    from .backstepping import _BacksteppingBase
+    from .base import Reference
+
+__all__ = ["CompiledStep", "available", "load_kernel", "unsupported", "warmup"]
+
+_KERNEL: ModuleType | None = None
+
+
+def available() -> bool:
+    """Whether numba can be imported (the compiled step needs it)."""
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def load_kernel(*, quiet: bool = False) -> ModuleType:
+    """Import the kernel module (and numba); say so when its first call will compile it."""
+    global _KERNEL
+    if _KERNEL is None:
+        from . import _kernel
+
+        _KERNEL = _kernel
+    return _KERNEL
+
+
+def _cache_index(dispatcher: Any) -> str | None:
+    """The file of numba's on-disk cache index of a dispatcher, if it has one."""
+    cache_file = getattr(getattr(dispatcher, "_cache", None), "_cache_file", None)
+    path = getattr(cache_file, "_index_path", None)
+    return path if isinstance(path, str) else None
+
+
+def _compile_notice(dispatcher: Any, call: Any, quiet: bool) -> Any:
+    """Make the first call of ``dispatcher`` (through ``call``), announcing a compilation."""
+    index = _cache_index(dispatcher)
+    cached = index is not None and os.path.exists(index)
+    if not cached and not quiet:
+        print(
+            "adaptive_ctrl: compiling the controller kernel for this machine (once; 30-90 s)...",
+            file=sys.stderr,
+            flush=True,
+        )
+    start = time.perf_counter()
+    out = call()
+    elapsed = time.perf_counter() - start
+    misses = sum(dispatcher.stats.cache_misses.values()) if hasattr(dispatcher, "stats") else 0
+    if not quiet and (not cached or misses):
+        where = os.path.dirname(index) if index else "memory (no writable cache folder)"
+        print(
+            f"adaptive_ctrl: controller kernel compiled in {elapsed:.0f} s; cached in {where}.",
+            file=sys.stderr,
+            flush=True,
+        )
+    return out
+
+
+def unsupported(controller: _BacksteppingBase) -> str | None:
+    """Why the compiled step cannot run this controller, or ``None`` if it can."""
+    act = controller.actuator
+    if controller.adapt_actuator:
+        return "adapt_actuator=True (the adaptation (21) of the actuator parameters)"
+    if act.D is None:
+        return "a callable actuator input matrix D(q, q_dot, t)"
+    if act.has_callable_drift:
+        return "a callable actuator drift h(q, q_dot, t)"
+    n2 = 2 * controller.n
+    for name in ("K_s", "K_o2"):
+        if BlockDiagonal.from_dense(getattr(controller.g, name), n2) is None:
+            return f"a dense {name} (the kernel takes M's 3 x 3 block layout)"
+    return None
+
+
+def _blocks(matrix: np.ndarray, n_blocks: int) -> tuple[np.ndarray, np.ndarray]:
+    blocks = BlockDiagonal.from_dense(matrix, n_blocks)
+    assert blocks is not None  # checked by unsupported()
+    return blocks.blocks, blocks.tail
+
+
+class CompiledStep:
+    """The kernel's buffers for one controller, and the call that fills them.
+
+    Args:
+        controller: controller (a) or (b), built; its constants are read once here.
+
+    Raises:
+        GainError: the controller has an option the kernel does not cover (see
+            :func:`unsupported`).
+    """
+
+    def __init__(self, controller: _BacksteppingBase, *, quiet: bool = False) -> None:
+        reason = unsupported(controller)
+        if reason is not None:
+            raise GainError(f"kernel='numba' does not cover {reason}; use kernel='numpy'.")
+        self.kernel = load_kernel(quiet=quiet)
+        self._quiet = quiet
+        self._first = True
+        c, g, act, model = controller, controller.g, controller.actuator, controller.model
+        n, dim, nr = c.n, c.dim, model.n_rotors
+        p = len(c.adapted_index)
+        self.n = n
+        arm = model.arm
+        self._arm = arm
+        self._kin = model._kin
+        self._kin_data = model._kin.createData()
+        k = self.kernel
+        header = np.zeros(k.H_LEN, dtype=np.int64)
+        header[k.H_N], header[k.H_DIM], header[k.H_NR] = n, dim, nr
+        header[k.H_P], header[k.H_NPAR] = p, model.n_parameters
+        header[k.H_SENSING] = int(not c._has_torque_observer)
+        header[k.H_PAPER_OBSERVER] = int(c.observer == "paper")
+        header[k.H_FRICTION] = {
+            "none": k.FRICTION_NONE,
+            "nominal": k.FRICTION_NOMINAL,
+            "adapt": k.FRICTION_ADAPT,
+        }[c.friction_mode]
+        header[k.H_GYROSCOPIC] = int(c.gyroscopic)
+        header[k.H_SEMI_IMPLICIT] = int(c.discretization == "semi-implicit")
+        header[k.H_RHO_MEASURED] = int(c.rho_velocity == "measured")
+        header[k.H_SATURATE] = int(act.u_max is not None)
+        supports = np.zeros((n, n), dtype=np.int64)
+        for i in range(n):
+            for joint in arm.model.supports[i + 1]:
+                if joint > 0:
+                    supports[i, joint - 1] = 1
+        strict = supports * (1 - np.eye(n, dtype=np.int64))
+        self.I = np.concatenate(
+            (header, np.asarray(c.adapted_index, dtype=np.int64), supports.ravel(), strict.ravel())
+        )
+        levers = np.array([np.asarray(arm.model.inertias[j].lever) for j in range(1, n + 1)])
+        K_s, K_s_tail = _blocks(g.K_s, 2 * n)
+        K_o2, K_o2_tail = _blocks(g.K_o2, 2 * n)
+        Gamma_f = g.Gamma_f if g.Gamma_f is not None else np.zeros((2 * n, 2 * n))
+        D = np.asarray(act.D, dtype=float)
+        u_max = act.u_max if act.u_max is not None else np.full(n, np.inf)
+        fric = c.friction_nominal
+        parts = [
+            levers,
+            model._g0,
+            c.theta_nominal,
+            g.K_L,
+            g.K_o1,
+            g.K_q,
+            g.P_inv,
+            g.c1,
+            act.A,
+            K_s,
+            K_s_tail,
+            K_o2,
+            K_o2_tail,
+            g.Gamma1,
+            Gamma_f,
+            D,
+            np.linalg.inv(D),
+            act.h0 if act.h0 is not None else np.zeros(n),
+            act.h_velocity if act.h_velocity is not None else np.zeros((n, n)),
+            -u_max,
+            u_max,
+            fric.damping,
+            fric.coulomb,
+            [fric.velocity_scale],
+        ]
+        self.F = np.concatenate([np.asarray(part, dtype=float).ravel() for part in parts])
+        self.inp = np.zeros(2 + 7 * n)
+        size = c._layout[list(c._layout)[-1]].stop
+        self._next = [np.empty(size), np.empty(size)]
+        self._which = 0
+        self.x_dot = np.empty(size)
+        names: list[tuple[str, int]] = [
+            ("e_q", n), ("s", dim), ("q_hat", n), ("v_hat", dim), ("q_t", n), ("v_t", dim),
+            ("theta_hat", p), ("tau_d", n), ("tau_d_dot", n), ("v_hat_dot", dim),
+            ("d_rho", dim), ("cross_eq_s", 1),
+        ]  # fmt: skip
+        if c.friction_mode == "adapt":
+            names.append(("theta_f_hat", 2 * n))
+        names += [("tau_m" if header[k.H_SENSING] else "tau_hat", n), ("z1", n), ("u", n)]
+        self.row = np.zeros(sum(size for _, size in names))
+        self.layout: dict[str, slice] = {}
+        start = 0
+        for name, width in names:
+            self.layout[name] = slice(start, start + width)
+            start += width
+        self.signals = {name: self.row[sl] for name, sl in self.layout.items()}
+        self._identity = arm._identity_map
+
+    def _call(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
+        q = self.inp[2 : 2 + self.n]
+        q_pin = q if self._identity else self._arm.to_pinocchio(q)
+        place = pin.computeStaticRegressor(self._kin, self._kin_data, q_pin)
+        jw = pin.computeJointJacobians(self._kin, self._kin_data)
+        args = (self.F, self.I, x, self.inp, place, jw, out, self.row)
+        if self._first:
+            self._first = False
+            dispatcher = self.kernel.backstepping
+            return _compile_notice(dispatcher, lambda: dispatcher(*args), self._quiet)  # type: ignore[no-any-return]
+        return self.kernel.backstepping(*args)  # type: ignore[no-any-return]
+
+    def fill(self, t: float, dt: float, meas: Measurement, ref: Reference) -> None:
+        """Copy one sample's inputs into the input buffer (any array-likes of the right size)."""
+        n, inp = self.n, self.inp
+        inp[0] = t
+        inp[1] = dt
+        inp[2 : 2 + n] = meas.q
+        inp[2 + n : 2 + 2 * n] = meas.q_dot
+        if meas.tau is not None:
+            inp[2 + 2 * n : 2 + 3 * n] = meas.tau
+        inp[2 + 3 * n : 2 + 4 * n] = ref.q
+        inp[2 + 4 * n : 2 + 5 * n] = ref.q_dot
+        inp[2 + 5 * n : 2 + 6 * n] = ref.q_ddot
+        inp[2 + 6 * n : 2 + 7 * n] = ref.q_dddot
+
+    def step(self, x: np.ndarray, t: float, meas: Measurement, ref: Reference, dt: float) -> tuple[np.ndarray, np.ndarray]:  # noqa: E501
+        """u and the next state (a buffer of this object, alternating between two)."""
+        self.fill(t, dt, meas, ref)
+        self._which ^= 1
+        out = self._next[self._which]
+        u = self._call(np.ascontiguousarray(x, dtype=float), out)
+        return u, out
+
+    def evaluate(self, x: np.ndarray, t: float, meas: Measurement, ref: Reference) -> tuple[np.ndarray, np.ndarray]:  # noqa: E501
+        """u and the state derivative (a new array)."""
+        self.fill(t, 0.0, meas, ref)
+        x_dot = np.empty_like(self.x_dot)
+        u = self._call(np.ascontiguousarray(x, dtype=float), x_dot)
+        return u, x_dot
+
+
+def warmup(*, quiet: bool = False) -> float:
+    """Compile (or load from the cache) the controller kernel; returns the seconds it took."""
+    from .. import arm as arm_module
+    from ..actuators import Actuator
+    from ..nonminimal import NonMinimalModel
+    from ..sensors import Measurement
+    from .backstepping import ObserverBacksteppingController
+    from .base import Reference
+
+    start = time.perf_counter()
+    arm = arm_module.load_arm("paper_2dof")
+    controller = ObserverBacksteppingController(
+        NonMinimalModel(arm), Actuator.paper(arm.n), kernel="numba"
+    )
+    controller.compiled_step(quiet=quiet)
+    meas = Measurement(np.array([0.1, 0.2]), np.zeros(2))
+    zero = np.zeros(2)
+    ref = Reference(zero, zero, zero, zero)
+    controller.reset(0.0, meas, ref)
+    controller.step(0.0, meas, ref, 1e-3)
+    return time.perf_counter() - start
