@@ -676,6 +676,14 @@ def _parser() -> argparse.ArgumentParser:
     _add_sweep_options(grid)
     grid.set_defaults(func=_sweep_study)
 
+    warm = sub.add_parser(
+        "warmup",
+        help="compile the controller kernel now (it is cached for later runs)",
+        description="Compile the compiled step of controllers (a) and (b) for this machine, or "
+        "load it from numba's cache; prints where the cache is and how long it took.",
+    )
+    warm.set_defaults(func=_warmup)
+
     check = sub.add_parser(
         "check-urdf", help="audit a robot's inertia and check its model against Pinocchio"
     )
@@ -685,6 +693,17 @@ def _parser() -> argparse.ArgumentParser:
     check.add_argument("--show-jacobian", action="store_true", help="print J at q = 0")
     check.set_defaults(func=_check_urdf)
     return parser
+
+
+def _warmup(args: argparse.Namespace) -> int:
+    from .controllers import compiled
+
+    if not compiled.available():
+        print("numba is not installed: the controllers run their numpy step.", file=sys.stderr)
+        return 1
+    seconds = compiled.warmup()
+    print(f"controller kernel ready in {seconds:.1f} s ({compiled.cache_folder()}).")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

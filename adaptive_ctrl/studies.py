@@ -898,7 +898,8 @@ class Study:
         rate: control rate 1 / T [Hz].
         seed: the sensor-noise seed (and the random-spline seed unless it has its own).
         mode: ``"digital"`` (sampled-data loop) or ``"continuous"``.
-        substeps: plant integrator steps per control period.
+        substeps: plant RK4 steps per control period; ``None`` (the default) lets
+            :func:`~adaptive_ctrl.simulate.simulate` choose (1 unless the actuator is faster).
         integrator: ``"rk4"`` or ``"solve_ivp"``.
     """
 
@@ -915,7 +916,7 @@ class Study:
     rate: float = 1000.0
     seed: int = 0
     mode: str = "digital"
-    substeps: int = 4
+    substeps: int | None = None
     integrator: str = "rk4"
     outputs: OutputsSpec = field(default_factory=OutputsSpec)
 
@@ -986,7 +987,8 @@ class Study:
         """The study as plain values (lists, dicts, numbers, strings); ``from_dict`` inverts it."""
         out: dict[str, Any] = {"format": _FORMAT}
         for key in _SCALARS:
-            out[key] = getattr(self, key)
+            if getattr(self, key) is not None:  # substeps = None: the simulator's choice
+                out[key] = getattr(self, key)
         for key in _SECTIONS:
             out[key] = getattr(self, key).to_dict()
         return out

@@ -214,6 +214,12 @@ def _map_unordered(
         return
     if executor == "process":
         workers = max(1, min(len(jobs), max_workers or os.cpu_count() or 1))
+        # Compile (or load) the controller kernel here once, so that the workers load it from
+        # numba's cache instead of each compiling it.
+        from .controllers import compiled
+
+        if compiled.available():
+            compiled.warmup()
         context = multiprocessing.get_context("spawn")
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=context)
         try:

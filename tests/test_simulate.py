@@ -315,7 +315,27 @@ def test_settings_describe_the_run(paper):
     assert s["robot"] == "paper_2dof" and result.arm_name == "paper_2dof"
     assert s["controller"] == "PD+gravity" and "Kp=50*I" in s["controller_repr"]
     assert s["rate"] == 1000.0 and s["seed"] == 4 and s["mode"] == "digital"
-    assert s["substeps"] == 4 and s["integrator"] == "rk4"
+    assert s["substeps"] == 1 and s["integrator"] == "rk4"
+
+
+def test_default_substeps_keep_rk4_stable_on_a_fast_actuator(panda):
+    """substeps=None: 1 for the paper's actuator at 1 kHz, T |lambda| / 2 for a faster one.
+
+    RK4 is unstable for h |lambda| > 2.785: a 1e4 1/s torque source at 1 kHz in one RK4 step
+    diverges, the default's 5 steps hold the pose to round-off.
+    """
+    arm, model = panda
+    actuator = Actuator.torque_source(arm.n, 1e4)
+    plant = Plant(arm, actuator, damping=0.0, friction=0.0)
+    trajectory = Hold(PANDA_POSE)
+    ct = ComputedTorque(model, actuator, Kp=400.0, Kd=40.0)
+    tau0 = _holding_torque(arm, trajectory)
+    run = {"duration": 0.05, "plant": plant, "initial_state": {"tau": tau0}}
+    result = simulate(arm, actuator, ct, trajectory, **run)
+    assert result.settings["substeps"] == 5
+    assert np.abs(result.e_q).max() < 1e-12
+    with pytest.raises(SimulationDiverged):
+        simulate(arm, actuator, ct, trajectory, substeps=1, **run)
 
 
 @pytest.mark.parametrize(

@@ -71,6 +71,116 @@ def _sym_gradient(a0, a1, a2, y0, y1, y2, out, o):
     out[o + 5] += a2 * y2
 
 
+# -- dense linear algebra on small arrays (loops: numba's BLAS calls cost more than the flops) ---
+@_jit
+def _mv(A, x):
+    """A @ x."""
+    out = np.zeros(A.shape[0])
+    for i in range(A.shape[0]):
+        acc = 0.0
+        for j in range(A.shape[1]):
+            acc += A[i, j] * x[j]
+        out[i] = acc
+    return out
+
+
+@_jit
+def _mtv(A, x):
+    """A.T @ x."""
+    out = np.zeros(A.shape[1])
+    for i in range(A.shape[0]):
+        xi = x[i]
+        for j in range(A.shape[1]):
+            out[j] += A[i, j] * xi
+    return out
+
+
+@_jit
+def _mtm(A, B):
+    """A.T @ B."""
+    out = np.zeros((A.shape[1], B.shape[1]))
+    for k in range(A.shape[0]):
+        for i in range(A.shape[1]):
+            a = A[k, i]
+            if a != 0.0:
+                for j in range(B.shape[1]):
+                    out[i, j] += a * B[k, j]
+    return out
+
+
+@_jit
+def _dot(x, y):
+    acc = 0.0
+    for i in range(x.shape[0]):
+        acc += x[i] * y[i]
+    return acc
+
+
+@_jit
+def _cholesky(A):
+    """The lower Cholesky factor of a symmetric positive definite A (NaN where it is not)."""
+    m = A.shape[0]
+    L = np.zeros((m, m))
+    for j in range(m):
+        d = A[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        d = np.sqrt(d) if d > 0.0 else np.nan
+        L[j, j] = d
+        for i in range(j + 1, m):
+            acc = A[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            L[i, j] = acc / d
+    return L
+
+
+@_jit
+def _cho_solve(L, b):
+    """x with L L^T x = b."""
+    m = L.shape[0]
+    y = b.copy()
+    for i in range(m):
+        for k in range(i):
+            y[i] -= L[i, k] * y[k]
+        y[i] /= L[i, i]
+    for i in range(m - 1, -1, -1):
+        for k in range(i + 1, m):
+            y[i] -= L[k, i] * y[k]
+        y[i] /= L[i, i]
+    return y
+
+
+@_jit
+def _solve(A, b):
+    """x with A x = b: Gaussian elimination with partial pivoting, as LAPACK's gesv (which the
+    numpy path calls); an estimate theta_hat can make M_hat indefinite, so no Cholesky here."""
+    m = A.shape[0]
+    LU = A.copy()
+    x = b.copy()
+    for k in range(m):
+        pivot = k
+        for i in range(k + 1, m):
+            if abs(LU[i, k]) > abs(LU[pivot, k]):
+                pivot = i
+        if pivot != k:
+            for j in range(m):
+                LU[k, j], LU[pivot, j] = LU[pivot, j], LU[k, j]
+            x[k], x[pivot] = x[pivot], x[k]
+        for i in range(k + 1, m):
+            f = LU[i, k] / LU[k, k]
+            if f != 0.0:
+                for j in range(k + 1, m):
+                    LU[i, j] -= f * LU[k, j]
+                x[i] -= f * x[k]
+    for i in range(m - 1, -1, -1):
+        acc = x[i]
+        for j in range(i + 1, m):
+            acc -= LU[i, j] * x[j]
+        x[i] = acc / LU[i, i]
+    return x
+
+
 # -- kinematics ----------------------------------------------------------------------------------
 @_jit
 def _jacobian(place, jw, lever, supp, n, nr, J, W):
@@ -120,6 +230,12 @@ def _parent_velocity(W, strict, x, n, out):
 
 
 @_jit
+def _cross(a0, a1, a2, b0, b1, b2):
+    """a x b, as a tuple."""
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+
+
+@_jit
 def _jdot(J, W, supp, strict, x, n, out):
     """J_dot(q, x) = sum_k dJ/dq_k x_k into out (dim, n), by suffix sums (module docstring)."""
     out[:, :] = 0.0
@@ -127,19 +243,21 @@ def _jdot(J, W, supp, strict, x, n, out):
     _parent_velocity(W, strict, x, n, omega)
     for i in range(n):
         lp, lo = 3 * i, 3 * n + 3 * i
-        sp = np.zeros(3)  # sum_{k >= j} x_k J_p^i[:, k]
-        so = np.zeros(3)  # sum_{k > j} x_k J_o^i[:, k]
+        sp0 = sp1 = sp2 = 0.0  # sum_{k >= j} x_k J_p^i[:, k]
+        so0 = so1 = so2 = 0.0  # sum_{k > j} x_k J_o^i[:, k]
         for j in range(n - 1, -1, -1):
             if not supp[i, j]:
                 continue
-            _cross_add(1.0, J[lo, j], J[lo + 1, j], J[lo + 2, j], so[0], so[1], so[2],
-                       out[:, j], lo)  # fmt: skip
-            for r in range(3):
-                so[r] += x[j] * J[lo + r, j]
-                sp[r] += x[j] * J[lp + r, j]
-            _cross_add(1.0, omega[j, 0], omega[j, 1], omega[j, 2], J[lp, j], J[lp + 1, j],
-                       J[lp + 2, j], out[:, j], lp)  # fmt: skip
-            _cross_add(1.0, W[j, 0], W[j, 1], W[j, 2], sp[0], sp[1], sp[2], out[:, j], lp)
+            o0, o1, o2 = J[lo, j], J[lo + 1, j], J[lo + 2, j]
+            p0, p1, p2 = J[lp, j], J[lp + 1, j], J[lp + 2, j]
+            c0, c1, c2 = _cross(o0, o1, o2, so0, so1, so2)
+            out[lo, j], out[lo + 1, j], out[lo + 2, j] = c0, c1, c2
+            xj = x[j]
+            so0, so1, so2 = so0 + xj * o0, so1 + xj * o1, so2 + xj * o2
+            sp0, sp1, sp2 = sp0 + xj * p0, sp1 + xj * p1, sp2 + xj * p2
+            a0, a1, a2 = _cross(omega[j, 0], omega[j, 1], omega[j, 2], p0, p1, p2)
+            b0, b1, b2 = _cross(W[j, 0], W[j, 1], W[j, 2], sp0, sp1, sp2)
+            out[lp, j], out[lp + 1, j], out[lp + 2, j] = a0 + b0, a1 + b1, a2 + b2
 
 
 @_jit
@@ -150,37 +268,44 @@ def _second_order(J, Jy, W, supp, strict, x, w, y, n, out):
     omega_y = np.empty((n, 3))
     _parent_velocity(W, strict, x, n, omega_x)
     _parent_velocity(W, strict, y, n, omega_y)
-    W_y = np.zeros((n, 3))  # dW_j(y) = Omega_j(y) x W_j
+    W_y = np.empty((n, 3))  # dW_j(y) = Omega_j(y) x W_j
     for j in range(n):
-        _cross_add(1.0, omega_y[j, 0], omega_y[j, 1], omega_y[j, 2], W[j, 0], W[j, 1], W[j, 2],
-                   W_y[j], 0)  # fmt: skip
+        W_y[j, 0], W_y[j, 1], W_y[j, 2] = _cross(
+            omega_y[j, 0], omega_y[j, 1], omega_y[j, 2], W[j, 0], W[j, 1], W[j, 2]
+        )
     d_omega = np.empty((n, 3))  # d Omega_j(x) along y
     _parent_velocity(W_y, strict, x, n, d_omega)
     for i in range(n):
         lp, lo = 3 * i, 3 * n + 3 * i
-        sp = np.zeros(3)
-        dsp = np.zeros(3)
-        so = np.zeros(3)
-        dso = np.zeros(3)
+        sp0 = sp1 = sp2 = dsp0 = dsp1 = dsp2 = 0.0  # sums over k >= j of x_k J_p, x_k Jy_p
+        so0 = so1 = so2 = dso0 = dso1 = dso2 = 0.0  # sums over k > j of x_k J_o, x_k Jy_o
+        lin0 = lin1 = lin2 = ang0 = ang1 = ang2 = 0.0
         for j in range(n - 1, -1, -1):
             if not supp[i, j]:
                 continue
-            wj = w[j]
+            wj, xj = w[j], x[j]
+            o0, o1, o2 = J[lo, j], J[lo + 1, j], J[lo + 2, j]
+            oy0, oy1, oy2 = Jy[lo, j], Jy[lo + 1, j], Jy[lo + 2, j]
+            p0, p1, p2 = J[lp, j], J[lp + 1, j], J[lp + 2, j]
+            py0, py1, py2 = Jy[lp, j], Jy[lp + 1, j], Jy[lp + 2, j]
             # angular: d/dy [J_o[:, j] x so] = Jy_o[:, j] x so + J_o[:, j] x dso
-            _cross_add(wj, Jy[lo, j], Jy[lo + 1, j], Jy[lo + 2, j], so[0], so[1], so[2], out, lo)
-            _cross_add(wj, J[lo, j], J[lo + 1, j], J[lo + 2, j], dso[0], dso[1], dso[2], out, lo)
-            for r in range(3):
-                so[r] += x[j] * J[lo + r, j]
-                dso[r] += x[j] * Jy[lo + r, j]
-                sp[r] += x[j] * J[lp + r, j]
-                dsp[r] += x[j] * Jy[lp + r, j]
+            a0, a1, a2 = _cross(oy0, oy1, oy2, so0, so1, so2)
+            b0, b1, b2 = _cross(o0, o1, o2, dso0, dso1, dso2)
+            ang0, ang1, ang2 = ang0 + wj * (a0 + b0), ang1 + wj * (a1 + b1), ang2 + wj * (a2 + b2)
+            so0, so1, so2 = so0 + xj * o0, so1 + xj * o1, so2 + xj * o2
+            dso0, dso1, dso2 = dso0 + xj * oy0, dso1 + xj * oy1, dso2 + xj * oy2
+            sp0, sp1, sp2 = sp0 + xj * p0, sp1 + xj * p1, sp2 + xj * p2
+            dsp0, dsp1, dsp2 = dsp0 + xj * py0, dsp1 + xj * py1, dsp2 + xj * py2
             # linear: d/dy [Omega_j x J_p[:, j] + W_j x sp]
-            _cross_add(wj, d_omega[j, 0], d_omega[j, 1], d_omega[j, 2], J[lp, j], J[lp + 1, j],
-                       J[lp + 2, j], out, lp)  # fmt: skip
-            _cross_add(wj, omega_x[j, 0], omega_x[j, 1], omega_x[j, 2], Jy[lp, j],
-                       Jy[lp + 1, j], Jy[lp + 2, j], out, lp)  # fmt: skip
-            _cross_add(wj, W_y[j, 0], W_y[j, 1], W_y[j, 2], sp[0], sp[1], sp[2], out, lp)
-            _cross_add(wj, W[j, 0], W[j, 1], W[j, 2], dsp[0], dsp[1], dsp[2], out, lp)
+            a0, a1, a2 = _cross(d_omega[j, 0], d_omega[j, 1], d_omega[j, 2], p0, p1, p2)
+            b0, b1, b2 = _cross(omega_x[j, 0], omega_x[j, 1], omega_x[j, 2], py0, py1, py2)
+            c0, c1, c2 = _cross(W_y[j, 0], W_y[j, 1], W_y[j, 2], sp0, sp1, sp2)
+            d0, d1, d2 = _cross(W[j, 0], W[j, 1], W[j, 2], dsp0, dsp1, dsp2)
+            lin0 += wj * (a0 + b0 + c0 + d0)
+            lin1 += wj * (a1 + b1 + c1 + d1)
+            lin2 += wj * (a2 + b2 + c2 + d2)
+        out[lp], out[lp + 1], out[lp + 2] = lin0, lin1, lin2
+        out[lo], out[lo + 1], out[lo + 2] = ang0, ang1, ang2
 
 
 # -- block-diagonal operators (the layout of M: 2n blocks of 3 x 3, then nr rotor entries) -------
@@ -220,10 +345,22 @@ def _block_dot(blocks, tail, x, out):
 def _block_congruence(blocks, tail, J, out):
     """out = J^T B J, (n, n), for the block-diagonal B."""
     nb, n = blocks.shape[0], J.shape[1]
-    BJ = np.empty(J.shape)
-    for k in range(n):
-        _block_dot(blocks, tail, J[:, k].copy(), BJ[:, k])
-    out[:, :] = J.T @ BJ
+    out[:, :] = 0.0
+    for b in range(nb):
+        for r in range(3):
+            for c in range(3):
+                k = blocks[b, r, c]
+                if k != 0.0:
+                    for i in range(n):
+                        a = J[3 * b + r, i] * k
+                        if a != 0.0:
+                            for j in range(n):
+                                out[i, j] += a * J[3 * b + c, j]
+    for t in range(tail.shape[0]):
+        for i in range(n):
+            a = J[3 * nb + t, i] * tail[t]
+            for j in range(n):
+                out[i, j] += a * J[3 * nb + t, j]
 
 
 @_jit
@@ -277,62 +414,39 @@ def _friction(b, fc, vc, x, torque, slope):
 
 # -- the buffers ---------------------------------------------------------------------------------
 @_jit
-def _unpack(F, I):
-    """Views of the constant buffers F (float64) and I (int64), in the order ``compiled.py`` packs."""
+def _unpack(F, M, B, I, S):
+    """Views of the constant buffers, in the order ``compiled.py`` packs them.
+
+    F (1-D): g0, theta_nominal, the rotor tails of K_s and K_o2, h_0, u_min, u_max, the friction
+    b, f_c and v_c. M (matrices, zero-padded): the CoM levers (n, 3), K_L, K_o1, K_q, P^-1, c1, A,
+    D, D^-1, H_v, Gamma1 (p, p), Gamma_f (2n, 2n). B: the 3 x 3 blocks of K_s, then of K_o2.
+    I: the header, then the adapted indices. S: the support masks (all, strict).
+    Indexing (not reshaping) keeps every view free.
+    """
     n, nr, p, npar = I[H_N], I[H_NR], I[H_P], I[H_NPAR]
-    nn = n * n
-    o = 0
-    lever = F[o : o + 3 * n].reshape(n, 3)
-    o += 3 * n
-    g0 = F[o : o + 3]
-    o += 3
+    g0 = F[0:3]
+    o = 3
     theta_nominal = F[o : o + npar]
     o += npar
-    K_L = F[o : o + nn].reshape(n, n)
-    o += nn
-    K_o1 = F[o : o + nn].reshape(n, n)
-    o += nn
-    K_q = F[o : o + nn].reshape(n, n)
-    o += nn
-    P_inv = F[o : o + nn].reshape(n, n)
-    o += nn
-    c1 = F[o : o + nn].reshape(n, n)
-    o += nn
-    A = F[o : o + nn].reshape(n, n)
-    o += nn
-    K_s = F[o : o + 18 * n].reshape(2 * n, 3, 3)
-    o += 18 * n
     K_s_tail = F[o : o + nr]
     o += nr
-    K_o2 = F[o : o + 18 * n].reshape(2 * n, 3, 3)
-    o += 18 * n
     K_o2_tail = F[o : o + nr]
     o += nr
-    Gamma1 = F[o : o + p * p].reshape(p, p)
-    o += p * p
-    Gamma_f = F[o : o + 4 * nn].reshape(2 * n, 2 * n)
-    o += 4 * nn
-    D = F[o : o + nn].reshape(n, n)
-    o += nn
-    D_inv = F[o : o + nn].reshape(n, n)
-    o += nn
     h0 = F[o : o + n]
-    o += n
-    H_v = F[o : o + nn].reshape(n, n)
-    o += nn
-    u_min = F[o : o + n]
-    o += n
-    u_max = F[o : o + n]
-    o += n
-    friction_b = F[o : o + n]
-    o += n
-    friction_fc = F[o : o + n]
-    o += n
-    friction_vc = F[o]
-    o += 1
+    u_min = F[o + n : o + 2 * n]
+    u_max = F[o + 2 * n : o + 3 * n]
+    friction_b = F[o + 3 * n : o + 4 * n]
+    friction_fc = F[o + 4 * n : o + 5 * n]
+    friction_vc = F[o + 5 * n]
+    o += 5 * n + 1
+    lever = M[0, :n, :3]
+    K_L, K_o1, K_q = M[1, :n, :n], M[2, :n, :n], M[3, :n, :n]
+    P_inv, c1, A = M[4, :n, :n], M[5, :n, :n], M[6, :n, :n]
+    D, D_inv, H_v = M[7, :n, :n], M[8, :n, :n], M[9, :n, :n]
+    Gamma1, Gamma_f = M[10, :p, :p], M[11, : 2 * n, : 2 * n]
+    K_s, K_o2 = B[: 2 * n], B[2 * n : 4 * n]
     adapted = I[H_LEN : H_LEN + p]
-    supp = I[H_LEN + p : H_LEN + p + nn].reshape(n, n)
-    strict = I[H_LEN + p + nn : H_LEN + p + 2 * nn].reshape(n, n)
+    supp, strict = S[0], S[1]
     return (
         lever, g0, theta_nominal, K_L, K_o1, K_q, P_inv, c1, A, K_s, K_s_tail, K_o2, K_o2_tail,
         Gamma1, Gamma_f, D, D_inv, h0, H_v, u_min, u_max, friction_b, friction_fc, friction_vc,
@@ -341,18 +455,18 @@ def _unpack(F, I):
 
 
 @_jit
-def parameter_size(F, I):
+def parameter_size(F, M, B, I, S):
     """The number of entries of F that :func:`_unpack` reads (a check of the packing)."""
-    return _unpack(F, I)[-1]
+    return _unpack(F, M, B, I, S)[-1]
 
 
 # -- the step ------------------------------------------------------------------------------------
 @_jit
-def backstepping(F, I, X, inp, place, jw, x_out, sig):  # noqa: C901
+def backstepping(F, M, B, I, S, X, inp, place, jw, x_out, sig):  # noqa: C901
     """One evaluation of controller (a) or (b); returns u (eq. (23)).
 
     Args:
-        F, I: the constant buffers (gains, actuator, model, options).
+        F, M, B, I, S: the constant buffers (gains, actuator, model, options; :func:`_unpack`).
         X: the controller state [q_hat, w | v_hat, (tau_hat), theta_hat, (theta_f_hat)].
         inp: [t, dt, q, q_dot, tau_m, q_d, q_dot_d, q_ddot_d, q_dddot_d]; dt <= 0 asks for the
             continuous-time form.
@@ -363,7 +477,7 @@ def backstepping(F, I, X, inp, place, jw, x_out, sig):  # noqa: C901
     """
     (lever, g0, theta_nominal, K_L, K_o1, K_q, P_inv, c1, A, K_s, K_s_tail, K_o2, K_o2_tail,
      Gamma1, Gamma_f, D, D_inv, h0, H_v, u_min, u_max, friction_b, friction_fc, friction_vc,
-     adapted, supp, strict, _) = _unpack(F, I)  # fmt: skip
+     adapted, supp, strict, _) = _unpack(F, M, B, I, S)  # fmt: skip
     n, dim, nr, p, npar = I[H_N], I[H_DIM], I[H_NR], I[H_P], I[H_NPAR]
     sensing = I[H_SENSING] != 0
     paper_observer = I[H_PAPER_OBSERVER] != 0
@@ -410,16 +524,16 @@ def backstepping(F, I, X, inp, place, jw, x_out, sig):  # noqa: C901
     _jacobian(place, jw, lever, supp, n, nr, J, W)
     Jd = np.empty((dim, n))
     _jdot(J, W, supp, strict, q_dot, n, Jd)  # J_dot(q, q_dot)
-    JT = J.T.copy()
+    JT = J.T
     e_q = q - q_d
     e_q_dot = q_dot - q_dot_d
-    q_dot_r = q_dot_d - K_L @ e_q
-    q_ddot_r = q_ddot_d - K_L @ e_q_dot
-    v = J @ q_dot
-    v_r = J @ q_dot_r
+    q_dot_r = q_dot_d - _mv(K_L, e_q)
+    q_ddot_r = q_ddot_d - _mv(K_L, e_q_dot)
+    v = _mv(J, q_dot)
+    v_r = _mv(J, q_dot_r)
     s = v - v_r  # (14)
     s_q = q_dot - q_dot_r  # J+ s
-    v_r_dot = Jd @ q_dot_r + J @ q_ddot_r
+    v_r_dot = _mv(Jd, q_dot_r) + _mv(J, q_ddot_r)
     q_t = q - q_hat
 
     M_blocks = np.empty((2 * n, 3, 3))
@@ -429,13 +543,14 @@ def backstepping(F, I, X, inp, place, jw, x_out, sig):  # noqa: C901
     for i in range(n):
         for r in range(3):
             g_hat[3 * i + r] = -theta[7 * i] * g0[r]
-    gram = JT @ J
+    gram = _mtm(J, J)
+    gram_factor = _cholesky(gram)
     if paper_observer:
         v_hat = observer.copy()
-        Jp_v_hat = np.linalg.solve(gram, JT @ v_hat)  # J+ v_hat
+        Jp_v_hat = _cho_solve(gram_factor, _mtv(J, v_hat))  # J+ v_hat
     else:
         Jp_v_hat = observer.copy()  # w
-        v_hat = J @ Jp_v_hat
+        v_hat = _mv(J, Jp_v_hat)
     v_t = v - v_hat
     force = np.empty(dim)
     _block_dot(K_s, K_s_tail, s, force)
@@ -449,7 +564,7 @@ def backstepping(F, I, X, inp, place, jw, x_out, sig):  # noqa: C901
     F_w = np.empty(n)
     slope = np.empty(n)
     _friction(friction_b, friction_fc, friction_vc, Jp_v_hat, F_w, slope)
-    tau_net = tau_obs + K_q @ q_t - F_w
+    tau_net = tau_obs + _mv(K_q, q_t) - F_w
 
     # The observer (17), semi-implicit in its stiff terms (section 5).
     tmp = np.empty(dim)
@@ -459,22 +574,24 @@ def backstepping(F, I, X, inp, place, jw, x_out, sig):  # noqa: C901
         K_q2 = np.empty((n, n))
         _block_congruence(M_blocks, M_tail, J, M_q)
         _block_congruence(K_o2, K_o2_tail, J, K_q2)
-        _block_dot(M_blocks, M_tail, Jd @ w, tmp)
-        rhs = JT @ (force - tmp) + tau_net
+        _block_dot(M_blocks, M_tail, _mv(Jd, w), tmp)
+        rhs = _mtv(J, force - tmp) + tau_net
         if semi_implicit:
             lhs = M_q + dt * K_q2
             for i in range(n):
                 lhs[i, i] += dt * slope[i]
-            w_next = np.linalg.solve(lhs, M_q @ w + dt * (rhs + K_q2 @ q_dot + slope * w))
+            w_next = _solve(lhs, _mv(M_q, w) + dt * (rhs + _mv(K_q2, q_dot) + slope * w))
             w_dot = (w_next - w) / dt
         else:
-            w_dot = np.linalg.solve(M_q, rhs + K_q2 @ (q_dot - w))
-        v_hat_dot = Jd @ w + J @ w_dot
+            w_dot = _solve(M_q, rhs + _mv(K_q2, q_dot - w))
+        v_hat_dot = _mv(Jd, w) + _mv(J, w_dot)
         Jp_v_hat_dot = w_dot
         observer_dot = w_dot
     else:
-        Jp_T = np.linalg.solve(gram, JT).T.copy()  # J+^T
-        rhs = force + Jp_T @ tau_net
+        Jp_T = np.empty((dim, n))  # J+^T
+        for r in range(dim):
+            Jp_T[r] = _cho_solve(gram_factor, JT[:, r].copy())
+        rhs = force + _mv(Jp_T, tau_net)
         if semi_implicit:
             lhs = np.zeros((dim, dim))
             for b in range(2 * n):
@@ -483,36 +600,36 @@ def backstepping(F, I, X, inp, place, jw, x_out, sig):  # noqa: C901
                         lhs[3 * b + r, 3 * b + c] = M_blocks[b, r, c] + dt * K_o2[b, r, c]
             for j in range(nr):
                 lhs[6 * n + j, 6 * n + j] = M_tail[j] + dt * K_o2_tail[j]
-            D_v = Jp_T @ (slope.reshape(n, 1) * Jp_T.T)  # J+^T diag(F') J+
+            D_v = _mtm(slope.reshape(n, 1) * Jp_T.T, Jp_T.T)  # J+^T diag(F') J+
             lhs += dt * D_v
             _block_dot(K_o2, K_o2_tail, v, tmp)
             Mv = np.empty(dim)
             _block_dot(M_blocks, M_tail, v_hat, Mv)
-            v_next = np.linalg.solve(lhs, Mv + dt * (rhs + tmp + D_v @ v_hat))
+            v_next = _solve(lhs, Mv + dt * (rhs + tmp + _mv(D_v, v_hat)))
             v_hat_dot = (v_next - v_hat) / dt
         else:
             _block_dot(K_o2, K_o2_tail, v_t, tmp)
             b_rhs = rhs + tmp
             v_hat_dot = np.empty(dim)
             for b in range(2 * n):
-                v_hat_dot[3 * b : 3 * b + 3] = np.linalg.solve(
-                    M_blocks[b].copy(), b_rhs[3 * b : 3 * b + 3].copy()
-                )
+                v_hat_dot[3 * b : 3 * b + 3] = _solve(M_blocks[b], b_rhs[3 * b : 3 * b + 3])
             for j in range(nr):
                 v_hat_dot[6 * n + j] = b_rhs[6 * n + j] / M_tail[j]
         # d/dt (J+ v_hat) = J+_dot v_hat + J+ v_hat_dot (section 5).
-        Jp_dot_v_hat = np.linalg.solve(gram, Jd.T @ (v_hat - J @ Jp_v_hat) - JT @ (Jd @ Jp_v_hat))
-        Jp_v_hat_dot = Jp_dot_v_hat + Jp_T.T @ v_hat_dot
+        Jp_dot_v_hat = _cho_solve(
+            gram_factor, _mtv(Jd, v_hat - _mv(J, Jp_v_hat)) - _mtv(J, _mv(Jd, Jp_v_hat))
+        )
+        Jp_v_hat_dot = Jp_dot_v_hat + _mtv(Jp_T, v_hat_dot)
         observer_dot = v_hat_dot
-    q_hat_dot = Jp_v_hat + K_o1 @ q_t  # (19)
-    q_hat_ddot = Jp_v_hat_dot + K_o1 @ (q_dot - q_hat_dot)
+    q_hat_dot = Jp_v_hat + _mv(K_o1, q_t)  # (19)
+    q_hat_ddot = Jp_v_hat_dot + _mv(K_o1, q_dot - q_hat_dot)
 
     # rho: v_r_dot with q_hat_dot where it multiplies d/dq (section 5).
     x_rho = q_dot if rho_measured else q_hat_dot
     Jd_rho = np.empty((dim, n))
     _jdot(J, W, supp, strict, x_rho, n, Jd_rho)
-    rho_tail = q_ddot_d - K_L @ (x_rho - q_dot_d)
-    rho = Jd_rho @ q_dot_r + J @ rho_tail
+    rho_tail = q_ddot_d - _mv(K_L, x_rho - q_dot_d)
+    rho = _mv(Jd_rho, q_dot_r) + _mv(J, rho_tail)
 
     # Adaptation (20): -Gamma1 (Y(v_r_dot)^T s + Y(v_hat_dot)^T v_t).
     grad = np.empty(npar)
@@ -526,7 +643,7 @@ def backstepping(F, I, X, inp, place, jw, x_out, sig):  # noqa: C901
     grad_adapted = np.empty(p)
     for a in range(p):
         grad_adapted[a] = grad[adapted[a]]
-    theta_hat_dot = -(Gamma1 @ grad_adapted)
+    theta_hat_dot = -_mv(Gamma1, grad_adapted)
 
     # Desired force and torque (16).
     f_d = np.empty(dim)
@@ -538,11 +655,11 @@ def backstepping(F, I, X, inp, place, jw, x_out, sig):  # noqa: C901
     F_r = np.empty(n)
     slope_r = np.empty(n)
     _friction(friction_b, friction_fc, friction_vc, q_dot_r, F_r, slope_r)
-    tau_d = JT @ f_d + F_r
+    tau_d = _mtv(J, f_d) + F_r
 
     # tau_d_dot, exactly (section 5).
     if rho_measured:
-        x_rho_dot = np.linalg.solve(gram, JT @ (v_hat_dot - Jd @ q_dot))
+        x_rho_dot = _cho_solve(gram_factor, _mtv(J, v_hat_dot - _mv(Jd, q_dot)))
     else:
         x_rho_dot = q_hat_ddot
     Jd_rho_dot = np.empty((dim, n))
@@ -550,11 +667,11 @@ def backstepping(F, I, X, inp, place, jw, x_out, sig):  # noqa: C901
     second = np.empty(dim)
     _second_order(J, Jd, W, supp, strict, x_rho, q_dot_r, q_dot, n, second)
     rho_dot = (
-        Jd_rho_dot @ q_dot_r
+        _mv(Jd_rho_dot, q_dot_r)
         + second
-        + Jd_rho @ q_ddot_r
-        + Jd @ rho_tail
-        + J @ (q_dddot_d - K_L @ (x_rho_dot - q_ddot_d))
+        + _mv(Jd_rho, q_ddot_r)
+        + _mv(Jd, rho_tail)
+        + _mv(J, q_dddot_d - _mv(K_L, x_rho_dot - q_ddot_d))
     )
     d_theta = np.zeros(npar)
     for a in range(p):
@@ -580,7 +697,7 @@ def backstepping(F, I, X, inp, place, jw, x_out, sig):  # noqa: C901
         f_d_dot += tmp
         _gyroscopic(theta, v_hat, v_r_dot, n, tmp)
         f_d_dot += tmp
-    tau_d_dot = Jd.T @ f_d + JT @ f_d_dot + slope_r * q_ddot_r
+    tau_d_dot = _mtv(Jd, f_d) + _mtv(J, f_d_dot) + slope_r * q_ddot_r
 
     theta_f_hat_dot = np.zeros(2 * n)
     if friction_mode == FRICTION_ADAPT:
@@ -592,7 +709,7 @@ def backstepping(F, I, X, inp, place, jw, x_out, sig):  # noqa: C901
             basis[n + i] = np.tanh(q_dot_r[i] / friction_vc) * s_q[i] + np.tanh(
                 Jp_v_hat[i] / friction_vc
             ) * y_v
-        theta_f_hat_dot = -(Gamma_f @ basis)
+        theta_f_hat_dot = -_mv(Gamma_f, basis)
         for i in range(n):
             if X[o_friction + i] <= 0.0 and theta_f_hat_dot[i] < 0.0:
                 theta_f_hat_dot[i] = 0.0
@@ -604,22 +721,22 @@ def backstepping(F, I, X, inp, place, jw, x_out, sig):  # noqa: C901
             ) * theta_f_hat_dot[n + i]
 
     # The input (23) and the torque observer (18).
-    h_hat = h0 + H_v @ q_dot
+    h_hat = h0 + _mv(H_v, q_dot)
     z1 = tau_obs - tau_d  # (15)
     Jp_v_t = q_dot - Jp_v_hat
     if sensing:
-        rate = -(A @ tau_obs) - h_hat - s_q + tau_d_dot - c1 @ z1
-        u = D_inv @ rate
+        rate = -_mv(A, tau_obs) - h_hat - s_q + tau_d_dot - _mv(c1, z1)
+        u = _mv(D_inv, rate)
         tau_hat_dot = np.zeros(n)
     else:
-        injection = P_inv @ (s_q + Jp_v_t)  # P^-1 J+ (s + v_t), (18)
-        rate = -(A @ tau_obs) - h_hat - injection - s_q + tau_d_dot - c1 @ z1
-        u = D_inv @ rate
+        injection = _mv(P_inv, s_q + Jp_v_t)  # P^-1 J+ (s + v_t), (18)
+        rate = -_mv(A, tau_obs) - h_hat - injection - s_q + tau_d_dot - _mv(c1, z1)
+        u = _mv(D_inv, rate)
         u_applied = u.copy()
         if I[H_SATURATE] != 0:
             for i in range(n):
                 u_applied[i] = min(max(u_applied[i], u_min[i]), u_max[i])
-        tau_hat_dot = A @ tau_obs + D @ u_applied + h_hat + injection  # (18)
+        tau_hat_dot = _mv(A, tau_obs) + _mv(D, u_applied) + h_hat + injection  # (18)
 
     # The state derivative, or the next state.
     x_dot = np.empty(n_state)
@@ -651,7 +768,7 @@ def backstepping(F, I, X, inp, place, jw, x_out, sig):  # noqa: C901
     k = _put(sig, k, tau_d_dot)
     k = _put(sig, k, v_hat_dot)
     k = _put(sig, k, v_r_dot - rho)  # d_rho
-    sig[k] = e_q @ s_q
+    sig[k] = _dot(e_q, s_q)
     k += 1
     if friction_mode == FRICTION_ADAPT:
         k = _put(sig, k, X[o_friction : o_friction + 2 * n])

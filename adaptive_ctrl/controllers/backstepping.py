@@ -139,6 +139,9 @@ class _BacksteppingBase(Controller):
     reference_order = 3
     _has_torque_observer = True
 
+    _signals_in_row = False
+    _compiled: CompiledStep | None = None
+
     def __init__(
         self,
         model: NonMinimalModel,
@@ -239,6 +242,20 @@ class _BacksteppingBase(Controller):
             return kernel
         return "numba" if reason is None and compiled.available() else "numpy"
 
+    @property  # type: ignore[override]
+    def signals(self) -> dict[str, np.ndarray]:
+        """The internal signals of the last evaluation (copies; the compiled step keeps them in
+        :attr:`signal_row`, which :func:`~adaptive_ctrl.simulate.simulate` logs as it is)."""
+        if self._signals_in_row and self._compiled is not None:
+            row = self._compiled.row
+            return {name: row[sl].copy() for name, sl in self._compiled.layout.items()}
+        return self._signals
+
+    @signals.setter
+    def signals(self, value: dict[str, np.ndarray]) -> None:
+        self._signals = value
+        self._signals_in_row = False
+
     def compiled_step(self, *, quiet: bool = False) -> CompiledStep:
         """The compiled step (built on first use; ``kernel="numba"`` only)."""
         if self._compiled is None:
@@ -323,7 +340,7 @@ class _BacksteppingBase(Controller):
             self._check_inputs(meas, ref)
             kernel = self.compiled_step()
             u, x_dot = kernel.evaluate(x_c, t, meas, ref)
-            self.signals = kernel.signals
+            self._signals_in_row = True
             return u, x_dot
         return self._evaluate(t, x_c, meas, ref, None)
 
@@ -348,7 +365,7 @@ class _BacksteppingBase(Controller):
             self._check_inputs(meas, ref)
             kernel = self.compiled_step()
             u, self.state = kernel.step(self.state, t, meas, ref, dt)
-            self.signals = kernel.signals
+            self._signals_in_row = True
             return u
         u, x_dot = self._evaluate(t, self.state, meas, ref, dt)
         self.state = self.state + dt * x_dot

@@ -58,6 +58,10 @@ class Controller(ABC):
     n: int
     reference_order: int = 2
     needs_torque: bool = False
+    #: Optionally, the signals as one flat row that every evaluation overwrites in place, and
+    #: the name -> columns of each signal in it; the simulator then logs one row per sample.
+    signal_row: np.ndarray | None = None
+    signal_layout: dict[str, slice] | None = None
 
     def __init__(self) -> None:
         self.state: np.ndarray = np.zeros(0)

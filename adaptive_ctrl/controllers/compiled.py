@@ -65,8 +65,24 @@ def _cache_index(dispatcher: Any) -> str | None:
     return path if isinstance(path, str) else None
 
 
+def cache_folder() -> str:
+    """Where numba keeps the kernel's compiled code ("memory" when it has no writable folder)."""
+    index = _cache_index(load_kernel().backstepping)
+    return os.path.dirname(index) if index else "memory (no writable cache folder)"
+
+
+_ANNOUNCED = False
+
+
 def _compile_notice(dispatcher: Any, call: Any, quiet: bool) -> Any:
-    """Make the first call of ``dispatcher`` (through ``call``), announcing a compilation."""
+    """Make the first call of ``dispatcher`` (through ``call``), announcing a compilation.
+
+    Only the first call in a process can compile (every controller shares one signature).
+    """
+    global _ANNOUNCED
+    if _ANNOUNCED:
+        return call()
+    _ANNOUNCED = True
     index = _cache_index(dispatcher)
     cached = index is not None and os.path.exists(index)
     if not cached and not quiet:
@@ -80,7 +96,7 @@ def _compile_notice(dispatcher: Any, call: Any, quiet: bool) -> Any:
     elapsed = time.perf_counter() - start
     misses = sum(dispatcher.stats.cache_misses.values()) if hasattr(dispatcher, "stats") else 0
     if not quiet and (not cached or misses):
-        where = os.path.dirname(index) if index else "memory (no writable cache folder)"
+        where = cache_folder()
         print(
             f"adaptive_ctrl: controller kernel compiled in {elapsed:.0f} s; cached in {where}.",
             file=sys.stderr,
@@ -158,43 +174,32 @@ class CompiledStep:
                 if joint > 0:
                     supports[i, joint - 1] = 1
         strict = supports * (1 - np.eye(n, dtype=np.int64))
-        self.I = np.concatenate(
-            (header, np.asarray(c.adapted_index, dtype=np.int64), supports.ravel(), strict.ravel())
-        )
+        self.I = np.concatenate((header, np.asarray(c.adapted_index, dtype=np.int64)))
+        self.S = np.ascontiguousarray(np.stack((supports, strict)))
         levers = np.array([np.asarray(arm.model.inertias[j].lever) for j in range(1, n + 1)])
         K_s, K_s_tail = _blocks(g.K_s, 2 * n)
         K_o2, K_o2_tail = _blocks(g.K_o2, 2 * n)
+        self.B = np.ascontiguousarray(np.concatenate((K_s, K_o2)), dtype=float)
         Gamma_f = g.Gamma_f if g.Gamma_f is not None else np.zeros((2 * n, 2 * n))
         D = np.asarray(act.D, dtype=float)
         u_max = act.u_max if act.u_max is not None else np.full(n, np.inf)
         fric = c.friction_nominal
-        parts = [
-            levers,
-            model._g0,
-            c.theta_nominal,
-            g.K_L,
-            g.K_o1,
-            g.K_q,
-            g.P_inv,
-            g.c1,
-            act.A,
-            K_s,
-            K_s_tail,
-            K_o2,
-            K_o2_tail,
-            g.Gamma1,
-            Gamma_f,
-            D,
-            np.linalg.inv(D),
-            act.h0 if act.h0 is not None else np.zeros(n),
+        matrices = [
+            levers, g.K_L, g.K_o1, g.K_q, g.P_inv, g.c1, act.A, D, np.linalg.inv(D),
             act.h_velocity if act.h_velocity is not None else np.zeros((n, n)),
-            -u_max,
-            u_max,
-            fric.damping,
-            fric.coulomb,
-            [fric.velocity_scale],
-        ]
-        self.F = np.concatenate([np.asarray(part, dtype=float).ravel() for part in parts])
+            g.Gamma1, Gamma_f,
+        ]  # fmt: skip
+        size = max(3, 2 * n, p)
+        self.M = np.zeros((len(matrices), size, size))
+        for index, matrix in enumerate(matrices):
+            matrix = np.asarray(matrix, dtype=float)
+            self.M[index, : matrix.shape[0], : matrix.shape[1]] = matrix
+        vectors = [
+            model._g0, c.theta_nominal, K_s_tail, K_o2_tail,
+            act.h0 if act.h0 is not None else np.zeros(n),
+            -u_max, u_max, fric.damping, fric.coulomb, [fric.velocity_scale],
+        ]  # fmt: skip
+        self.F = np.concatenate([np.asarray(part, dtype=float).ravel() for part in vectors])
         self.inp = np.zeros(2 + 7 * n)
         size = c._layout[list(c._layout)[-1]].stop
         self._next = [np.empty(size), np.empty(size)]
@@ -214,7 +219,6 @@ class CompiledStep:
         for name, width in names:
             self.layout[name] = slice(start, start + width)
             start += width
-        self.signals = {name: self.row[sl] for name, sl in self.layout.items()}
         self._identity = arm._identity_map
 
     def _call(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
@@ -222,7 +226,7 @@ class CompiledStep:
         q_pin = q if self._identity else self._arm.to_pinocchio(q)
         place = pin.computeStaticRegressor(self._kin, self._kin_data, q_pin)
         jw = pin.computeJointJacobians(self._kin, self._kin_data)
-        args = (self.F, self.I, x, self.inp, place, jw, out, self.row)
+        args = (self.F, self.M, self.B, self.I, self.S, x, self.inp, place, jw, out, self.row)
         if self._first:
             self._first = False
             dispatcher = self.kernel.backstepping

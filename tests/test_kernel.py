@@ -1,0 +1,180 @@
+"""The compiled step of controllers (a) and (b) against its oracle, the numpy implementation.
+
+At random states (plant and controller) and random references, on every test arm and for every
+option the kernel covers, the two give the same u, the same next state (digital form), the same
+state derivative (continuous form) and the same signals, to 1e-12 relative (norm-wise). Options
+the kernel does not cover fall back to numpy under ``kernel="auto"`` and are refused under
+``kernel="numba"``.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from adaptive_ctrl.actuators import Actuator
+from adaptive_ctrl.arm import load_arm
+from adaptive_ctrl.controllers.backstepping import (
+    ObserverBacksteppingController,
+    TorqueSensingBacksteppingController,
+)
+from adaptive_ctrl.controllers.base import Reference
+from adaptive_ctrl.exceptions import GainError
+from adaptive_ctrl.gains import BacksteppingGains
+from adaptive_ctrl.nonminimal import NonMinimalModel
+from adaptive_ctrl.sensors import Measurement
+from adaptive_ctrl.simulate import simulate
+from adaptive_ctrl.trajectories import PaperTrajectory
+
+pytest.importorskip("numba")
+
+TOL = 1e-12
+ARMS = ("paper_2dof", "double_pendulum", "ur5", "panda", "kinova", "xarm7")
+OPTIONS = [
+    {},
+    {"observer": "paper"},
+    {"friction": "adapt"},
+    {"friction": "none", "adapted": "all", "gyroscopic": True},
+    {"observer": "paper", "friction": "adapt", "gyroscopic": True, "adapted": "all"},
+    {"rho_velocity": "measured"},
+    {"discretization": "euler", "observer": "paper"},
+    {"discretization": "euler"},
+]
+CLASSES = (ObserverBacksteppingController, TorqueSensingBacksteppingController)
+
+
+@pytest.fixture(scope="module", params=ARMS)
+def setup(request):
+    arm = load_arm(request.param)
+    return arm, NonMinimalModel(arm)
+
+
+def _relative(a, b):
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    scale = max(np.linalg.norm(b), 1e-300)
+    return np.linalg.norm(a - b) / scale
+
+
+def _pair(cls, model, actuator, **options):
+    nominal = model.true_parameters() * 1.2
+    make = {
+        kernel: cls(model, actuator, theta_nominal=nominal, kernel=kernel, **options)
+        for kernel in ("numba", "numpy")
+    }
+    return make["numba"], make["numpy"]
+
+
+def _random_sample(arm, controller, rng):
+    """A random plant measurement, reference and controller state near the nominal estimates."""
+    n = arm.n
+    q = arm.random_configuration(rng)
+    meas = Measurement(q, rng.normal(size=n), 5.0 * rng.normal(size=n))
+    ref = Reference(*(rng.normal(size=n) for _ in range(4)))
+    controller.reset(0.0, meas, ref)
+    x = controller.state.copy()
+    # Perturb every part relatively (inertias of light wrists are 1e-4 kg m^2).
+    x *= 1.0 + 0.1 * rng.normal(size=x.size)
+    x += 0.05 * rng.normal(size=x.size) * (np.abs(x) < 1e-9)
+    if "theta_f_hat" in controller.state_names:
+        part = controller._layout["theta_f_hat"]
+        x[part] = np.abs(x[part]) + 0.01 * rng.random(part.stop - part.start)
+    return meas, ref, x
+
+
+@pytest.mark.parametrize(("cls", "options"), list(itertools.product(CLASSES, OPTIONS)))
+def test_kernel_matches_numpy(setup, cls, options):
+    """u, the next state, x_c_dot and every signal agree with the numpy step to 1e-12."""
+    arm, model = setup
+    rng = np.random.default_rng(abs(hash((arm.name, cls.__name__, str(options)))) % 2**32)
+    n = arm.n
+    if options.get("friction") == "adapt":  # a drift h = h_0 + H_v q_dot, no input limit
+        actuator = Actuator(-30.0 * np.eye(n), 50.0 * np.eye(n), np.full(n, 0.5), h_velocity=np.full(n, 0.2))
+    else:
+        actuator = Actuator.torque_source(n, 20 * np.pi, u_max=50.0)
+    compiled, oracle = _pair(cls, model, actuator, **options)
+    assert compiled.kernel == "numba" and oracle.kernel == "numpy"
+    for _ in range(3):
+        meas, ref, x = _random_sample(arm, oracle, rng)
+        for c in (compiled, oracle):
+            c.reset(0.0, meas, ref)
+            c.state = x.copy()
+        u_c = compiled.step(0.0, meas, ref, 1e-3)
+        u_o = oracle.step(0.0, meas, ref, 1e-3)
+        assert _relative(u_c, u_o) < TOL
+        assert _relative(compiled.state, oracle.state) < TOL
+        signals_c, signals_o = compiled.signals, oracle.signals
+        assert set(signals_c) == set(signals_o)
+        for name, value in signals_o.items():
+            assert _relative(signals_c[name], value) < TOL, name
+        u_c, x_dot_c = compiled.evaluate(0.0, x, meas, ref)
+        u_o, x_dot_o = oracle.evaluate(0.0, x, meas, ref)
+        assert _relative(u_c, u_o) < TOL
+        assert _relative(x_dot_c, x_dot_o) < TOL
+
+
+@pytest.mark.parametrize("name", ["paper_2dof", "panda"])
+def test_compiled_run_equals_the_numpy_run(name):
+    """A closed-loop run with the compiled step logs the same run as the numpy step."""
+    arm = load_arm(name)
+    model = NonMinimalModel(arm)
+    actuator = Actuator.paper(arm.n)
+    runs = {}
+    for kernel in ("numba", "numpy"):
+        if name == "paper_2dof":
+            gains = BacksteppingGains.paper()
+            controller = ObserverBacksteppingController(
+                model, actuator, gains, observer="paper", friction="none", kernel=kernel
+            )
+        else:
+            controller = ObserverBacksteppingController(
+                model, actuator, theta_nominal=1.2 * model.true_parameters(), kernel=kernel
+            )
+        trajectory = PaperTrajectory() if name == "paper_2dof" else None
+        if trajectory is None:
+            from adaptive_ctrl.trajectories import Sinusoids
+
+            trajectory = Sinusoids(arm.neutral() + 0.2, 0.2, 0.25)
+        runs[kernel] = simulate(arm, actuator, controller, trajectory, duration=0.3)
+    a, b = runs["numba"], runs["numpy"]
+    assert np.max(np.abs(a.q - b.q)) < 1e-10
+    assert set(a.signals) == set(b.signals)
+    for key in b.signals:
+        assert np.allclose(a.signals[key], b.signals[key], rtol=1e-8, atol=1e-10), key
+
+
+def test_signals_are_copies_the_next_step_does_not_change():
+    """controller.signals read after a step keep their values after the next step."""
+    arm = load_arm("paper_2dof")
+    model = NonMinimalModel(arm)
+    c = ObserverBacksteppingController(model, Actuator.paper(2), kernel="numba")
+    meas = Measurement(np.array([0.1, 0.2]), np.array([0.3, -0.1]))
+    ref = Reference(*(np.full(2, 0.1 * k) for k in range(4)))
+    c.reset(0.0, meas, ref)
+    c.step(0.0, meas, ref, 1e-3)
+    first = c.signals
+    kept = {k: v.copy() for k, v in first.items()}
+    c.step(1e-3, Measurement(np.array([0.5, 0.6]), np.zeros(2)), ref, 1e-3)
+    for key, value in kept.items():
+        np.testing.assert_array_equal(first[key], value)
+    assert not np.array_equal(c.signals["e_q"], kept["e_q"])
+
+
+def test_uncovered_options_fall_back_or_are_refused():
+    """auto runs numpy where the kernel does not apply; numba says why it cannot."""
+    arm = load_arm("paper_2dof")
+    model = NonMinimalModel(arm)
+    callable_D = Actuator(-20 * np.pi * np.eye(2), lambda q, q_dot, t: 100.0 * np.eye(2))
+    auto = ObserverBacksteppingController(model, callable_D)
+    assert auto.kernel == "numpy"
+    with pytest.raises(GainError, match="callable actuator input matrix"):
+        ObserverBacksteppingController(model, callable_D, kernel="numba")
+    dense = BacksteppingGains.paper()
+    K_s = np.eye(12) * 2.0
+    K_s[0, 5] = K_s[5, 0] = 0.1  # couples two bodies: not in M's block layout
+    dense = BacksteppingGains(**{**dense.__dict__, "K_s": K_s})
+    with pytest.raises(GainError, match="dense K_s"):
+        ObserverBacksteppingController(model, Actuator.paper(2), dense, kernel="numba")
+    with pytest.raises(GainError, match="kernel must be one of"):
+        ObserverBacksteppingController(model, Actuator.paper(2), kernel="fortran")
