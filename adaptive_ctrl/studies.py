@@ -1497,6 +1497,7 @@ def paper_study(
             "duration": duration,
             "rate": rate,
             "seed": seed,
+            "substeps": 1,
             "robot": {"source": "paper_2dof"},
             "actuator": {"kind": "paper"},
             "controller": {

@@ -1,14 +1,14 @@
-"""Cost of one digital step of controller (a), beside the cost of the Pinocchio calls it makes.
+"""Cost of one digital step of controllers (a) and (b), as a multiple of one ``pin.aba`` call.
 
-For paper_2dof (the paper's study) and panda (all 49 parameters adapted, gyroscopic extension on,
-and masses only), the median over repeats of one ``ObserverBacksteppingController.step`` at a
-state taken from a short closed-loop run, beside the time of replaying exactly the Pinocchio calls
-that one step makes (recorded by wrapping the ``pinocchio`` functions for one step), and their
-ratio, measured in the same run, and the step as a multiple of one ``pin.aba`` call on the Panda
-(fingers locked), timed interleaved with the steps. The target is 100 us for panda (a 1 kHz loop
-with ten times headroom).
+For paper_2dof (the paper's study) and the Panda (fingers locked; masses adapted, and all 49
+parameters with the gyroscopic term), with the compiled step (``kernel="numba"``) and the numpy
+oracle (``kernel="numpy"``): the median step time, its ratio to one ``pin.aba`` call on the Panda
+timed in the same process (blocks of steps and blocks of aba calls interleaved, the ratio taken
+per block, median over blocks), the 99th percentile of single-step times over their median, and
+the Python memory blocks a step leaves behind (the returned u is dropped; 0 means the step keeps
+nothing).
 
-Run: ``python benchmarks/bench_controller.py [--repeats 7] [--calls 300]``.
+Run: ``python benchmarks/bench_controller.py [--blocks 15] [--calls 200]``.
 """
 
 from __future__ import annotations
@@ -23,9 +23,17 @@ import numpy as np
 import pinocchio as pin
 
 import adaptive_ctrl as ac
+from adaptive_ctrl.controllers import compiled
+
+TARGETS = {  # case -> the compiled step's target, in pin.aba(panda) calls
+    "paper_2dof": 5.0,
+    "panda, masses": 10.0,
+    "panda, all + gyro": 12.0,
+}
 
 
-def _machine() -> str:
+def machine() -> str:
+    """The processor, core count and library versions."""
     cpu = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo") as fh:
@@ -35,49 +43,15 @@ def _machine() -> str:
                     break
     except OSError:
         pass
+    import numba
+
     return (
-        f"{cpu}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
-        f"numpy {np.__version__}, pinocchio {pin.__version__}"
+        f"{cpu}, {os.cpu_count()} CPUs, Python {platform.python_version()}, numpy "
+        f"{np.__version__}, pinocchio {pin.__version__}, numba {numba.__version__}"
     )
 
 
-def _case(name: str, adapted: str, gyroscopic: bool):
-    arm = ac.load_arm(name)
-    model = ac.NonMinimalModel(arm)
-    actuator = ac.Actuator.paper(arm.n)
-    if name == "paper_2dof":
-        controller = ac.ObserverBacksteppingController(
-            model,
-            actuator,
-            ac.BacksteppingGains.paper(),
-            initial=ac.ObserverInitialState.paper(),
-            observer="paper",
-        )
-        trajectory = ac.PaperTrajectory()
-        initial = {"q": [1.6 - np.pi / 4, 1 - np.pi / 6]}
-    else:
-        nominal = model.true_parameters() * 1.2
-        controller = ac.ObserverBacksteppingController(  # the gains of BacksteppingGains.for_arm
-            model, actuator, adapted=adapted, theta_nominal=nominal, gyroscopic=gyroscopic
-        )
-        q0 = arm.neutral() + 0.3 * np.clip(arm.upper - arm.lower, 0, 2)
-        q0 = np.clip(q0, arm.lower + 0.1, arm.upper - 0.1)
-        trajectory = ac.Sinusoids(q0, 0.2, 0.25)
-        initial = None
-    result = ac.simulate(
-        arm, actuator, controller, trajectory, duration=0.05, initial_state=initial, progress=False
-    )
-    # Two consecutive samples, alternated, so that no step can reuse the previous one's
-    # kinematics (every step of a real loop sees a new q).
-    samples = []
-    for k in (len(result) - 2, len(result) - 1):
-        meas = ac.Measurement(result.q[k], result.q_dot[k])
-        ref = ac.Reference.from_trajectory(trajectory, float(result.t[k]), 3)
-        samples.append((float(result.t[k]), meas, ref))
-    return controller, samples
-
-
-def _aba_panda():
+def aba_panda():
     """One pin.aba call on the Panda (fingers locked) at a fixed random state: the unit."""
     arm = ac.load_arm("panda")
     model, data = arm.model, arm.model.createData()
@@ -87,102 +61,127 @@ def _aba_panda():
     return lambda: pin.aba(model, data, q, v, tau)
 
 
-def _time_steps(controller, inputs, calls: int, repeats: int, aba) -> tuple[float, float]:
-    """Median step time [us] and median ratio to one pin.aba(panda), timed interleaved."""
+def _case(name: str, adapted: str, gyroscopic: bool, kernel: str, sensing: bool = False):
+    arm = ac.load_arm(name)
+    model = ac.NonMinimalModel(arm)
+    actuator = ac.Actuator.paper(arm.n)
+    cls = ac.TorqueSensingBacksteppingController if sensing else ac.ObserverBacksteppingController
+    if name == "paper_2dof":
+        controller = cls(
+            model, actuator, ac.BacksteppingGains.paper(), initial=ac.ObserverInitialState.paper(),
+            observer="paper", friction="none", kernel=kernel,
+        )  # fmt: skip
+        trajectory = ac.PaperTrajectory()
+        initial = {"q": [1.6 - np.pi / 4, 1 - np.pi / 6]}
+    else:
+        nominal = model.true_parameters() * 1.2
+        controller = cls(  # the gains of BacksteppingGains.for_arm
+            model, actuator, adapted=adapted, theta_nominal=nominal, gyroscopic=gyroscopic,
+            kernel=kernel,
+        )  # fmt: skip
+        q0 = arm.neutral() + 0.3 * np.clip(arm.upper - arm.lower, 0, 2)
+        q0 = np.clip(q0, arm.lower + 0.1, arm.upper - 0.1)
+        trajectory = ac.Sinusoids(q0, 0.2, 0.25)
+        initial = None
+    sensors = ac.Sensors(tau=ac.Channel()) if sensing else None
+    result = ac.simulate(
+        arm, actuator, controller, trajectory, duration=0.05, initial_state=initial,
+        sensors=sensors, progress=False,
+    )  # fmt: skip
+    # Two consecutive samples, alternated, so that no step sees the previous one's q.
+    samples = []
+    for k in (len(result) - 2, len(result) - 1):
+        tau = result.tau[k] if sensing else None
+        meas = ac.Measurement(result.q[k], result.q_dot[k], tau)
+        ref = ac.Reference.from_trajectory(trajectory, float(result.t[k]), 3)
+        samples.append((float(result.t[k]), meas, ref))
+    return controller, samples
+
+
+def time_steps(controller, samples, blocks: int, calls: int, aba) -> dict[str, float]:
+    """Median step [us], median ratio to aba over interleaved blocks, p99 / median."""
     state = controller.state.copy()
-    samples, ratios = [], []
-    for _ in range(repeats):
-        start = time.perf_counter()
+    clock = time.perf_counter_ns
+    singles: list[int] = []
+    ratios, medians = [], []
+    for _ in range(blocks):
+        block = []
         for i in range(calls):
-            t, meas, ref = inputs[i % 2]
+            t, meas, ref = samples[i % 2]
             controller.state = state
+            start = clock()
             controller.step(t, meas, ref, 1e-3)
-        step = (time.perf_counter() - start) / calls
-        start = time.perf_counter()
-        for _ in range(10 * calls):
+            block.append(clock() - start)
+        start = clock()
+        for _ in range(5 * calls):
             aba()
-        unit = (time.perf_counter() - start) / (10 * calls)
-        samples.append(step * 1e6)
-        ratios.append(step / unit)
+        unit = (clock() - start) / (5 * calls)
+        median = float(np.median(block))
+        medians.append(median / 1e3)
+        ratios.append(median / unit)
+        singles.extend(block)
     controller.state = state
-    return float(np.median(samples)), float(np.median(ratios))
+    all_steps = np.array(singles, dtype=float)
+    return {
+        "us": float(np.median(medians)),
+        "ratio": float(np.median(ratios)),
+        "p99": float(np.percentile(all_steps, 99) / np.median(all_steps)),
+    }
 
 
-def _pinocchio_calls(controller, inputs, repeats: int) -> tuple[float, int]:
-    """Record the Pinocchio calls of one step, then time replaying exactly those calls [us]."""
-    import adaptive_ctrl.nonminimal as nonminimal
-
-    recorded: list[tuple[object, tuple]] = []
-    originals: dict[tuple[object, str], object] = {}
-
-    def wrap(fn):
-        def recorder(*args, **kwargs):
-            recorded.append((fn, args))
-            return fn(*args, **kwargs)
-
-        return recorder
-
-    for namespace in (pin, nonminimal):
-        for attr, value in list(vars(namespace).items()):
-            if (
-                callable(value)
-                and type(value).__name__ == "function"
-                and (getattr(value, "__module__", "") or "").startswith("pinocchio")
-            ):
-                originals[(namespace, attr)] = value
-                setattr(namespace, attr, wrap(value))
+def retained_blocks(controller, samples, steps: int = 2000) -> float:
+    """Python memory blocks a step leaves allocated (its u dropped), per step."""
     state = controller.state.copy()
-    try:
-        t, meas, ref = inputs[0]
-        controller.state = state
-        controller.step(*inputs[1][:3], 1e-3)  # the same state at the other sample first
-        recorded.clear()
+    t, meas, ref = samples[0]
+    for _ in range(50):
         controller.state = state
         controller.step(t, meas, ref, 1e-3)
-    finally:
-        for (namespace, attr), value in originals.items():
-            setattr(namespace, attr, value)
+    before = sys.getallocatedblocks()
+    for _ in range(steps):
         controller.state = state
-    calls = [
-        (fn, tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args))
-        for fn, args in recorded
-    ]
-    samples = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for _ in range(200):
-            for fn, args in calls:
-                fn(*args)  # type: ignore[operator]
-        samples.append((time.perf_counter() - start) / 200 * 1e6)
-    return float(np.median(samples)), len(calls)
+        controller.step(t, meas, ref, 1e-3)
+    after = sys.getallocatedblocks()
+    controller.state = state
+    return (after - before) / steps
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--calls", type=int, default=300)
+    parser.add_argument("--blocks", type=int, default=15)
+    parser.add_argument("--calls", type=int, default=200)
     args = parser.parse_args()
-    print("controller (a): one digital step")
-    print(f"machine: {_machine()}")
+    start = time.perf_counter()
+    compiled.warmup(quiet=True)
+    print(f"kernel ready in {time.perf_counter() - start:.1f} s ({compiled.cache_folder()})")
+    print(f"machine: {machine()}")
+    aba = aba_panda()
+    start = time.perf_counter()
+    for _ in range(20000):
+        aba()
+    print(f"one pin.aba(panda): {(time.perf_counter() - start) / 20000 * 1e6:.2f} us (quiet run)")
     cases = [
-        ("paper_2dof", "masses", False, "paper's study, masses adapted"),
-        ("panda", "masses", False, "masses adapted"),
-        ("panda", "all", True, "all 49 parameters, gyroscopic on"),
+        ("paper_2dof", "paper_2dof", "masses", False, False),
+        ("panda, masses", "panda", "masses", False, False),
+        ("panda, all + gyro", "panda", "all", True, False),
+        ("panda, masses, (b)", "panda", "masses", False, True),
     ]
     print(
-        f"{'robot':<12s} {'case':<36s} {'step [us]':>10s} {'x aba(panda)':>12s} "
-        f"{'pinocchio [us]':>14s} {'calls':>6s} {'step/pin':>9s}"
+        f"{'case':<20s} {'kernel':<6s} {'step [us]':>9s} {'x aba':>7s} {'target':>7s} "
+        f"{'p99/med':>8s} {'kept/step':>9s}"
     )
-    aba = _aba_panda()
-    for name, adapted, gyro, label in cases:
-        controller, inputs = _case(name, adapted, gyro)
-        step_us, step_aba = _time_steps(controller, inputs, args.calls, args.repeats, aba)
-        pin_us, pin_calls = _pinocchio_calls(controller, inputs, args.repeats)
-        print(
-            f"{name:<12s} {label:<36s} {step_us:10.1f} {step_aba:12.1f} {pin_us:14.1f} "
-            f"{pin_calls:6d} {step_us / pin_us:9.1f}"
-        )
-    print("target: <= 100 us for panda (1 kHz with ten times headroom)")
+    for label, name, adapted, gyro, sensing in cases:
+        for kernel in ("numba", "numpy"):
+            controller, samples = _case(name, adapted, gyro, kernel, sensing)
+            calls = args.calls if kernel == "numba" else max(20, args.calls // 10)
+            figures = time_steps(controller, samples, args.blocks, calls, aba)
+            kept = retained_blocks(controller, samples, 2000 if kernel == "numba" else 200)
+            target = TARGETS.get(label) if kernel == "numba" else None
+            print(
+                f"{label:<20s} {kernel:<6s} {figures['us']:9.1f} {figures['ratio']:7.1f} "
+                f"{'' if target is None else f'{target:g}':>7s} {figures['p99']:8.2f} "
+                f"{kept:9.2f}"
+            )
+    print("targets (compiled step): the ratios above; p99 within 2x of the median")
     return 0
 
 

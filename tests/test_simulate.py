@@ -210,7 +210,7 @@ def test_the_digital_loop_holds_u_over_each_period(paper):
     result = simulate(arm, actuator, _pd(model), PaperTrajectory(), duration=0.05, plant=plant)
     x = np.concatenate((result.q[0], result.q_dot[0], result.tau[0]))
     for k in range(len(result) - 1):
-        x = plant.integrate(result.t[k], x, result.u[k], 1e-3, steps=4)
+        x = plant.integrate(result.t[k], x, result.u[k], 1e-3, steps=result.settings["substeps"])
         assert np.array_equal(
             x, np.concatenate((result.q[k + 1], result.q_dot[k + 1], result.tau[k + 1]))
         )

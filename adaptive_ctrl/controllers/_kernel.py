@@ -30,7 +30,7 @@ import numpy as np
 from numba import njit
 
 
-def _jit(function):
+def _compile(function, **options):
     """Compile with numba, cached on disk; without a writable cache folder, cached in memory only.
 
     numba caches next to this file when it can write there, else in the user's cache folder
@@ -38,9 +38,15 @@ def _jit(function):
     process.
     """
     try:
-        return njit(cache=True, nogil=True, error_model="numpy")(function)
+        return njit(cache=True, nogil=True, error_model="numpy", **options)(function)
     except RuntimeError:  # "cannot cache function ...: no locator available"
-        return njit(cache=False, nogil=True, error_model="numpy")(function)
+        return njit(cache=False, nogil=True, error_model="numpy", **options)(function)
+
+
+def _jit(function):
+    return _compile(function)
+
+
 
 # Header of the integer buffer I.
 H_N, H_DIM, H_NR, H_P, H_NPAR = 0, 1, 2, 3, 4
