@@ -47,6 +47,11 @@ def _jit(function):
     return _compile(function)
 
 
+def _compile_inlined(function):
+    """Inlined where it is called: the views it returns stay local to the caller."""
+    return _compile(function, inline="always")
+
+
 
 # Header of the integer buffer I.
 H_N, H_DIM, H_NR, H_P, H_NPAR = 0, 1, 2, 3, 4
@@ -115,6 +120,29 @@ def _mtm(A, B):
 
 
 @_jit
+def _gemv(out, A, x, alpha, beta):
+    """out = beta out + alpha A x (out must not be x)."""
+    for i in range(A.shape[0]):
+        acc = 0.0
+        for j in range(A.shape[1]):
+            acc += A[i, j] * x[j]
+        out[i] = beta * out[i] + alpha * acc if beta != 0.0 else alpha * acc
+
+
+@_jit
+def _gemtv(out, A, x, alpha, beta):
+    """out = beta out + alpha A^T x (out must not be x)."""
+    m = A.shape[1]
+    for j in range(m):
+        out[j] = beta * out[j] if beta != 0.0 else 0.0
+    for i in range(A.shape[0]):
+        xi = alpha * x[i]
+        if xi != 0.0:
+            for j in range(m):
+                out[j] += A[i, j] * xi
+
+
+@_jit
 def _dot(x, y):
     acc = 0.0
     for i in range(x.shape[0]):
@@ -144,8 +172,17 @@ def _cholesky(A):
 @_jit
 def _cho_solve(L, b):
     """x with L L^T x = b."""
+    y = np.empty(b.shape[0])
+    _cho_solve_into(L, b, y)
+    return y
+
+
+@_jit
+def _cho_solve_into(L, b, y):
+    """y with L L^T y = b (y may be b)."""
     m = L.shape[0]
-    y = b.copy()
+    for i in range(m):
+        y[i] = b[i]
     for i in range(m):
         for k in range(i):
             y[i] -= L[i, k] * y[k]
@@ -154,7 +191,6 @@ def _cho_solve(L, b):
         for k in range(i + 1, m):
             y[i] -= L[k, i] * y[k]
         y[i] /= L[i, i]
-    return y
 
 
 @_jit
@@ -242,10 +278,12 @@ def _cross(a0, a1, a2, b0, b1, b2):
 
 
 @_jit
-def _jdot(J, W, supp, strict, x, n, out):
-    """J_dot(q, x) = sum_k dJ/dq_k x_k into out (dim, n), by suffix sums (module docstring)."""
+def _jdot(J, W, supp, strict, x, n, out, omega):
+    """J_dot(q, x) = sum_k dJ/dq_k x_k into out (dim, n), by suffix sums (module docstring).
+
+    ``omega`` (n, 3) is scratch space.
+    """
     out[:, :] = 0.0
-    omega = np.empty((n, 3))
     _parent_velocity(W, strict, x, n, omega)
     for i in range(n):
         lp, lo = 3 * i, 3 * n + 3 * i
@@ -267,19 +305,20 @@ def _jdot(J, W, supp, strict, x, n, out):
 
 
 @_jit
-def _second_order(J, Jy, W, supp, strict, x, w, y, n, out):
-    """[d/dq (J_dot(q, x) w)] y into out (dim,), with Jy = J_dot(q, y) (design note, section 5)."""
+def _second_order(J, Jy, W, supp, strict, x, w, y, n, out, scratch):
+    """[d/dq (J_dot(q, x) w)] y into out (dim,), with Jy = J_dot(q, y) (design note, section 5).
+
+    ``scratch`` (4, n, 3) is scratch space.
+    """
     out[:] = 0.0
-    omega_x = np.empty((n, 3))
-    omega_y = np.empty((n, 3))
+    omega_x, omega_y, W_y, d_omega = scratch[0], scratch[1], scratch[2], scratch[3]
     _parent_velocity(W, strict, x, n, omega_x)
     _parent_velocity(W, strict, y, n, omega_y)
-    W_y = np.empty((n, 3))  # dW_j(y) = Omega_j(y) x W_j
-    for j in range(n):
+    for j in range(n):  # dW_j(y) = Omega_j(y) x W_j
         W_y[j, 0], W_y[j, 1], W_y[j, 2] = _cross(
             omega_y[j, 0], omega_y[j, 1], omega_y[j, 2], W[j, 0], W[j, 1], W[j, 2]
         )
-    d_omega = np.empty((n, 3))  # d Omega_j(x) along y
+    # d Omega_j(x) along y
     _parent_velocity(W_y, strict, x, n, d_omega)
     for i in range(n):
         lp, lo = 3 * i, 3 * n + 3 * i
@@ -333,18 +372,19 @@ def _inertia_blocks(theta, n, nr, blocks, tail):
 
 
 @_jit
-def _block_dot(blocks, tail, x, out):
-    """out = B x for the block-diagonal B = (blocks, tail)."""
+def _block_dot(blocks, tail, x, out, alpha=1.0, beta=0.0):
+    """out = beta out + alpha B x for the block-diagonal B = (blocks, tail)."""
     nb = blocks.shape[0]
     for b in range(nb):
+        x0, x1, x2 = x[3 * b], x[3 * b + 1], x[3 * b + 2]
         for r in range(3):
-            out[3 * b + r] = (
-                blocks[b, r, 0] * x[3 * b]
-                + blocks[b, r, 1] * x[3 * b + 1]
-                + blocks[b, r, 2] * x[3 * b + 2]
-            )
+            value = blocks[b, r, 0] * x0 + blocks[b, r, 1] * x1 + blocks[b, r, 2] * x2
+            k = 3 * b + r
+            out[k] = beta * out[k] + alpha * value if beta != 0.0 else alpha * value
     for j in range(tail.shape[0]):
-        out[3 * nb + j] = tail[j] * x[3 * nb + j]
+        k = 3 * nb + j
+        value = tail[j] * x[k]
+        out[k] = beta * out[k] + alpha * value if beta != 0.0 else alpha * value
 
 
 @_jit
@@ -419,7 +459,7 @@ def _friction(b, fc, vc, x, torque, slope):
 
 
 # -- the buffers ---------------------------------------------------------------------------------
-@_jit
+@_compile_inlined
 def _unpack(F, M, B, I, S):
     """Views of the constant buffers, in the order ``compiled.py`` packs them.
 
@@ -500,6 +540,17 @@ def backstepping(F, M, B, I, S, X, inp, place, jw, x_out, sig):  # noqa: C901
     q_ddot_d = inp[2 + 5 * n : 2 + 6 * n]
     q_dddot_d = inp[2 + 6 * n : 2 + 7 * n]
 
+    # Workspace: every vector below is a row of one of these (no allocation per vector).
+    Wn = np.empty((_N_ROWS, n))
+    Wd = np.empty((_D_ROWS, dim))
+    Wp = np.empty((4, npar))
+    Wj = np.empty((5, dim, n))
+    Wm = np.empty((4, n, n))
+    scratch = np.empty((5, n, 3))
+    J, Jd, Jd_rho, Jd_rho_dot, Jp_T = Wj[0], Wj[1], Wj[2], Wj[3], Wj[4]
+    W, omega = scratch[0], scratch[1]
+    omegas = scratch[1:5]
+
     # The state.
     n_obs = dim if paper_observer else n
     o = 0
@@ -515,7 +566,8 @@ def backstepping(F, M, B, I, S, X, inp, place, jw, x_out, sig):  # noqa: C901
     theta_hat = X[o : o + p]
     o += p
     o_friction = o
-    theta = theta_nominal.copy()
+    theta = Wp[0]
+    theta[:] = theta_nominal
     for a in range(p):
         theta[adapted[a]] = theta_hat[a]
     if friction_mode == FRICTION_ADAPT:
@@ -524,188 +576,302 @@ def backstepping(F, M, B, I, S, X, inp, place, jw, x_out, sig):  # noqa: C901
         o += 2 * n
     n_state = o
 
+    # The signals that are logged live in the signal row itself.
+    k = 0
+    e_q = sig[k : k + n]
+    k += n
+    s = sig[k : k + dim]
+    k += dim
+    sig_q_hat = sig[k : k + n]
+    k += n
+    v_hat = sig[k : k + dim]
+    k += dim
+    q_t = sig[k : k + n]
+    k += n
+    v_t = sig[k : k + dim]
+    k += dim
+    sig_theta_hat = sig[k : k + p]
+    k += p
+    tau_d = sig[k : k + n]
+    k += n
+    tau_d_dot = sig[k : k + n]
+    k += n
+    v_hat_dot = sig[k : k + dim]
+    k += dim
+    d_rho = sig[k : k + dim]
+    k += dim
+    k_cross = k
+    k += 1
+    if friction_mode == FRICTION_ADAPT:
+        sig[k : k + 2 * n] = X[o_friction : o_friction + 2 * n]
+        k += 2 * n
+    sig_tau = sig[k : k + n]
+    z1 = sig[k + n : k + 2 * n]
+    sig_u = sig[k + 2 * n : k + 3 * n]
+
+    e_q_dot, q_dot_r, q_ddot_r, s_q = Wn[0], Wn[1], Wn[2], Wn[3]
+    F_w, slope, tau_net, rhs_n = Wn[4], Wn[5], Wn[6], Wn[7]
+    Jp_v_hat, Jp_v_hat_dot, w_next = Wn[8], Wn[9], Wn[10]
+    q_hat_dot, q_hat_ddot, rho_tail = Wn[11], Wn[12], Wn[13]
+    F_r, slope_r, x_rho_dot, h_hat = Wn[14], Wn[15], Wn[16], Wn[17]
+    Jp_v_t, injection, rate, u_applied = Wn[18], Wn[19], Wn[20], Wn[21]
+    tau_hat_dot, tmp_n, tmp_n2 = Wn[22], Wn[23], Wn[24]
+    v, v_r, v_r_dot, g_hat = Wd[0], Wd[1], Wd[2], Wd[3]
+    force, Yc_obs_theta, Yc_fd_theta, tmp = Wd[4], Wd[5], Wd[6], Wd[7]
+    tmp2, rho, f_d, second = Wd[8], Wd[9], Wd[10], Wd[11]
+    rho_dot, f_d_dot = Wd[12], Wd[13]
+    grad, grad_v, d_theta = Wp[1], Wp[2], Wp[3]
+
     # Reference signals (section 4), eq. (14).
-    J = np.empty((dim, n))
-    W = np.empty((n, 3))
     _jacobian(place, jw, lever, supp, n, nr, J, W)
-    Jd = np.empty((dim, n))
-    _jdot(J, W, supp, strict, q_dot, n, Jd)  # J_dot(q, q_dot)
-    JT = J.T
-    e_q = q - q_d
-    e_q_dot = q_dot - q_dot_d
-    q_dot_r = q_dot_d - _mv(K_L, e_q)
-    q_ddot_r = q_ddot_d - _mv(K_L, e_q_dot)
-    v = _mv(J, q_dot)
-    v_r = _mv(J, q_dot_r)
-    s = v - v_r  # (14)
-    s_q = q_dot - q_dot_r  # J+ s
-    v_r_dot = _mv(Jd, q_dot_r) + _mv(J, q_ddot_r)
-    q_t = q - q_hat
+    _jdot(J, W, supp, strict, q_dot, n, Jd, omega)  # J_dot(q, q_dot)
+    for i in range(n):
+        e_q[i] = q[i] - q_d[i]
+        e_q_dot[i] = q_dot[i] - q_dot_d[i]
+        q_t[i] = q[i] - q_hat[i]
+        sig_q_hat[i] = q_hat[i]
+    _gemv(q_dot_r, K_L, e_q, -1.0, 0.0)
+    _gemv(q_ddot_r, K_L, e_q_dot, -1.0, 0.0)
+    for i in range(n):
+        q_dot_r[i] += q_dot_d[i]
+        q_ddot_r[i] += q_ddot_d[i]
+        s_q[i] = q_dot[i] - q_dot_r[i]  # J+ s
+    _gemv(v, J, q_dot, 1.0, 0.0)
+    _gemv(v_r, J, q_dot_r, 1.0, 0.0)
+    _gemv(v_r_dot, Jd, q_dot_r, 1.0, 0.0)
+    _gemv(v_r_dot, J, q_ddot_r, 1.0, 1.0)
+    for r in range(dim):
+        s[r] = v[r] - v_r[r]  # (14)
 
     M_blocks = np.empty((2 * n, 3, 3))
     M_tail = np.empty(nr)
     _inertia_blocks(theta, n, nr, M_blocks, M_tail)
-    g_hat = np.zeros(dim)  # g(theta) = col[-m_i g0, 0] (eq. (4))
+    g_hat[:] = 0.0  # g(theta) = col[-m_i g0, 0] (eq. (4))
     for i in range(n):
         for r in range(3):
             g_hat[3 * i + r] = -theta[7 * i] * g0[r]
-    gram = _mtm(J, J)
+    gram = Wm[0]
+    gram[:, :] = 0.0
+    for r in range(dim):
+        for i in range(n):
+            a = J[r, i]
+            if a != 0.0:
+                for j in range(n):
+                    gram[i, j] += a * J[r, j]
     gram_factor = _cholesky(gram)
     if paper_observer:
-        v_hat = observer.copy()
-        Jp_v_hat = _cho_solve(gram_factor, _mtv(J, v_hat))  # J+ v_hat
+        v_hat[:] = observer
+        _gemtv(tmp_n, J, v_hat, 1.0, 0.0)
+        Jp_v_hat[:] = _cho_solve(gram_factor, tmp_n)  # J+ v_hat
     else:
-        Jp_v_hat = observer.copy()  # w
-        v_hat = _mv(J, Jp_v_hat)
-    v_t = v - v_hat
-    force = np.empty(dim)
+        Jp_v_hat[:] = observer  # w
+        _gemv(v_hat, J, Jp_v_hat, 1.0, 0.0)
+    for r in range(dim):
+        v_t[r] = v[r] - v_hat[r]
     _block_dot(K_s, K_s_tail, s, force)
-    force -= g_hat
-    Yc_obs_theta = np.zeros(dim)
-    Yc_fd_theta = np.zeros(dim)
+    for r in range(dim):
+        force[r] -= g_hat[r]
     if gyroscopic:
         _gyroscopic(theta, v, v_hat, n, Yc_obs_theta)  # C_hat(v) v_hat
         _gyroscopic(theta, v_hat, v_r, n, Yc_fd_theta)  # C_hat(v_hat) v_r
-        force -= Yc_obs_theta
-    F_w = np.empty(n)
-    slope = np.empty(n)
+        for r in range(dim):
+            force[r] -= Yc_obs_theta[r]
     _friction(friction_b, friction_fc, friction_vc, Jp_v_hat, F_w, slope)
-    tau_net = tau_obs + _mv(K_q, q_t) - F_w
+    _gemv(tau_net, K_q, q_t, 1.0, 0.0)
+    for i in range(n):
+        tau_net[i] += tau_obs[i] - F_w[i]
 
     # The observer (17), semi-implicit in its stiff terms (section 5).
-    tmp = np.empty(dim)
     if not paper_observer:
         w = Jp_v_hat
-        M_q = np.empty((n, n))
-        K_q2 = np.empty((n, n))
+        M_q, K_q2, lhs = Wm[1], Wm[2], Wm[3]
         _block_congruence(M_blocks, M_tail, J, M_q)
         _block_congruence(K_o2, K_o2_tail, J, K_q2)
-        _block_dot(M_blocks, M_tail, _mv(Jd, w), tmp)
-        rhs = _mtv(J, force - tmp) + tau_net
-        if semi_implicit:
-            lhs = M_q + dt * K_q2
-            for i in range(n):
-                lhs[i, i] += dt * slope[i]
-            w_next = _solve(lhs, _mv(M_q, w) + dt * (rhs + _mv(K_q2, q_dot) + slope * w))
-            w_dot = (w_next - w) / dt
-        else:
-            w_dot = _solve(M_q, rhs + _mv(K_q2, q_dot - w))
-        v_hat_dot = _mv(Jd, w) + _mv(J, w_dot)
-        Jp_v_hat_dot = w_dot
-        observer_dot = w_dot
-    else:
-        Jp_T = np.empty((dim, n))  # J+^T
+        _gemv(tmp, Jd, w, 1.0, 0.0)
+        _block_dot(M_blocks, M_tail, tmp, tmp2)
         for r in range(dim):
-            Jp_T[r] = _cho_solve(gram_factor, JT[:, r].copy())
-        rhs = force + _mv(Jp_T, tau_net)
+            tmp2[r] = force[r] - tmp2[r]
+        _gemtv(rhs_n, J, tmp2, 1.0, 0.0)
+        for i in range(n):
+            rhs_n[i] += tau_net[i]
         if semi_implicit:
-            lhs = np.zeros((dim, dim))
+            for i in range(n):
+                for j in range(n):
+                    lhs[i, j] = M_q[i, j] + dt * K_q2[i, j]
+                lhs[i, i] += dt * slope[i]
+            _gemv(tmp_n, K_q2, q_dot, 1.0, 0.0)
+            for i in range(n):
+                tmp_n[i] = rhs_n[i] + tmp_n[i] + slope[i] * w[i]
+            _gemv(tmp_n2, M_q, w, 1.0, 0.0)
+            for i in range(n):
+                tmp_n2[i] += dt * tmp_n[i]
+            w_next[:] = _solve(lhs, tmp_n2)
+            for i in range(n):
+                Jp_v_hat_dot[i] = (w_next[i] - w[i]) / dt
+        else:
+            for i in range(n):
+                tmp_n2[i] = q_dot[i] - w[i]
+            _gemv(tmp_n, K_q2, tmp_n2, 1.0, 0.0)
+            for i in range(n):
+                tmp_n[i] += rhs_n[i]
+            Jp_v_hat_dot[:] = _solve(M_q, tmp_n)
+        _gemv(v_hat_dot, Jd, w, 1.0, 0.0)
+        _gemv(v_hat_dot, J, Jp_v_hat_dot, 1.0, 1.0)
+        observer_dot = Jp_v_hat_dot
+    else:
+        for r in range(dim):  # J+^T, row by row
+            for i in range(n):
+                tmp_n[i] = J[r, i]
+            _cho_solve_into(gram_factor, tmp_n, Jp_T[r])
+        rhs = Wd[14]
+        _gemv(rhs, Jp_T, tau_net, 1.0, 0.0)
+        for r in range(dim):
+            rhs[r] += force[r]
+        if semi_implicit:
+            lhs_d = np.zeros((dim, dim))
             for b in range(2 * n):
                 for r in range(3):
                     for c in range(3):
-                        lhs[3 * b + r, 3 * b + c] = M_blocks[b, r, c] + dt * K_o2[b, r, c]
+                        lhs_d[3 * b + r, 3 * b + c] = M_blocks[b, r, c] + dt * K_o2[b, r, c]
             for j in range(nr):
-                lhs[6 * n + j, 6 * n + j] = M_tail[j] + dt * K_o2_tail[j]
-            D_v = _mtm(slope.reshape(n, 1) * Jp_T.T, Jp_T.T)  # J+^T diag(F') J+
-            lhs += dt * D_v
+                lhs_d[6 * n + j, 6 * n + j] = M_tail[j] + dt * K_o2_tail[j]
+            D_v = np.zeros((dim, dim))  # J+^T diag(F') J+
+            for i in range(n):
+                if slope[i] != 0.0:
+                    for r in range(dim):
+                        a = slope[i] * Jp_T[r, i]
+                        for c in range(dim):
+                            D_v[r, c] += a * Jp_T[c, i]
+            for r in range(dim):
+                for c in range(dim):
+                    lhs_d[r, c] += dt * D_v[r, c]
             _block_dot(K_o2, K_o2_tail, v, tmp)
-            Mv = np.empty(dim)
-            _block_dot(M_blocks, M_tail, v_hat, Mv)
-            v_next = _solve(lhs, Mv + dt * (rhs + tmp + _mv(D_v, v_hat)))
-            v_hat_dot = (v_next - v_hat) / dt
+            _gemv(tmp, D_v, v_hat, 1.0, 1.0)
+            _block_dot(M_blocks, M_tail, v_hat, tmp2)
+            for r in range(dim):
+                tmp2[r] += dt * (rhs[r] + tmp[r])
+            v_next = _solve(lhs_d, tmp2)
+            for r in range(dim):
+                v_hat_dot[r] = (v_next[r] - v_hat[r]) / dt
         else:
             _block_dot(K_o2, K_o2_tail, v_t, tmp)
-            b_rhs = rhs + tmp
-            v_hat_dot = np.empty(dim)
+            for r in range(dim):
+                tmp[r] += rhs[r]
             for b in range(2 * n):
-                v_hat_dot[3 * b : 3 * b + 3] = _solve(M_blocks[b], b_rhs[3 * b : 3 * b + 3])
+                v_hat_dot[3 * b : 3 * b + 3] = _solve(M_blocks[b], tmp[3 * b : 3 * b + 3])
             for j in range(nr):
-                v_hat_dot[6 * n + j] = b_rhs[6 * n + j] / M_tail[j]
+                v_hat_dot[6 * n + j] = tmp[6 * n + j] / M_tail[j]
         # d/dt (J+ v_hat) = J+_dot v_hat + J+ v_hat_dot (section 5).
-        Jp_dot_v_hat = _cho_solve(
-            gram_factor, _mtv(Jd, v_hat - _mv(J, Jp_v_hat)) - _mtv(J, _mv(Jd, Jp_v_hat))
-        )
-        Jp_v_hat_dot = Jp_dot_v_hat + _mtv(Jp_T, v_hat_dot)
+        _gemv(tmp, J, Jp_v_hat, -1.0, 0.0)
+        for r in range(dim):
+            tmp[r] += v_hat[r]
+        _gemtv(tmp_n, Jd, tmp, 1.0, 0.0)
+        _gemv(tmp2, Jd, Jp_v_hat, 1.0, 0.0)
+        _gemtv(tmp_n, J, tmp2, -1.0, 1.0)
+        Jp_v_hat_dot[:] = _cho_solve(gram_factor, tmp_n)
+        _gemtv(Jp_v_hat_dot, Jp_T, v_hat_dot, 1.0, 1.0)
         observer_dot = v_hat_dot
-    q_hat_dot = Jp_v_hat + _mv(K_o1, q_t)  # (19)
-    q_hat_ddot = Jp_v_hat_dot + _mv(K_o1, q_dot - q_hat_dot)
+    _gemv(q_hat_dot, K_o1, q_t, 1.0, 0.0)  # (19)
+    for i in range(n):
+        q_hat_dot[i] += Jp_v_hat[i]
+        tmp_n[i] = q_dot[i] - q_hat_dot[i]
+    _gemv(q_hat_ddot, K_o1, tmp_n, 1.0, 0.0)
+    for i in range(n):
+        q_hat_ddot[i] += Jp_v_hat_dot[i]
 
     # rho: v_r_dot with q_hat_dot where it multiplies d/dq (section 5).
     x_rho = q_dot if rho_measured else q_hat_dot
-    Jd_rho = np.empty((dim, n))
-    _jdot(J, W, supp, strict, x_rho, n, Jd_rho)
-    rho_tail = q_ddot_d - _mv(K_L, x_rho - q_dot_d)
-    rho = _mv(Jd_rho, q_dot_r) + _mv(J, rho_tail)
+    _jdot(J, W, supp, strict, x_rho, n, Jd_rho, omega)
+    for i in range(n):
+        tmp_n[i] = x_rho[i] - q_dot_d[i]
+    _gemv(rho_tail, K_L, tmp_n, -1.0, 0.0)
+    for i in range(n):
+        rho_tail[i] += q_ddot_d[i]
+    _gemv(rho, Jd_rho, q_dot_r, 1.0, 0.0)
+    _gemv(rho, J, rho_tail, 1.0, 1.0)
 
     # Adaptation (20): -Gamma1 (Y(v_r_dot)^T s + Y(v_hat_dot)^T v_t).
-    grad = np.empty(npar)
-    grad_v = np.empty(npar)
     _regressor_t(v_r_dot, s, g0, n, nr, grad)
     _regressor_t(v_hat_dot, v_t, g0, n, nr, grad_v)
-    grad += grad_v
+    for a in range(npar):
+        grad[a] += grad_v[a]
     if gyroscopic:  # Y_c(v_hat, v_r) pairs with s, Y_c(v, v_hat) with v_t (section 7)
         _gyroscopic_regressor_t(v_hat, v_r, s, n, grad)
         _gyroscopic_regressor_t(v, v_hat, v_t, n, grad)
-    grad_adapted = np.empty(p)
+    theta_hat_dot = grad_v[:p]  # grad_v is free again
     for a in range(p):
-        grad_adapted[a] = grad[adapted[a]]
-    theta_hat_dot = -_mv(Gamma1, grad_adapted)
+        acc = 0.0
+        for b in range(p):
+            acc += Gamma1[a, b] * grad[adapted[b]]
+        theta_hat_dot[a] = -acc
 
     # Desired force and torque (16).
-    f_d = np.empty(dim)
     _block_dot(M_blocks, M_tail, rho, f_d)
-    _block_dot(K_s, K_s_tail, v_hat - v_r, tmp)
-    f_d += g_hat - tmp
+    for r in range(dim):
+        tmp[r] = v_hat[r] - v_r[r]
+    _block_dot(K_s, K_s_tail, tmp, f_d, -1.0, 1.0)
+    for r in range(dim):
+        f_d[r] += g_hat[r]
     if gyroscopic:
-        f_d += Yc_fd_theta
-    F_r = np.empty(n)
-    slope_r = np.empty(n)
+        for r in range(dim):
+            f_d[r] += Yc_fd_theta[r]
     _friction(friction_b, friction_fc, friction_vc, q_dot_r, F_r, slope_r)
-    tau_d = _mtv(J, f_d) + F_r
+    _gemtv(tau_d, J, f_d, 1.0, 0.0)
+    for i in range(n):
+        tau_d[i] += F_r[i]
 
     # tau_d_dot, exactly (section 5).
     if rho_measured:
-        x_rho_dot = _cho_solve(gram_factor, _mtv(J, v_hat_dot - _mv(Jd, q_dot)))
+        _gemv(tmp, Jd, q_dot, -1.0, 0.0)
+        for r in range(dim):
+            tmp[r] += v_hat_dot[r]
+        _gemtv(tmp_n, J, tmp, 1.0, 0.0)
+        x_rho_dot[:] = _cho_solve(gram_factor, tmp_n)
     else:
-        x_rho_dot = q_hat_ddot
-    Jd_rho_dot = np.empty((dim, n))
-    _jdot(J, W, supp, strict, x_rho_dot, n, Jd_rho_dot)
-    second = np.empty(dim)
-    _second_order(J, Jd, W, supp, strict, x_rho, q_dot_r, q_dot, n, second)
-    rho_dot = (
-        _mv(Jd_rho_dot, q_dot_r)
-        + second
-        + _mv(Jd_rho, q_ddot_r)
-        + _mv(Jd, rho_tail)
-        + _mv(J, q_dddot_d - _mv(K_L, x_rho_dot - q_ddot_d))
-    )
-    d_theta = np.zeros(npar)
+        x_rho_dot[:] = q_hat_ddot
+    _jdot(J, W, supp, strict, x_rho_dot, n, Jd_rho_dot, omega)
+    _second_order(J, Jd, W, supp, strict, x_rho, q_dot_r, q_dot, n, second, omegas)
+    for i in range(n):
+        tmp_n[i] = x_rho_dot[i] - q_ddot_d[i]
+    _gemv(tmp_n2, K_L, tmp_n, -1.0, 0.0)
+    for i in range(n):
+        tmp_n2[i] += q_dddot_d[i]
+    rho_dot[:] = second
+    _gemv(rho_dot, Jd_rho_dot, q_dot_r, 1.0, 1.0)
+    _gemv(rho_dot, Jd_rho, q_ddot_r, 1.0, 1.0)
+    _gemv(rho_dot, Jd, rho_tail, 1.0, 1.0)
+    _gemv(rho_dot, J, tmp_n2, 1.0, 1.0)
+    d_theta[:] = 0.0
     for a in range(p):
         d_theta[adapted[a]] = theta_hat_dot[a]
     # Y(rho) d_theta = M(d_theta) rho + g(d_theta)
     dM_blocks = np.empty((2 * n, 3, 3))
     dM_tail = np.empty(nr)
     _inertia_blocks(d_theta, n, nr, dM_blocks, dM_tail)
-    f_d_dot = np.empty(dim)
     _block_dot(dM_blocks, dM_tail, rho, f_d_dot)
     for i in range(n):
         for r in range(3):
             f_d_dot[3 * i + r] -= d_theta[7 * i] * g0[r]
     if gyroscopic:
         _gyroscopic(d_theta, v_hat, v_r, n, tmp)
-        f_d_dot += tmp
-    _block_dot(M_blocks, M_tail, rho_dot, tmp)
-    f_d_dot += tmp
-    _block_dot(K_s, K_s_tail, v_hat_dot - v_r_dot, tmp)
-    f_d_dot -= tmp
+        for r in range(dim):
+            f_d_dot[r] += tmp[r]
+    _block_dot(M_blocks, M_tail, rho_dot, f_d_dot, 1.0, 1.0)
+    for r in range(dim):
+        tmp[r] = v_hat_dot[r] - v_r_dot[r]
+    _block_dot(K_s, K_s_tail, tmp, f_d_dot, -1.0, 1.0)
     if gyroscopic:  # d/dt [C_hat(v_hat) v_r] at fixed theta
         _gyroscopic(theta, v_hat_dot, v_r, n, tmp)
-        f_d_dot += tmp
+        for r in range(dim):
+            f_d_dot[r] += tmp[r]
         _gyroscopic(theta, v_hat, v_r_dot, n, tmp)
-        f_d_dot += tmp
-    tau_d_dot = _mtv(Jd, f_d) + _mtv(J, f_d_dot) + slope_r * q_ddot_r
+        for r in range(dim):
+            f_d_dot[r] += tmp[r]
+    _gemtv(tau_d_dot, Jd, f_d, 1.0, 0.0)
+    _gemtv(tau_d_dot, J, f_d_dot, 1.0, 1.0)
+    for i in range(n):
+        tau_d_dot[i] += slope_r[i] * q_ddot_r[i]
 
-    theta_f_hat_dot = np.zeros(2 * n)
     if friction_mode == FRICTION_ADAPT:
         # -Gamma_f (Y_f(q_dot_r)^T s_q + Y_f(J+ v_hat)^T (q_dot - J+ v_hat)), projected at 0.
         basis = np.empty(2 * n)
@@ -715,7 +881,8 @@ def backstepping(F, M, B, I, S, X, inp, place, jw, x_out, sig):  # noqa: C901
             basis[n + i] = np.tanh(q_dot_r[i] / friction_vc) * s_q[i] + np.tanh(
                 Jp_v_hat[i] / friction_vc
             ) * y_v
-        theta_f_hat_dot = -_mv(Gamma_f, basis)
+        theta_f_hat_dot = np.empty(2 * n)
+        _gemv(theta_f_hat_dot, Gamma_f, basis, -1.0, 0.0)
         for i in range(n):
             if X[o_friction + i] <= 0.0 and theta_f_hat_dot[i] < 0.0:
                 theta_f_hat_dot[i] = 0.0
@@ -727,25 +894,34 @@ def backstepping(F, M, B, I, S, X, inp, place, jw, x_out, sig):  # noqa: C901
             ) * theta_f_hat_dot[n + i]
 
     # The input (23) and the torque observer (18).
-    h_hat = h0 + _mv(H_v, q_dot)
-    z1 = tau_obs - tau_d  # (15)
-    Jp_v_t = q_dot - Jp_v_hat
+    _gemv(h_hat, H_v, q_dot, 1.0, 0.0)
+    for i in range(n):
+        h_hat[i] += h0[i]
+        z1[i] = tau_obs[i] - tau_d[i]  # (15)
+        Jp_v_t[i] = q_dot[i] - Jp_v_hat[i]
+        tmp_n[i] = s_q[i] + Jp_v_t[i]
     if sensing:
-        rate = -_mv(A, tau_obs) - h_hat - s_q + tau_d_dot - _mv(c1, z1)
-        u = _mv(D_inv, rate)
-        tau_hat_dot = np.zeros(n)
+        injection[:] = 0.0
     else:
-        injection = _mv(P_inv, s_q + Jp_v_t)  # P^-1 J+ (s + v_t), (18)
-        rate = -_mv(A, tau_obs) - h_hat - injection - s_q + tau_d_dot - _mv(c1, z1)
-        u = _mv(D_inv, rate)
-        u_applied = u.copy()
+        _gemv(injection, P_inv, tmp_n, 1.0, 0.0)  # P^-1 J+ (s + v_t), (18)
+    _gemv(rate, A, tau_obs, -1.0, 0.0)
+    _gemv(rate, c1, z1, -1.0, 1.0)
+    for i in range(n):
+        rate[i] += -h_hat[i] - injection[i] - s_q[i] + tau_d_dot[i]
+    u = np.empty(n)
+    _gemv(u, D_inv, rate, 1.0, 0.0)
+    if not sensing:
+        u_applied[:] = u
         if I[H_SATURATE] != 0:
             for i in range(n):
                 u_applied[i] = min(max(u_applied[i], u_min[i]), u_max[i])
-        tau_hat_dot = _mv(A, tau_obs) + _mv(D, u_applied) + h_hat + injection  # (18)
+        _gemv(tau_hat_dot, A, tau_obs, 1.0, 0.0)
+        _gemv(tau_hat_dot, D, u_applied, 1.0, 1.0)
+        for i in range(n):
+            tau_hat_dot[i] += h_hat[i] + injection[i]  # (18)
 
     # The state derivative, or the next state.
-    x_dot = np.empty(n_state)
+    x_dot = x_out if dt <= 0.0 else np.empty(n_state)
     x_dot[0:n] = q_hat_dot
     x_dot[n : n + n_obs] = observer_dot
     if not sensing:
@@ -759,34 +935,16 @@ def backstepping(F, M, B, I, S, X, inp, place, jw, x_out, sig):  # noqa: C901
         if friction_mode == FRICTION_ADAPT:
             for k in range(o_friction, o_friction + 2 * n):
                 x_out[k] = max(x_out[k], 0.0)  # the projection of the friction estimates
-    else:
-        x_out[:n_state] = x_dot
 
-    # The signal row.
-    k = _put(sig, 0, e_q)
-    k = _put(sig, k, s)
-    k = _put(sig, k, q_hat)
-    k = _put(sig, k, v_hat)
-    k = _put(sig, k, q_t)
-    k = _put(sig, k, v_t)
-    k = _put(sig, k, theta_hat)
-    k = _put(sig, k, tau_d)
-    k = _put(sig, k, tau_d_dot)
-    k = _put(sig, k, v_hat_dot)
-    k = _put(sig, k, v_r_dot - rho)  # d_rho
-    sig[k] = _dot(e_q, s_q)
-    k += 1
-    if friction_mode == FRICTION_ADAPT:
-        k = _put(sig, k, X[o_friction : o_friction + 2 * n])
-    k = _put(sig, k, tau_obs)
-    k = _put(sig, k, z1)
-    _put(sig, k, u)
+    # The rest of the signal row.
+    sig_theta_hat[:] = theta_hat
+    for r in range(dim):
+        d_rho[r] = v_r_dot[r] - rho[r]
+    sig[k_cross] = _dot(e_q, s_q)
+    sig_tau[:] = tau_obs
+    sig_u[:] = u
     return u
 
 
-@_jit
-def _put(row, k, values):
-    """row[k : k + len(values)] = values; returns the next offset."""
-    m = values.shape[0]
-    row[k : k + m] = values
-    return k + m
+# Rows of the n- and dim-sized workspaces of :func:`backstepping`.
+_N_ROWS, _D_ROWS = 25, 15
