@@ -37,7 +37,6 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.blas import daxpy as _daxpy
 from scipy.linalg.blas import dcopy as _dcopy
-from scipy.linalg.blas import dgemv as _dgemv
 
 from .actuators import Actuator
 from .arm import Arm
@@ -290,11 +289,10 @@ class Plant:
             # state (q and q_dot views for ABA), and the four stage products z (net torque
             # views). A plant is not re-entrant anyway (it owns one Pinocchio data).
             X, S = np.zeros(3 * n), np.zeros(3 * n)
-            Z = [np.zeros(4 * n) for _ in range(4)]
+            Z = np.zeros((4, 4 * n))
             self._rk4_inline = (
-                n, W.T, D_rows.dot, h0_rows, self.model, self._data,
-                X, X[:n], X[n : 2 * n], S, S[:n], S[n : 2 * n],
-                *Z, *(z[3 * n :] for z in Z),
+                n, np.ascontiguousarray(W), D_rows.dot, h0_rows, self.model, self._data,
+                X, S, S[:n], S[n : 2 * n], Z, tuple(Z[k, 3 * n :] for k in range(4)), None,
             )  # fmt: skip
 
     # -- layout ---------------------------------------------------------------------------------
@@ -466,9 +464,10 @@ class Plant:
     ) -> FloatArray:
         """``rk4(self.held_input(u), t0, x0, dt, steps)`` for an input u already saturated.
 
-        The same operations in the same order (saturation is idempotent), with the vector field
-        written out in the stages when the plant allows it (a linear actuator of constant D, no
-        friction, no angle map, no payload): it saves the per-stage Python calls.
+        The same operations (saturation is idempotent), with the vector field written out when
+        the plant allows it (a linear actuator of constant D, no friction, no angle map, no
+        payload): the arithmetic between the four ``pin.aba`` calls of a step is compiled
+        (``_rk4_kernel.py``), so the result equals ``rk4``'s to round-off, not bit for bit.
 
         Args:
             t0: initial time [s].
@@ -485,43 +484,32 @@ class Plant:
         inline = self._rk4_inline
         if inline is None:
             return rk4(self.held_input(u), t0, x0, dt, steps)
-        (n, W_T, input_dot, h0_rows, model, data, X, Xq, Xv, S, Sq, Sv,
-         Z1, Z2, Z3, Z4, N1, N2, N3, N4) = inline  # fmt: skip
+        n, W, input_dot, h0_rows, model, data, X, S, Sq, Sv, Z, nets, kernel = inline
         c = input_dot(u)  # [0, 0, D u, 0] (4n,): see held_input
         if h0_rows is not None:
             c += h0_rows
-        m = 4 * n
-        m3 = 3 * n
+        if kernel is None:
+            kernel = self._rk4_kernel()
+        stage, finish = kernel
         aba = pin.aba
         conv = _ABA_CONVENTION
-        axpy = _daxpy
-        copy = _dcopy
-        gemv = _dgemv  # z <- W x into a buffer: (W^T)^T x, the product numpy's W.dot(x) makes
-        half = 0.5 * dt
-        third = dt / 3.0
-        sixth = dt / 6.0
-        copy(np.asarray(x0, dtype=np.float64), X, m3)
+        X[:] = x0
+        q_ddot = X  # unused at stage 0
         for _ in range(steps):
-            gemv(1.0, W_T, X, 0.0, Z1, 0, 1, 0, 1, 1, 1)
-            axpy(c, Z1, m, 1.0)
-            copy(aba(model, data, Xq, Xv, N1, conv), Z1, n, 0, 1, n, 1)
-            axpy(Z1, copy(X, S, m3), m3, half)
-            gemv(1.0, W_T, S, 0.0, Z2, 0, 1, 0, 1, 1, 1)
-            axpy(c, Z2, m, 1.0)
-            copy(aba(model, data, Sq, Sv, N2, conv), Z2, n, 0, 1, n, 1)
-            axpy(Z2, copy(X, S, m3), m3, half)
-            gemv(1.0, W_T, S, 0.0, Z3, 0, 1, 0, 1, 1, 1)
-            axpy(c, Z3, m, 1.0)
-            copy(aba(model, data, Sq, Sv, N3, conv), Z3, n, 0, 1, n, 1)
-            axpy(Z3, copy(X, S, m3), m3, dt)
-            gemv(1.0, W_T, S, 0.0, Z4, 0, 1, 0, 1, 1, 1)
-            axpy(c, Z4, m, 1.0)
-            copy(aba(model, data, Sq, Sv, N4, conv), Z4, n, 0, 1, n, 1)
-            axpy(Z1, X, m3, sixth)
-            axpy(Z2, X, m3, third)
-            axpy(Z3, X, m3, third)
-            axpy(Z4, X, m3, sixth)
+            for k in range(4):
+                stage(k, W, c, X, S, Z, q_ddot, dt, n)
+                q_ddot = aba(model, data, Sq, Sv, nets[k], conv)
+            finish(X, Z, q_ddot, dt, n)
         return X.copy()
+
+    def _rk4_kernel(self) -> tuple[Any, Any]:
+        """The compiled RK4 stage arithmetic (imported on first use; see ``_rk4_kernel.py``)."""
+        from . import _rk4_kernel
+
+        functions = (_rk4_kernel.rk4_stage, _rk4_kernel.rk4_finish)
+        assert self._rk4_inline is not None
+        self._rk4_inline = (*self._rk4_inline[:-1], functions)
+        return functions
 
     def friction_is_stiff(self, dt: float) -> bool:
         """Whether the joint friction is too stiff for an explicit RK4 step of dt [s].

@@ -518,7 +518,7 @@ class _Log:
             return
         if self._rows is None:
             self._rows = np.full((self.N, row.shape[0]), np.nan)
-            self._row_layout = dict(controller.signal_layout)
+            self._row_layout = dict(controller.signal_layout or {})
         self._rows[k] = row
 
     def signals(self, k: int, signals: Mapping[str, Any]) -> None:

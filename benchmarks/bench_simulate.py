@@ -1,105 +1,77 @@
-"""Real-time factor of the closed-loop simulator, beside the cost of its ABA calls.
+"""CPU time of the closed-loop simulator per control period, as a multiple of one ``pin.aba`` call.
 
-The run: Franka Panda (7 joints, fingers locked), computed torque (Kp = 400, Kd = 40), the
-paper's actuator on every joint (tau_dot = -20 pi tau + 100 u, so 7 actuator states), a 0.5 Hz
-sinusoid about a working pose, 10 s at 1 kHz, RK4 with 4 substeps (16 ABA calls per period).
-The real-time factor is simulated time over wall time, median of 3 repeats; the target is 20x.
+Three figures, each beside one ``pin.aba`` call on the Panda (fingers locked) timed in the same
+process right before and after it (the mean of the two is the unit):
 
-The floor: the same run's ABA calls timed bare (Pinocchio on the states the run visited), times
-the number of calls, bounds what any Python loop around this integrator could reach.
+* the paper's study, controller (a) (``paper_study("a")``: paper_2dof, 1 kHz, RK4 with one
+  substep, the noisy and faulty torque sensor it does not read), CPU time per period;
+* the Panda under computed torque (Kp = 400, Kd = 40, the paper's actuator on its 7 joints, a
+  0.5 Hz sinusoid about a working pose, 1 kHz, RK4 with one substep), CPU time per period, with
+  the plant's share (``Plant.rk4_applied`` timed alone on the run's states);
+* ``adaptive-ctrl reproduce`` as a user runs it (a subprocess, with the kernel cache warm), wall
+  time in units of the aba call.
 
-Run: ``python benchmarks/bench_simulate.py [--repeats 3] [--duration 10]``.
+Run: ``python benchmarks/bench_simulate.py [--repeats 3] [--duration 10] [--no-reproduce]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 
 from adaptive_ctrl.actuators import Actuator
 from adaptive_ctrl.arm import load_arm
+from adaptive_ctrl.controllers import compiled
 from adaptive_ctrl.controllers.baselines import ComputedTorque
 from adaptive_ctrl.nonminimal import NonMinimalModel
 from adaptive_ctrl.plant import Plant
 from adaptive_ctrl.simulate import simulate
+from adaptive_ctrl.studies import paper_study
 from adaptive_ctrl.trajectories import Sinusoids
 
-TARGET = 20.0
+sys.path.insert(0, str(Path(__file__).parent))
+from bench_controller import aba_panda, machine  # noqa: E402
+
 POSE = np.array([0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8])
+TARGETS = {"paper study (a)": 15.0, "panda, computed torque": 12.0}
+REPRODUCE_TARGET = 1e6
 
 
-def _cpu_name() -> str:
-    name = platform.processor()
-    if name and name not in {"x86_64", "aarch64", "arm64"}:
-        return name
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return name or platform.machine()
+def aba_unit(aba, calls: int = 20000) -> float:
+    """Mean time of one pin.aba(panda) call [s], CPU time."""
+    start = time.process_time()
+    for _ in range(calls):
+        aba()
+    return (time.process_time() - start) / calls
 
 
-def _machine() -> None:
-    print("machine")
-    print(f"  processor      {_cpu_name()} ({platform.machine()})")
-    print(f"  cpus           {os.cpu_count()}")
-    print(f"  python         {platform.python_version()} ({platform.python_implementation()})")
-    print(f"  numpy          {np.__version__}")
-    print(f"  pinocchio      {pin.__version__}")
-    print(f"  platform       {platform.platform()}")
+def timed(run, aba) -> tuple[float, float, object]:
+    """CPU time of run() [s] and the aba unit around it [s], and run()'s value."""
+    before = aba_unit(aba)
+    start = time.process_time()
+    value = run()
+    cpu = time.process_time() - start
+    return cpu, 0.5 * (before + aba_unit(aba)), value
 
 
-def _aba_cost(plant: Plant, result, samples: int = 200, batch: int = 50) -> float:
-    """Median wall time of one bare ABA call [s] on states of the run (batches of calls)."""
-    model = plant.model
-    data = model.createData()
-    n = plant.n
-    rows = np.linspace(0, len(result) - 1, samples).astype(int)
-    q = np.ascontiguousarray(result.q[rows])
-    q_dot = np.ascontiguousarray(result.q_dot[rows])
-    net = np.ascontiguousarray(result.tau[rows] - plant.damping * result.q_dot[rows])
-    aba = pin.aba
-    conv = pin.Convention.WORLD  # the convention the plant uses
-    per_call = []
-    for i in range(samples):
-        qi, vi, ti = q[i], q_dot[i], net[i]
-        start = time.perf_counter()
-        for _ in range(batch):
-            aba(model, data, qi, vi, ti, conv)
-        per_call.append((time.perf_counter() - start) / batch)
-    assert n == q.shape[1]
-    return statistics.median(per_call)
-
-
-def _plant_cost(plant: Plant, result, substeps: int, periods: int = 2000) -> float:
-    """Median wall time of integrating one period of the run's plant [s] (its own x, u).
-
-    Timed as the digital loop calls it: ``plant.rk4_applied`` on the (saturated) logged input.
-    """
-    n = plant.n
+def plant_period(plant: Plant, result, periods: int = 2000) -> float:
+    """Median CPU time of one period of the plant (RK4, one substep) on the run's states [s]."""
     T = float(result.t[1] - result.t[0])
-    h = T / substeps
-    rows = np.linspace(0, len(result) - 2, periods).astype(int)
     x = np.concatenate((result.q, result.q_dot, result.tau), axis=1)
-    u = np.array(result.u)
-    advance = plant.rk4_applied
+    rows = np.linspace(0, len(result) - 2, periods).astype(int)
     costs = []
     for k in rows:
-        t_k, x_k, u_k = float(result.t[k]), x[k], u[k]
         start = time.perf_counter()
-        advance(t_k, x_k, u_k, h, substeps)
+        plant.rk4_applied(float(result.t[k]), x[k], result.u[k], T, 1)
         costs.append(time.perf_counter() - start)
-    assert x.shape[1] == 3 * n
     return statistics.median(costs)
 
 
@@ -107,59 +79,69 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--duration", type=float, default=10.0, help="simulated time [s]")
-    parser.add_argument(
-        "--substeps", type=int, default=4, help="RK4 steps per control period (1 is enough here)"
-    )
+    parser.add_argument("--no-reproduce", action="store_true", help="skip the reproduce figure")
     args = parser.parse_args()
+    compiled.warmup(quiet=True)
+    print(f"machine: {machine()}")
+    aba = aba_panda()
+    print(f"{'run':<26s} {'per period [us]':>15s} {'x aba':>7s} {'target':>7s}  notes")
 
-    _machine()
+    study = paper_study("a", duration=args.duration)
+    ratios, periods_us = [], []
+    for _ in range(args.repeats):
+        arm_, actuator_, controller_, trajectory_, _, kwargs = study.build()
+
+        def run(objects=(arm_, actuator_, controller_, trajectory_), kwargs=kwargs):
+            return simulate(*objects, progress=False, **kwargs)
+
+        cpu, unit, result = timed(run, aba)
+        periods = len(result) - 1
+        ratios.append(cpu / periods / unit)
+        periods_us.append(cpu / periods * 1e6)
+    label = "paper study (a)"
+    print(
+        f"{label:<26s} {statistics.median(periods_us):15.1f} {statistics.median(ratios):7.1f} "
+        f"{TARGETS[label]:7g}  RK4 x {result.settings['substeps']}, kernel "
+        f"{controller_.kernel}"
+    )
+
     arm = load_arm("panda")
     model = NonMinimalModel(arm)
     actuator = Actuator.paper(arm.n)
     plant = Plant(arm, actuator)
     trajectory = Sinusoids(offset=POSE, amplitude=0.2, frequency=0.5)
-    period, substeps = 1e-3, args.substeps
-
-    walls = []
-    result = None
+    ratios, periods_us = [], []
     for _ in range(args.repeats):
         controller = ComputedTorque(model, actuator, Kp=400.0, Kd=40.0)
-        start = time.perf_counter()
-        result = simulate(
-            arm, actuator, controller, trajectory, duration=args.duration,
-            control_period=period, substeps=substeps, plant=plant, progress=False,
-        )  # fmt: skip
-        walls.append(time.perf_counter() - start)
-    assert result is not None
-    wall = statistics.median(walls)
-    rtf = args.duration / wall
-    periods = len(result) - 1
-    calls = periods * substeps * 4
-    aba = _aba_cost(plant, result)
-    floor = calls * aba
-    plant_period = _plant_cost(plant, result, substeps)
-
-    print()
+        cpu, unit, result = timed(
+            lambda c=controller: simulate(
+                arm, actuator, c, trajectory, duration=args.duration, plant=plant, progress=False
+            ),
+            aba,
+        )
+        periods = len(result) - 1
+        ratios.append(cpu / periods / unit)
+        periods_us.append(cpu / periods * 1e6)
+    share = plant_period(plant, result) / (statistics.median(periods_us) * 1e-6)
+    label = "panda, computed torque"
     print(
-        f"run            panda, computed torque, paper actuator (7 states), "
-        f"{args.duration:g} s at {1 / period:g} Hz, RK4 x {substeps} substeps"
+        f"{label:<26s} {statistics.median(periods_us):15.1f} {statistics.median(ratios):7.1f} "
+        f"{TARGETS[label]:7g}  RK4 x {result.settings['substeps']}; the plant alone "
+        f"{100 * share:.0f} %; max |e_q| {np.abs(result.e_q).max():.3g} rad"
     )
-    print(f"  wall time      {wall:.3f} s (median of {args.repeats}: "
-          + ", ".join(f"{w:.3f}" for w in walls) + ")")  # fmt: skip
-    verdict = "met" if rtf >= TARGET else "NOT met"
-    print(f"  real time      {rtf:.2f}x (target {TARGET:g}x: {verdict}, "
-          f"ratio to target {rtf / TARGET:.2f})")  # fmt: skip
-    print(f"  per period     {wall / periods * 1e6:.1f} us "
-          f"(plant integration alone {plant_period * 1e6:.1f} us, "
-          f"{100 * plant_period * periods / wall:.0f} %)")  # fmt: skip
-    print(f"  tracking       max |e_q| = {np.abs(result.e_q).max():.3g} rad")
-    print()
-    print("ABA floor")
-    print(f"  one ABA call   {aba * 1e6:.2f} us (median, bare pin.aba on the run's states)")
-    print(f"  calls per run  {calls} ({substeps} substeps x 4 stages x {periods} periods)")
-    print(f"  ABA time       {floor:.3f} s = {100 * floor / wall:.0f} % of the wall time")
-    print(f"  bound          {args.duration / floor:.1f}x real time with every other cost at zero")
-    print(f"  achieved/bound {rtf / (args.duration / floor):.2f}")
+
+    if not args.no_reproduce:
+        unit_before = aba_unit(aba)
+        with tempfile.TemporaryDirectory() as out:
+            command = [sys.executable, "-m", "adaptive_ctrl.cli", "reproduce", "--out", out]
+            start = time.perf_counter()
+            subprocess.run(command, check=True, capture_output=True, env=dict(os.environ))
+            wall = time.perf_counter() - start
+        unit = 0.5 * (unit_before + aba_unit(aba))
+        print(
+            f"{'adaptive-ctrl reproduce':<26s} {'':>15s} {wall / unit:7.2g} "
+            f"{REPRODUCE_TARGET:7.0e}  wall {wall:.1f} s for the whole command (aba units)"
+        )
     return 0
 
 

@@ -90,7 +90,9 @@ def test_kernel_matches_numpy(setup, cls, options):
     rng = np.random.default_rng(abs(hash((arm.name, cls.__name__, str(options)))) % 2**32)
     n = arm.n
     if options.get("friction") == "adapt":  # a drift h = h_0 + H_v q_dot, no input limit
-        actuator = Actuator(-30.0 * np.eye(n), 50.0 * np.eye(n), np.full(n, 0.5), h_velocity=np.full(n, 0.2))
+        actuator = Actuator(
+            -30.0 * np.eye(n), 50.0 * np.eye(n), np.full(n, 0.5), h_velocity=np.full(n, 0.2)
+        )
     else:
         actuator = Actuator.torque_source(n, 20 * np.pi, u_max=50.0)
     compiled, oracle = _pair(cls, model, actuator, **options)
@@ -162,7 +164,7 @@ def test_signals_are_copies_the_next_step_does_not_change():
 
 
 def test_uncovered_options_fall_back_or_are_refused():
-    """auto runs numpy where the kernel does not apply; numba says why it cannot."""
+    """Auto runs numpy where the kernel does not apply; numba says why it cannot."""
     arm = load_arm("paper_2dof")
     model = NonMinimalModel(arm)
     callable_D = Actuator(-20 * np.pi * np.eye(2), lambda q, q_dot, t: 100.0 * np.eye(2))

@@ -203,17 +203,20 @@ def test_sensor_noise_is_reproducible_with_the_seed(paper):
 
 
 def test_the_digital_loop_holds_u_over_each_period(paper):
-    """The logged state sequence equals the plant integrated period by period under logged u."""
+    """Each logged state is the plant integrated one period from the last under the logged u.
+
+    To round-off: the loop's RK4 does its stage arithmetic in compiled code, ``integrate`` in
+    numpy, in another order.
+    """
     arm, model = paper
     actuator = Actuator.paper(2)
     plant = Plant(arm, actuator)
     result = simulate(arm, actuator, _pd(model), PaperTrajectory(), duration=0.05, plant=plant)
-    x = np.concatenate((result.q[0], result.q_dot[0], result.tau[0]))
+    states = np.concatenate((result.q, result.q_dot, result.tau), axis=1)
+    steps = result.settings["substeps"]
     for k in range(len(result) - 1):
-        x = plant.integrate(result.t[k], x, result.u[k], 1e-3, steps=result.settings["substeps"])
-        assert np.array_equal(
-            x, np.concatenate((result.q[k + 1], result.q_dot[k + 1], result.tau[k + 1]))
-        )
+        x = plant.integrate(result.t[k], states[k], result.u[k], 1e-3, steps=steps)
+        np.testing.assert_allclose(x, states[k + 1], rtol=1e-13, atol=1e-13)
 
 
 def test_solve_ivp_agrees_with_rk4(paper):

@@ -1,4 +1,4 @@
-r"""The compiled step of controllers (a) and (b): the equations of ``backstepping.py``, loop by loop.
+r"""The compiled step of controllers (a) and (b): ``backstepping.py``'s equations, loop by loop.
 
 This module is imported (and numba with it) only when a compiled controller is first built; see
 :mod:`adaptive_ctrl.controllers.compiled` for how it is called, cached and checked. The numpy
@@ -50,7 +50,6 @@ def _jit(function):
 def _compile_inlined(function):
     """Inlined where it is called: the views it returns stay local to the caller."""
     return _compile(function, inline="always")
-
 
 
 # Header of the integer buffer I.
@@ -121,7 +120,7 @@ def _mtm(A, B):
 
 @_jit
 def _gemv(out, A, x, alpha, beta):
-    """out = beta out + alpha A x (out must not be x)."""
+    """Out = beta out + alpha A x (out must not be x)."""
     for i in range(A.shape[0]):
         acc = 0.0
         for j in range(A.shape[1]):
@@ -131,7 +130,7 @@ def _gemv(out, A, x, alpha, beta):
 
 @_jit
 def _gemtv(out, A, x, alpha, beta):
-    """out = beta out + alpha A^T x (out must not be x)."""
+    """Out = beta out + alpha A^T x (out must not be x)."""
     m = A.shape[1]
     for j in range(m):
         out[j] = beta * out[j] if beta != 0.0 else 0.0
@@ -171,7 +170,7 @@ def _cholesky(A):
 
 @_jit
 def _cho_solve(L, b):
-    """x with L L^T x = b."""
+    """X with L L^T x = b."""
     y = np.empty(b.shape[0])
     _cho_solve_into(L, b, y)
     return y
@@ -179,7 +178,7 @@ def _cho_solve(L, b):
 
 @_jit
 def _cho_solve_into(L, b, y):
-    """y with L L^T y = b (y may be b)."""
+    """Y with L L^T y = b (y may be b)."""
     m = L.shape[0]
     for i in range(m):
         y[i] = b[i]
@@ -195,8 +194,10 @@ def _cho_solve_into(L, b, y):
 
 @_jit
 def _solve(A, b):
-    """x with A x = b: Gaussian elimination with partial pivoting, as LAPACK's gesv (which the
-    numpy path calls); an estimate theta_hat can make M_hat indefinite, so no Cholesky here."""
+    """The x with A x = b, by Gaussian elimination with partial pivoting (as LAPACK's gesv).
+
+    An estimate theta_hat can make M_hat indefinite, so no Cholesky here.
+    """
     m = A.shape[0]
     LU = A.copy()
     x = b.copy()
@@ -273,7 +274,7 @@ def _parent_velocity(W, strict, x, n, out):
 
 @_jit
 def _cross(a0, a1, a2, b0, b1, b2):
-    """a x b, as a tuple."""
+    """A x b, as a tuple."""
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
@@ -373,7 +374,7 @@ def _inertia_blocks(theta, n, nr, blocks, tail):
 
 @_jit
 def _block_dot(blocks, tail, x, out, alpha=1.0, beta=0.0):
-    """out = beta out + alpha B x for the block-diagonal B = (blocks, tail)."""
+    """Out = beta out + alpha B x for the block-diagonal B = (blocks, tail)."""
     nb = blocks.shape[0]
     for b in range(nb):
         x0, x1, x2 = x[3 * b], x[3 * b + 1], x[3 * b + 2]
@@ -389,7 +390,7 @@ def _block_dot(blocks, tail, x, out, alpha=1.0, beta=0.0):
 
 @_jit
 def _block_congruence(blocks, tail, J, out):
-    """out = J^T B J, (n, n), for the block-diagonal B."""
+    """Out = J^T B J, (n, n), for the block-diagonal B."""
     nb, n = blocks.shape[0], J.shape[1]
     out[:, :] = 0.0
     for b in range(nb):
@@ -411,13 +412,13 @@ def _block_congruence(blocks, tail, J, out):
 
 @_jit
 def _regressor_t(a, y, g0, n, nr, out):
-    """out = Y(a)^T y, (n_parameters,), with M(theta) a + g(theta) = Y(a) theta (eq. (12))."""
+    """Out = Y(a)^T y, (n_parameters,), with M(theta) a + g(theta) = Y(a) theta (eq. (12))."""
     out[:] = 0.0
     for i in range(n):
         l = 3 * i  # noqa: E741
-        out[7 * i] = (a[l] - g0[0]) * y[l] + (a[l + 1] - g0[1]) * y[l + 1] + (
-            a[l + 2] - g0[2]
-        ) * y[l + 2]
+        out[7 * i] = (
+            (a[l] - g0[0]) * y[l] + (a[l + 1] - g0[1]) * y[l + 1] + (a[l + 2] - g0[2]) * y[l + 2]
+        )
         o = 3 * n + 3 * i
         _sym_gradient(a[o], a[o + 1], a[o + 2], y[o], y[o + 1], y[o + 2], out, 7 * i + 1)
     for j in range(nr):
@@ -426,7 +427,7 @@ def _regressor_t(a, y, g0, n, nr, out):
 
 @_jit
 def _gyroscopic(theta, v, v_r, n, out):
-    """out = C(v) v_r = col[0, w_r,i x (I_i w_i), 0] (design note, section 7)."""
+    """Out = C(v) v_r = col[0, w_r,i x (I_i w_i), 0] (design note, section 7)."""
     out[:] = 0.0
     for i in range(n):
         o, t = 3 * n + 3 * i, 7 * i + 1
@@ -439,7 +440,7 @@ def _gyroscopic(theta, v, v_r, n, out):
 
 @_jit
 def _gyroscopic_regressor_t(v, v_r, y, n, out):
-    """out += Y_c(v, v_r)^T y: the gradient over theta of y^T C(v) v_r."""
+    """Out += Y_c(v, v_r)^T y: the gradient over theta of y^T C(v) v_r."""
     for i in range(n):
         o = 3 * n + 3 * i
         # y . (w_r x I w) = (y x w_r) . (I w)
@@ -460,39 +461,39 @@ def _friction(b, fc, vc, x, torque, slope):
 
 # -- the buffers ---------------------------------------------------------------------------------
 @_compile_inlined
-def _unpack(F, M, B, I, S):
+def _unpack(floats, matrices, blocks_in, ints, masks):
     """Views of the constant buffers, in the order ``compiled.py`` packs them.
 
-    F (1-D): g0, theta_nominal, the rotor tails of K_s and K_o2, h_0, u_min, u_max, the friction
-    b, f_c and v_c. M (matrices, zero-padded): the CoM levers (n, 3), K_L, K_o1, K_q, P^-1, c1, A,
-    D, D^-1, H_v, Gamma1 (p, p), Gamma_f (2n, 2n). B: the 3 x 3 blocks of K_s, then of K_o2.
-    I: the header, then the adapted indices. S: the support masks (all, strict).
-    Indexing (not reshaping) keeps every view free.
+    ``floats`` (1-D): g0, theta_nominal, the rotor tails of K_s and K_o2, h_0, u_min, u_max, the
+    friction b, f_c and v_c. ``matrices`` (zero-padded): the CoM levers (n, 3), K_L, K_o1, K_q,
+    P^-1, c1, A, D, D^-1, H_v, Gamma1 (p, p), Gamma_f (2n, 2n). ``blocks_in``: the 3 x 3 blocks
+    of K_s, then of K_o2. ``ints``: the header, then the adapted indices. ``masks``: the support
+    masks (all, strict). Indexing (not reshaping) keeps every view free.
     """
-    n, nr, p, npar = I[H_N], I[H_NR], I[H_P], I[H_NPAR]
-    g0 = F[0:3]
+    n, nr, p, npar = ints[H_N], ints[H_NR], ints[H_P], ints[H_NPAR]
+    g0 = floats[0:3]
     o = 3
-    theta_nominal = F[o : o + npar]
+    theta_nominal = floats[o : o + npar]
     o += npar
-    K_s_tail = F[o : o + nr]
+    K_s_tail = floats[o : o + nr]
     o += nr
-    K_o2_tail = F[o : o + nr]
+    K_o2_tail = floats[o : o + nr]
     o += nr
-    h0 = F[o : o + n]
-    u_min = F[o + n : o + 2 * n]
-    u_max = F[o + 2 * n : o + 3 * n]
-    friction_b = F[o + 3 * n : o + 4 * n]
-    friction_fc = F[o + 4 * n : o + 5 * n]
-    friction_vc = F[o + 5 * n]
+    h0 = floats[o : o + n]
+    u_min = floats[o + n : o + 2 * n]
+    u_max = floats[o + 2 * n : o + 3 * n]
+    friction_b = floats[o + 3 * n : o + 4 * n]
+    friction_fc = floats[o + 4 * n : o + 5 * n]
+    friction_vc = floats[o + 5 * n]
     o += 5 * n + 1
-    lever = M[0, :n, :3]
-    K_L, K_o1, K_q = M[1, :n, :n], M[2, :n, :n], M[3, :n, :n]
-    P_inv, c1, A = M[4, :n, :n], M[5, :n, :n], M[6, :n, :n]
-    D, D_inv, H_v = M[7, :n, :n], M[8, :n, :n], M[9, :n, :n]
-    Gamma1, Gamma_f = M[10, :p, :p], M[11, : 2 * n, : 2 * n]
-    K_s, K_o2 = B[: 2 * n], B[2 * n : 4 * n]
-    adapted = I[H_LEN : H_LEN + p]
-    supp, strict = S[0], S[1]
+    lever = matrices[0, :n, :3]
+    K_L, K_o1, K_q = matrices[1, :n, :n], matrices[2, :n, :n], matrices[3, :n, :n]
+    P_inv, c1, A = matrices[4, :n, :n], matrices[5, :n, :n], matrices[6, :n, :n]
+    D, D_inv, H_v = matrices[7, :n, :n], matrices[8, :n, :n], matrices[9, :n, :n]
+    Gamma1, Gamma_f = matrices[10, :p, :p], matrices[11, : 2 * n, : 2 * n]
+    K_s, K_o2 = blocks_in[: 2 * n], blocks_in[2 * n : 4 * n]
+    adapted = ints[H_LEN : H_LEN + p]
+    supp, strict = masks[0], masks[1]
     return (
         lever, g0, theta_nominal, K_L, K_o1, K_q, P_inv, c1, A, K_s, K_s_tail, K_o2, K_o2_tail,
         Gamma1, Gamma_f, D, D_inv, h0, H_v, u_min, u_max, friction_b, friction_fc, friction_vc,
@@ -501,37 +502,42 @@ def _unpack(F, M, B, I, S):
 
 
 @_jit
-def parameter_size(F, M, B, I, S):
+def parameter_size(floats, matrices, blocks_in, ints, masks):
     """The number of entries of F that :func:`_unpack` reads (a check of the packing)."""
-    return _unpack(F, M, B, I, S)[-1]
+    return _unpack(floats, matrices, blocks_in, ints, masks)[-1]
 
 
 # -- the step ------------------------------------------------------------------------------------
 @_jit
-def backstepping(F, M, B, I, S, X, inp, place, jw, x_out, sig):  # noqa: C901
-    """One evaluation of controller (a) or (b); returns u (eq. (23)).
+def backstepping(floats, matrices, blocks_in, ints, masks, X, inp, place, jw, x_out, sig):
+    """One evaluation of controller (a) or (b): u (eq. (23)) goes to the signal row.
 
     Args:
-        F, M, B, I, S: the constant buffers (gains, actuator, model, options; :func:`_unpack`).
+        floats: the constant buffers (gains, actuator, model, options; see :func:`_unpack`).
+        matrices: ditto.
+        blocks_in: ditto.
+        ints: ditto.
+        masks: ditto.
         X: the controller state [q_hat, w | v_hat, (tau_hat), theta_hat, (theta_f_hat)].
         inp: [t, dt, q, q_dot, tau_m, q_d, q_dot_d, q_ddot_d, q_dddot_d]; dt <= 0 asks for the
             continuous-time form.
-        place, jw: Pinocchio's joint placements (3, 4n) and world joint Jacobian (6, n) at q.
+        place: Pinocchio's joint placements [t_j, R_j] at q (3, 4n).
+        jw: Pinocchio's world joint Jacobian at q (6, n).
         x_out: receives the next state (dt > 0) or the state derivative (dt <= 0).
         sig: receives the signal row (e_q, s, q_hat, v_hat, q_t, v_t, theta_hat, tau_d,
             tau_d_dot, v_hat_dot, d_rho, e_q^T s_q, [theta_f_hat], tau_hat | tau_m, z1, u).
     """
     (lever, g0, theta_nominal, K_L, K_o1, K_q, P_inv, c1, A, K_s, K_s_tail, K_o2, K_o2_tail,
      Gamma1, Gamma_f, D, D_inv, h0, H_v, u_min, u_max, friction_b, friction_fc, friction_vc,
-     adapted, supp, strict, _) = _unpack(F, M, B, I, S)  # fmt: skip
-    n, dim, nr, p, npar = I[H_N], I[H_DIM], I[H_NR], I[H_P], I[H_NPAR]
-    sensing = I[H_SENSING] != 0
-    paper_observer = I[H_PAPER_OBSERVER] != 0
-    friction_mode = I[H_FRICTION]
-    gyroscopic = I[H_GYROSCOPIC] != 0
-    rho_measured = I[H_RHO_MEASURED] != 0
+     adapted, supp, strict, _) = _unpack(floats, matrices, blocks_in, ints, masks)  # fmt: skip
+    n, dim, nr, p, npar = ints[H_N], ints[H_DIM], ints[H_NR], ints[H_P], ints[H_NPAR]
+    sensing = ints[H_SENSING] != 0
+    paper_observer = ints[H_PAPER_OBSERVER] != 0
+    friction_mode = ints[H_FRICTION]
+    gyroscopic = ints[H_GYROSCOPIC] != 0
+    rho_measured = ints[H_RHO_MEASURED] != 0
     dt = inp[1]
-    semi_implicit = dt > 0.0 and I[H_SEMI_IMPLICIT] != 0
+    semi_implicit = dt > 0.0 and ints[H_SEMI_IMPLICIT] != 0
     q = inp[2 : 2 + n]
     q_dot = inp[2 + n : 2 + 2 * n]
     tau_m = inp[2 + 2 * n : 2 + 3 * n]
@@ -878,9 +884,10 @@ def backstepping(F, M, B, I, S, X, inp, place, jw, x_out, sig):  # noqa: C901
         for i in range(n):
             y_v = q_dot[i] - Jp_v_hat[i]
             basis[i] = q_dot_r[i] * s_q[i] + Jp_v_hat[i] * y_v
-            basis[n + i] = np.tanh(q_dot_r[i] / friction_vc) * s_q[i] + np.tanh(
-                Jp_v_hat[i] / friction_vc
-            ) * y_v
+            basis[n + i] = (
+                np.tanh(q_dot_r[i] / friction_vc) * s_q[i]
+                + np.tanh(Jp_v_hat[i] / friction_vc) * y_v
+            )
         theta_f_hat_dot = np.empty(2 * n)
         _gemv(theta_f_hat_dot, Gamma_f, basis, -1.0, 0.0)
         for i in range(n):
@@ -889,9 +896,10 @@ def backstepping(F, M, B, I, S, X, inp, place, jw, x_out, sig):  # noqa: C901
             if X[o_friction + n + i] <= 0.0 and theta_f_hat_dot[n + i] < 0.0:
                 theta_f_hat_dot[n + i] = 0.0
         for i in range(n):
-            tau_d_dot[i] += q_dot_r[i] * theta_f_hat_dot[i] + np.tanh(
-                q_dot_r[i] / friction_vc
-            ) * theta_f_hat_dot[n + i]
+            tau_d_dot[i] += (
+                q_dot_r[i] * theta_f_hat_dot[i]
+                + np.tanh(q_dot_r[i] / friction_vc) * theta_f_hat_dot[n + i]
+            )
 
     # The input (23) and the torque observer (18).
     _gemv(h_hat, H_v, q_dot, 1.0, 0.0)
@@ -912,7 +920,7 @@ def backstepping(F, M, B, I, S, X, inp, place, jw, x_out, sig):  # noqa: C901
     _gemv(u, D_inv, rate, 1.0, 0.0)
     if not sensing:
         u_applied[:] = u
-        if I[H_SATURATE] != 0:
+        if ints[H_SATURATE] != 0:
             for i in range(n):
                 u_applied[i] = min(max(u_applied[i], u_min[i]), u_max[i])
         _gemv(tau_hat_dot, A, tau_obs, 1.0, 0.0)
@@ -943,7 +951,6 @@ def backstepping(F, M, B, I, S, X, inp, place, jw, x_out, sig):  # noqa: C901
     sig[k_cross] = _dot(e_q, s_q)
     sig_tau[:] = tau_obs
     sig_u[:] = u
-    return u
 
 
 # Rows of the n- and dim-sized workspaces of :func:`backstepping`.

@@ -227,7 +227,7 @@ class _BacksteppingBase(Controller):
         self.signal_layout: dict[str, slice] | None = None
 
     def _resolve_kernel(self, kernel: str) -> str:
-        """``"numba"`` or ``"numpy"``: the one asked for, or for ``"auto"`` numba where it applies."""
+        """``"numba"`` or ``"numpy"``: the one asked for; for ``"auto"``, numba where it applies."""
         if kernel == "numpy":
             return kernel
         reason = compiled.unsupported(self)
@@ -242,10 +242,13 @@ class _BacksteppingBase(Controller):
             return kernel
         return "numba" if reason is None and compiled.available() else "numpy"
 
-    @property  # type: ignore[override]
+    @property
     def signals(self) -> dict[str, np.ndarray]:
-        """The internal signals of the last evaluation (copies; the compiled step keeps them in
-        :attr:`signal_row`, which :func:`~adaptive_ctrl.simulate.simulate` logs as it is)."""
+        """The internal signals of the last evaluation, by name.
+
+        Copies: the compiled step keeps them in :attr:`signal_row`, which
+        :func:`~adaptive_ctrl.simulate.simulate` logs as it is.
+        """
         if self._signals_in_row and self._compiled is not None:
             row = self._compiled.row
             return {name: row[sl].copy() for name, sl in self._compiled.layout.items()}

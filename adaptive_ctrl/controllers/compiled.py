@@ -1,4 +1,4 @@
-"""The compiled step of controllers (a) and (b): when it applies, how it is built, cached and called.
+"""The compiled step of controllers (a) and (b): when it applies, how it is built and cached.
 
 A backstepping controller with ``kernel="numba"`` (or ``"auto"``, the default, where numba is
 installed and the options are supported) packs its constants once into flat buffers and calls
@@ -219,9 +219,14 @@ class CompiledStep:
         for name, width in names:
             self.layout[name] = slice(start, start + width)
             start += width
+        self._u = self.layout["u"]
         self._identity = arm._identity_map
 
     def _call(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Run the kernel on state x into out; returns u, a new array.
+
+        The kernel itself returns nothing, which spares numba boxing an array.
+        """
         q = self.inp[2 : 2 + self.n]
         q_pin = q if self._identity else self._arm.to_pinocchio(q)
         place = pin.computeStaticRegressor(self._kin, self._kin_data, q_pin)
@@ -230,8 +235,10 @@ class CompiledStep:
         if self._first:
             self._first = False
             dispatcher = self.kernel.backstepping
-            return _compile_notice(dispatcher, lambda: dispatcher(*args), self._quiet)  # type: ignore[no-any-return]
-        return self.kernel.backstepping(*args)  # type: ignore[no-any-return]
+            _compile_notice(dispatcher, lambda: dispatcher(*args), self._quiet)
+        else:
+            self.kernel.backstepping(*args)
+        return self.row[self._u].copy()
 
     def fill(self, t: float, dt: float, meas: Measurement, ref: Reference) -> None:
         """Copy one sample's inputs into the input buffer (any array-likes of the right size)."""
@@ -247,16 +254,20 @@ class CompiledStep:
         inp[2 + 5 * n : 2 + 6 * n] = ref.q_ddot
         inp[2 + 6 * n : 2 + 7 * n] = ref.q_dddot
 
-    def step(self, x: np.ndarray, t: float, meas: Measurement, ref: Reference, dt: float) -> tuple[np.ndarray, np.ndarray]:  # noqa: E501
-        """u and the next state (a buffer of this object, alternating between two)."""
+    def step(
+        self, x: np.ndarray, t: float, meas: Measurement, ref: Reference, dt: float
+    ) -> tuple[np.ndarray, np.ndarray]:  # noqa: E501
+        """U and the next state (a buffer of this object, alternating between two)."""
         self.fill(t, dt, meas, ref)
         self._which ^= 1
         out = self._next[self._which]
         u = self._call(np.ascontiguousarray(x, dtype=float), out)
         return u, out
 
-    def evaluate(self, x: np.ndarray, t: float, meas: Measurement, ref: Reference) -> tuple[np.ndarray, np.ndarray]:  # noqa: E501
-        """u and the state derivative (a new array)."""
+    def evaluate(
+        self, x: np.ndarray, t: float, meas: Measurement, ref: Reference
+    ) -> tuple[np.ndarray, np.ndarray]:  # noqa: E501
+        """U and the state derivative (a new array)."""
         self.fill(t, 0.0, meas, ref)
         x_dot = np.empty_like(self.x_dot)
         u = self._call(np.ascontiguousarray(x, dtype=float), x_dot)
