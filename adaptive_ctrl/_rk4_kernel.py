@@ -9,14 +9,13 @@ the same arithmetic through SciPy's BLAS wrappers took seven calls per stage.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from ._numba import jit
 
 __all__ = ["rk4_finish", "rk4_stage"]
 
-_jit = njit(cache=True, nogil=True, error_model="numpy")
 
-
-@_jit
+@jit
 def _linear(W, x, c, z):
     """Z = W x + c."""
     for i in range(W.shape[0]):
@@ -26,7 +25,7 @@ def _linear(W, x, c, z):
         z[i] = acc
 
 
-@_jit
+@jit
 def rk4_stage(k, W, c, X, S, Z, q_ddot, h, n):
     """Stage k of one RK4 step of length h: z_k = W s_k + c, with s_k from the stages before.
 
@@ -56,7 +55,7 @@ def rk4_stage(k, W, c, X, S, Z, q_ddot, h, n):
     _linear(W, S, c, Z[k])
 
 
-@_jit
+@jit
 def rk4_finish(X, Z, q_ddot, h, n):
     """x(t + h) = x + h (z_0 + 2 z_1 + 2 z_2 + z_3) / 6 into X, with stage 3's q_ddot stored."""
     last = Z[3]

@@ -194,3 +194,10 @@ def test_shipped_paper_study_file_runs(tmp_path):
             "--duration", "0.1", "--no-replay"]  # fmt: skip
     assert main(argv) == 0
     assert Result.load(out / "result.npz").meas_tau is not None
+
+
+def test_warmup_readies_the_kernel(capsys):
+    """adaptive-ctrl warmup compiles or loads the controller kernel and says where it is kept."""
+    assert main(["warmup"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("controller kernel ready in ") and "(" in out

@@ -10,6 +10,7 @@ the kernel does not cover fall back to numpy under ``kernel="auto"`` and are ref
 from __future__ import annotations
 
 import itertools
+import os
 
 import numpy as np
 import pytest
@@ -180,3 +181,46 @@ def test_uncovered_options_fall_back_or_are_refused():
         ObserverBacksteppingController(model, Actuator.paper(2), dense, kernel="numba")
     with pytest.raises(GainError, match="kernel must be one of"):
         ObserverBacksteppingController(model, Actuator.paper(2), kernel="fortran")
+
+
+def test_kernel_module_works_without_a_writable_cache_folder(tmp_path):
+    """With no cache location numba can write to, the kernel compiles in memory and still runs.
+
+    numba looks next to the source, then in the user's cache folder; every locator is made to
+    fail here (as on a read-only install whose user has no writable home).
+    """
+    script = tmp_path / "no_cache.py"
+    script.write_text(
+        "import numpy as np\n"
+        "import numba.core.caching as caching\n"
+        "for cls in caching.CacheImpl._locator_classes:\n"
+        "    cls.from_function = classmethod(lambda cls, function, source: None)\n"
+        "from adaptive_ctrl.controllers import _kernel\n"
+        "from adaptive_ctrl import _rk4_kernel\n"
+        "assert type(_kernel.parameter_size._cache).__name__ == 'NullCache'\n"
+        "n = 2\n"
+        "ints = np.zeros(_kernel.H_LEN, dtype=np.int64)\n"
+        "ints[_kernel.H_N], ints[_kernel.H_DIM], ints[_kernel.H_NPAR] = n, 6 * n, 7 * n\n"
+        "size = _kernel.parameter_size(np.zeros(200), np.zeros((12, 4, 4)), np.zeros((8, 3, 3)),"
+        " ints, np.zeros((2, n, n), dtype=np.int64))\n"
+        "assert size == 3 + 7 * n + 5 * n + 1, size\n"
+        "_rk4_kernel.warm()\n"
+        "print('ok')\n"
+    )
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=600
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "ok"
+
+
+def test_cache_folder_is_named_and_warmup_returns():
+    """warmup() compiles or loads the kernel; cache_folder() says where numba keeps it."""
+    from adaptive_ctrl.controllers import compiled
+
+    assert compiled.warmup(quiet=True) >= 0.0
+    folder = compiled.cache_folder()
+    assert folder.startswith("memory") or os.path.isdir(folder)

@@ -27,30 +27,8 @@ by :func:`_unpack`. No fastmath: the kernel must agree with the numpy oracle to 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
-
-def _compile(function, **options):
-    """Compile with numba, cached on disk; without a writable cache folder, cached in memory only.
-
-    numba caches next to this file when it can write there, else in the user's cache folder
-    (``NUMBA_CACHE_DIR`` overrides both); a read-only install with neither compiles once per
-    process.
-    """
-    try:
-        return njit(cache=True, nogil=True, error_model="numpy", **options)(function)
-    except RuntimeError:  # "cannot cache function ...: no locator available"
-        return njit(cache=False, nogil=True, error_model="numpy", **options)(function)
-
-
-def _jit(function):
-    return _compile(function)
-
-
-def _compile_inlined(function):
-    """Inlined where it is called: the views it returns stay local to the caller."""
-    return _compile(function, inline="always")
-
+from .._numba import jit, jit_inlined
 
 # Header of the integer buffer I.
 H_N, H_DIM, H_NR, H_P, H_NPAR = 0, 1, 2, 3, 4
@@ -62,7 +40,7 @@ _SYM = (0, 1, 2, 1, 3, 4, 2, 4, 5)
 
 
 # -- small vector helpers ------------------------------------------------------------------------
-@_jit
+@jit
 def _cross_add(scale, a0, a1, a2, b0, b1, b2, out, o):
     """out[o:o+3] += scale * (a x b)."""
     out[o] += scale * (a1 * b2 - a2 * b1)
@@ -70,7 +48,7 @@ def _cross_add(scale, a0, a1, a2, b0, b1, b2, out, o):
     out[o + 2] += scale * (a0 * b1 - a1 * b0)
 
 
-@_jit
+@jit
 def _sym_gradient(a0, a1, a2, y0, y1, y2, out, o):
     """out[o:o+6] += the gradient of y^T I a over (Ixx, Ixy, Ixz, Iyy, Iyz, Izz)."""
     out[o] += a0 * y0
@@ -82,7 +60,7 @@ def _sym_gradient(a0, a1, a2, y0, y1, y2, out, o):
 
 
 # -- dense linear algebra on small arrays (loops: numba's BLAS calls cost more than the flops) ---
-@_jit
+@jit
 def _mv(A, x):
     """A @ x."""
     out = np.zeros(A.shape[0])
@@ -94,7 +72,7 @@ def _mv(A, x):
     return out
 
 
-@_jit
+@jit
 def _mtv(A, x):
     """A.T @ x."""
     out = np.zeros(A.shape[1])
@@ -105,7 +83,7 @@ def _mtv(A, x):
     return out
 
 
-@_jit
+@jit
 def _mtm(A, B):
     """A.T @ B."""
     out = np.zeros((A.shape[1], B.shape[1]))
@@ -118,7 +96,7 @@ def _mtm(A, B):
     return out
 
 
-@_jit
+@jit
 def _gemv(out, A, x, alpha, beta):
     """Out = beta out + alpha A x (out must not be x)."""
     for i in range(A.shape[0]):
@@ -128,7 +106,7 @@ def _gemv(out, A, x, alpha, beta):
         out[i] = beta * out[i] + alpha * acc if beta != 0.0 else alpha * acc
 
 
-@_jit
+@jit
 def _gemtv(out, A, x, alpha, beta):
     """Out = beta out + alpha A^T x (out must not be x)."""
     m = A.shape[1]
@@ -141,7 +119,7 @@ def _gemtv(out, A, x, alpha, beta):
                 out[j] += A[i, j] * xi
 
 
-@_jit
+@jit
 def _dot(x, y):
     acc = 0.0
     for i in range(x.shape[0]):
@@ -149,7 +127,7 @@ def _dot(x, y):
     return acc
 
 
-@_jit
+@jit
 def _cholesky(A):
     """The lower Cholesky factor of a symmetric positive definite A (NaN where it is not)."""
     m = A.shape[0]
@@ -168,7 +146,7 @@ def _cholesky(A):
     return L
 
 
-@_jit
+@jit
 def _cho_solve(L, b):
     """X with L L^T x = b."""
     y = np.empty(b.shape[0])
@@ -176,7 +154,7 @@ def _cho_solve(L, b):
     return y
 
 
-@_jit
+@jit
 def _cho_solve_into(L, b, y):
     """Y with L L^T y = b (y may be b)."""
     m = L.shape[0]
@@ -192,7 +170,7 @@ def _cho_solve_into(L, b, y):
         y[i] /= L[i, i]
 
 
-@_jit
+@jit
 def _solve(A, b):
     """The x with A x = b, by Gaussian elimination with partial pivoting (as LAPACK's gesv).
 
@@ -225,7 +203,7 @@ def _solve(A, b):
 
 
 # -- kinematics ----------------------------------------------------------------------------------
-@_jit
+@jit
 def _jacobian(place, jw, lever, supp, n, nr, J, W):
     """J(q) (eq. (6)) into J (dim, n), and the world joint axes W (n, 3)."""
     J[:, :] = 0.0
@@ -258,7 +236,7 @@ def _jacobian(place, jw, lever, supp, n, nr, J, W):
         J[6 * n + j, j] = 1.0
 
 
-@_jit
+@jit
 def _parent_velocity(W, strict, x, n, out):
     """out[j] = Omega_j(x) = sum of x_l W_l over the strict ancestors l of joint j, (n, 3)."""
     for j in range(n):
@@ -272,13 +250,13 @@ def _parent_velocity(W, strict, x, n, out):
                 out[j, 2] += x[m] * W[m, 2]
 
 
-@_jit
+@jit
 def _cross(a0, a1, a2, b0, b1, b2):
     """A x b, as a tuple."""
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
-@_jit
+@jit
 def _jdot(J, W, supp, strict, x, n, out, omega):
     """J_dot(q, x) = sum_k dJ/dq_k x_k into out (dim, n), by suffix sums (module docstring).
 
@@ -305,7 +283,7 @@ def _jdot(J, W, supp, strict, x, n, out, omega):
             out[lp, j], out[lp + 1, j], out[lp + 2, j] = a0 + b0, a1 + b1, a2 + b2
 
 
-@_jit
+@jit
 def _second_order(J, Jy, W, supp, strict, x, w, y, n, out, scratch):
     """[d/dq (J_dot(q, x) w)] y into out (dim,), with Jy = J_dot(q, y) (design note, section 5).
 
@@ -355,7 +333,7 @@ def _second_order(J, Jy, W, supp, strict, x, w, y, n, out, scratch):
 
 
 # -- block-diagonal operators (the layout of M: 2n blocks of 3 x 3, then nr rotor entries) -------
-@_jit
+@jit
 def _inertia_blocks(theta, n, nr, blocks, tail):
     """M(theta) (eq. (3)): m_i I3 blocks, then the CoM inertia I_i of each body, then armature."""
     blocks[:, :, :] = 0.0
@@ -372,7 +350,7 @@ def _inertia_blocks(theta, n, nr, blocks, tail):
         tail[j] = theta[7 * n + j]
 
 
-@_jit
+@jit
 def _block_dot(blocks, tail, x, out, alpha=1.0, beta=0.0):
     """Out = beta out + alpha B x for the block-diagonal B = (blocks, tail)."""
     nb = blocks.shape[0]
@@ -388,7 +366,7 @@ def _block_dot(blocks, tail, x, out, alpha=1.0, beta=0.0):
         out[k] = beta * out[k] + alpha * value if beta != 0.0 else alpha * value
 
 
-@_jit
+@jit
 def _block_congruence(blocks, tail, J, out):
     """Out = J^T B J, (n, n), for the block-diagonal B."""
     nb, n = blocks.shape[0], J.shape[1]
@@ -410,7 +388,7 @@ def _block_congruence(blocks, tail, J, out):
                 out[i, j] += a * J[3 * nb + t, j]
 
 
-@_jit
+@jit
 def _regressor_t(a, y, g0, n, nr, out):
     """Out = Y(a)^T y, (n_parameters,), with M(theta) a + g(theta) = Y(a) theta (eq. (12))."""
     out[:] = 0.0
@@ -425,7 +403,7 @@ def _regressor_t(a, y, g0, n, nr, out):
         out[7 * n + j] = a[6 * n + j] * y[6 * n + j]
 
 
-@_jit
+@jit
 def _gyroscopic(theta, v, v_r, n, out):
     """Out = C(v) v_r = col[0, w_r,i x (I_i w_i), 0] (design note, section 7)."""
     out[:] = 0.0
@@ -438,7 +416,7 @@ def _gyroscopic(theta, v, v_r, n, out):
         _cross_add(1.0, v_r[o], v_r[o + 1], v_r[o + 2], Iw0, Iw1, Iw2, out, o)
 
 
-@_jit
+@jit
 def _gyroscopic_regressor_t(v, v_r, y, n, out):
     """Out += Y_c(v, v_r)^T y: the gradient over theta of y^T C(v) v_r."""
     for i in range(n):
@@ -450,7 +428,7 @@ def _gyroscopic_regressor_t(v, v_r, y, n, out):
         _sym_gradient(v[o], v[o + 1], v[o + 2], z0, z1, z2, out, 7 * i + 1)
 
 
-@_jit
+@jit
 def _friction(b, fc, vc, x, torque, slope):
     """F(x) = b x + f_c tanh(x / v_c) and its slope dF_i/dx_i (friction.py)."""
     for i in range(x.shape[0]):
@@ -460,7 +438,7 @@ def _friction(b, fc, vc, x, torque, slope):
 
 
 # -- the buffers ---------------------------------------------------------------------------------
-@_compile_inlined
+@jit_inlined
 def _unpack(floats, matrices, blocks_in, ints, masks):
     """Views of the constant buffers, in the order ``compiled.py`` packs them.
 
@@ -501,14 +479,14 @@ def _unpack(floats, matrices, blocks_in, ints, masks):
     )  # fmt: skip
 
 
-@_jit
+@jit
 def parameter_size(floats, matrices, blocks_in, ints, masks):
     """The number of entries of F that :func:`_unpack` reads (a check of the packing)."""
     return _unpack(floats, matrices, blocks_in, ints, masks)[-1]
 
 
 # -- the step ------------------------------------------------------------------------------------
-@_jit
+@jit
 def backstepping(floats, matrices, blocks_in, ints, masks, X, inp, place, jw, x_out, sig):
     """One evaluation of controller (a) or (b): u (eq. (23)) goes to the signal row.
 
