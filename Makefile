@@ -26,6 +26,7 @@ typecheck: $(STAMP)
 	$(BIN)/mypy
 
 pytest: $(STAMP)
+	$(BIN)/adaptive-ctrl warmup
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pinocchio as pin
 
-from ..exceptions import GainError
+from ..exceptions import GainError, ShapeError
 from ..nonminimal import BlockDiagonal
 
 if TYPE_CHECKING:
@@ -201,6 +201,8 @@ class CompiledStep:
         ]  # fmt: skip
         self.F = np.concatenate([np.asarray(part, dtype=float).ravel() for part in vectors])
         self.inp = np.zeros(2 + 7 * n)
+        self._inputs = self.inp[2:]
+        self._no_torque = np.zeros(n)
         size = c._layout[list(c._layout)[-1]].stop
         self._next = [np.empty(size), np.empty(size)]
         self._which = 0
@@ -242,17 +244,19 @@ class CompiledStep:
 
     def fill(self, t: float, dt: float, meas: Measurement, ref: Reference) -> None:
         """Copy one sample's inputs into the input buffer (any array-likes of the right size)."""
-        n, inp = self.n, self.inp
+        inp = self.inp
         inp[0] = t
         inp[1] = dt
-        inp[2 : 2 + n] = meas.q
-        inp[2 + n : 2 + 2 * n] = meas.q_dot
-        if meas.tau is not None:
-            inp[2 + 2 * n : 2 + 3 * n] = meas.tau
-        inp[2 + 3 * n : 2 + 4 * n] = ref.q
-        inp[2 + 4 * n : 2 + 5 * n] = ref.q_dot
-        inp[2 + 5 * n : 2 + 6 * n] = ref.q_ddot
-        inp[2 + 6 * n : 2 + 7 * n] = ref.q_dddot
+        tau = self._no_torque if meas.tau is None else meas.tau
+        parts = (meas.q, meas.q_dot, tau, ref.q, ref.q_dot, ref.q_ddot, ref.q_dddot)
+        try:
+            np.concatenate(parts, out=self._inputs)  # one call for the seven vectors
+        except ValueError:
+            sizes = [np.shape(part) for part in parts]
+            raise ShapeError(
+                f"the measurement and reference must be seven vectors of {self.n} entries "
+                f"(q, q_dot, tau, q_d, q_d_dot, q_d_ddot, q_d_dddot); got shapes {sizes}."
+            ) from None
 
     def step(
         self, x: np.ndarray, t: float, meas: Measurement, ref: Reference, dt: float
