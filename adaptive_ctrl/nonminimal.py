@@ -75,94 +75,53 @@ from .exceptions import ParameterError, ShapeError
 __all__ = ["BlockDiagonal", "NonMinimalModel", "kinematic_model"]
 
 _INERTIA_FIELDS = ("Ixx", "Ixy", "Ixz", "Iyy", "Iyz", "Izz")
-# Entries of a symmetric 3x3 tensor (row-major) as indices into (Ixx, Ixy, Ixz, Iyy, Iyz, Izz).
-_SYM = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])
 _dposv = lapack.dposv
 
-# Cofactors of a 3x3 matrix A (row-major entries 0..8): cof[r, c] = A[r1, c1] A[r2, c2]
-# - A[r1, c2] A[r2, c1] with r1, r2 = r+1, r+2 and c1, c2 = c+1, c+2 (mod 3). Shape (2, 2, 9):
-# factor, term (+/-), cofactor entry.
-_COF = np.array(
-    [
-        [
-            [3 * ((r + 1) % 3) + (c + 1) % 3 for r in range(3) for c in range(3)],
-            [3 * ((r + 1) % 3) + (c + 2) % 3 for r in range(3) for c in range(3)],
-        ],
-        [
-            [3 * ((r + 2) % 3) + (c + 2) % 3 for r in range(3) for c in range(3)],
-            [3 * ((r + 2) % 3) + (c + 1) % 3 for r in range(3) for c in range(3)],
-        ],
-    ]
-)
-# The adjugate (transposed cofactors), row-major.
-_ADJ = np.array([3 * c + r for r in range(3) for c in range(3)])
-_ONES3 = np.ones(3)
 
+def _inertia_action(a: np.ndarray) -> np.ndarray:
+    """E(a), shape (..., 3, 6), with I a = E(a) [Ixx, Ixy, Ixz, Iyy, Iyz, Izz] for symmetric I.
 
-def _inv3(blocks: np.ndarray) -> np.ndarray:
-    """Inverses of a stack of 3x3 matrices (m, 3, 3), in closed form (adjugate over determinant).
-
-    Raises:
-        np.linalg.LinAlgError: a block is singular.
+    Row r of I a is sum_c I[r, c] a_c, so E(a) = [[a0, a1, a2, 0, 0, 0], [0, a0, 0, a1, a2, 0],
+    [0, 0, a0, 0, a1, a2]].
     """
-    m = blocks.shape[0]
-    flat = blocks.reshape(m, 9)
-    factors = flat.T.take(_COF, axis=0)  # (2, 2, 9, m)
-    terms = factors[0] * factors[1]
-    adj = (terms[0] - terms[1])[_ADJ]  # (9, m)
-    det = _ONES3.dot(flat.T[:3] * adj[0::3])
-    if np.count_nonzero(det) < m:
-        raise np.linalg.LinAlgError("singular 3 x 3 block")
-    return (adj / det).T.reshape(m, 3, 3)
+    a = np.asarray(a, dtype=float)
+    E = np.zeros((*a.shape[:-1], 3, 6))
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    E[..., 0, 0], E[..., 0, 1], E[..., 0, 2] = a0, a1, a2
+    E[..., 1, 1], E[..., 1, 3], E[..., 1, 4] = a0, a1, a2
+    E[..., 2, 2], E[..., 2, 4], E[..., 2, 5] = a0, a1, a2
+    return E
 
 
-@functools.lru_cache(maxsize=32)
-def _row_repeat(nb: int) -> np.ndarray:
-    """Indices (3 nb, 3): x.take(them)[3b + r] = x[3b : 3b + 3] for every row r of block b."""
-    base = 3 * np.arange(nb)
-    rep = (base[:, None, None] + np.zeros((1, 3, 1), dtype=np.intp) + np.arange(3)).reshape(-1, 3)
-    rep.setflags(write=False)
-    return rep
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The cross product a x b over the last axis, broadcasting (cheaper than np.cross here)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    np.subtract(a1 * b2, a2 * b1, out=out[..., 0])
+    np.subtract(a2 * b0, a0 * b2, out=out[..., 1])
+    np.subtract(a0 * b1, a1 * b0, out=out[..., 2])
+    return out
 
 
-@functools.lru_cache(maxsize=32)
-def _cramer_table(nb: int, nt: int) -> tuple[np.ndarray, np.ndarray]:
-    """Gather table of a solve with nb 3x3 blocks and a diagonal tail of nt entries.
-
-    With z = [blocks.ravel(), b (3 nb + nt), tail, 1, 0], ``z.take(table)`` (3 factors,
-    2 size, 6 terms) gives triple products whose signed sums (``signs``) are adj(A) b for the
-    block rows and b for the tail rows, then the denominators: det A (repeated over the rows of
-    the block) and the tail.
-    """
-    size = 3 * nb + nt
-    xs = 9 * nb  # where b starts in z
-    ts = xs + size  # where the tail starts
-    one, zero = ts + nt, ts + nt + 1
-    cramer = np.full((3, 2 * size, 6), zero, dtype=np.intp)
-    for blk in range(nb):
-        a0, b0 = 9 * blk, xs + 3 * blk
-        for r in range(3):
-            row = 3 * blk + r
-            r1, r2 = (r + 1) % 3, (r + 2) % 3
-            for c in range(3):
-                # adj[r, c] b[c] = (A[c1, r1] A[c2, r2] - A[c1, r2] A[c2, r1]) b[c]
-                c1, c2 = (c + 1) % 3, (c + 2) % 3
-                cramer[:, row, 2 * c] = (a0 + 3 * c1 + r1, a0 + 3 * c2 + r2, b0 + c)
-                cramer[:, row, 2 * c + 1] = (a0 + 3 * c1 + r2, a0 + 3 * c2 + r1, b0 + c)
-                # det A = sum_c A[0, c] (A[1, c1] A[2, c2] - A[1, c2] A[2, c1])
-                cramer[:, size + row, 2 * c] = (a0 + c, a0 + 3 + c1, a0 + 6 + c2)
-                cramer[:, size + row, 2 * c + 1] = (a0 + c, a0 + 3 + c2, a0 + 6 + c1)
-    for t in range(nt):
-        row = 3 * nb + t
-        cramer[:, row, 0] = (xs + row, one, one)
-        cramer[:, size + row, 0] = (ts + t, one, one)
-    signs = np.tile([1.0, -1.0], 3)
-    for arr in (cramer, signs):
-        arr.setflags(write=False)
-    return cramer, signs
+def _skew(y: np.ndarray) -> np.ndarray:
+    """[y]x, shape (..., 3, 3): [y]x z = y x z."""
+    y = np.asarray(y, dtype=float)
+    S = np.zeros((*y.shape[:-1], 3, 3))
+    S[..., 0, 1], S[..., 0, 2] = -y[..., 2], y[..., 1]
+    S[..., 1, 0], S[..., 1, 2] = y[..., 2], -y[..., 0]
+    S[..., 2, 0], S[..., 2, 1] = -y[..., 1], y[..., 0]
+    return S
 
 
-_ONE_ZERO = np.array([1.0, 0.0])
+def _symmetric(entries: np.ndarray) -> np.ndarray:
+    """The symmetric 3 x 3 tensors of (..., 6) entries [Ixx, Ixy, Ixz, Iyy, Iyz, Izz]."""
+    entries = np.asarray(entries, dtype=float)
+    return entries[..., _SYMMETRIC].reshape(*entries.shape[:-1], 3, 3)
+
+
+# Entry (r, c) of a symmetric 3 x 3 tensor, row-major, as an index into [Ixx, .., Izz].
+_SYMMETRIC = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])
 
 
 def kinematic_model(model: pin.Model) -> pin.Model:
@@ -200,18 +159,11 @@ class BlockDiagonal:
     def dot(self, x: np.ndarray) -> np.ndarray:
         """The product M x, for x of shape (size,) or (size, k)."""
         x = np.asarray(x, dtype=float)
-        nb = self.blocks.shape[0]
-        nb3 = 3 * nb
-        if x.ndim == 1:
-            # (M x)[3b + r] = sum_c blocks[b, r, c] x[3b + c]: x repeated per row, one product.
-            head = (self.blocks.reshape(nb3, 3) * x.take(_row_repeat(nb))).dot(_ONES3)
-            if not self.tail.shape[0]:
-                return head
-            return np.concatenate((head, self.tail * x[nb3:]))
-        k = x.shape[1]
+        nb3 = 3 * self.blocks.shape[0]
+        head = x[:nb3].reshape(self.blocks.shape[0], 3, -1)
         out = np.empty(x.shape)
-        np.matmul(self.blocks, x[:nb3].reshape(nb, 3, k), out=out[:nb3].reshape(nb, 3, k))
-        np.multiply(self.tail[:, None], x[nb3:], out=out[nb3:])
+        out[:nb3] = (self.blocks @ head).reshape(x[:nb3].shape)
+        out[nb3:] = self.tail.reshape(-1, *([1] * (x.ndim - 1))) * x[nb3:]
         return out
 
     def congruence(self, J: np.ndarray) -> np.ndarray:
@@ -220,51 +172,30 @@ class BlockDiagonal:
         For the non-minimal model's J and M(theta) this is the joint-space mass matrix.
         """
         J = np.asarray(J, dtype=float)
-        nb = self.blocks.shape[0]
-        nb3 = 3 * nb
-        k = J.shape[1]
-        if not self.tail.shape[0]:
-            return J.T.dot(np.matmul(self.blocks, J.reshape(nb, 3, k)).reshape(nb3, k))
-        head, rest = J[:nb3], J[nb3:]
-        out = head.T.dot(np.matmul(self.blocks, head.reshape(nb, 3, k)).reshape(nb3, k))
-        out += (rest.T * self.tail).dot(rest)
-        return out
+        return J.T @ self.dot(J)
 
     def solve(self, b: np.ndarray) -> np.ndarray:
-        """The solution x of M x = b, for b of shape (size,) or (size, k).
-
-        Each 3 x 3 block is solved in closed form (Cramer's rule: adjugate over determinant).
+        """The solution x of M x = b, for b of shape (size,) or (size, k), block by block.
 
         Raises:
             np.linalg.LinAlgError: a block is singular or a tail entry is zero.
         """
         b = np.asarray(b, dtype=float)
-        tail = self.tail
         nb = self.blocks.shape[0]
-        if b.ndim == 1:
-            size = b.shape[0]
-            cramer, signs = _cramer_table(nb, tail.shape[0])
-            z = np.concatenate((self.blocks.reshape(-1), b, tail, _ONE_ZERO))
-            factors = z.take(cramer)
-            sums = (factors[0] * factors[1] * factors[2]).dot(signs)
-            den = sums[size:]
-            if np.count_nonzero(den) < size:
-                raise np.linalg.LinAlgError("singular block or zero tail entry")
-            return sums[:size] / den
-        if np.count_nonzero(tail) < tail.shape[0]:
-            raise np.linalg.LinAlgError("singular diagonal tail")
         nb3 = 3 * nb
-        k = b.shape[1]
+        if np.count_nonzero(self.tail) < self.tail.shape[0]:
+            raise np.linalg.LinAlgError("singular diagonal tail")
         out = np.empty(b.shape)
-        np.matmul(_inv3(self.blocks), b[:nb3].reshape(nb, 3, k), out=out[:nb3].reshape(nb, 3, k))
-        np.divide(b[nb3:], tail[:, None], out=out[nb3:])
+        head = b[:nb3].reshape(nb, 3, -1)
+        out[:nb3] = np.linalg.solve(self.blocks, head).reshape(b[:nb3].shape)
+        out[nb3:] = b[nb3:] / self.tail.reshape(-1, *([1] * (b.ndim - 1)))
         return out
 
     def inverse(self) -> BlockDiagonal:
-        """The inverse, in the same layout (blocks inverted in closed form)."""
+        """The inverse, in the same layout."""
         if np.count_nonzero(self.tail) < self.tail.shape[0]:
             raise np.linalg.LinAlgError("singular diagonal tail")
-        return BlockDiagonal(_inv3(self.blocks), 1.0 / self.tail)
+        return BlockDiagonal(np.linalg.inv(self.blocks), 1.0 / self.tail)
 
     def __add__(self, other: BlockDiagonal) -> BlockDiagonal:
         return BlockDiagonal(self.blocks + other.blocks, self.tail + other.tail)
@@ -352,8 +283,13 @@ class NonMinimalModel:
         self._theta.setflags(write=False)
         self._rotor_rows = np.eye(n)[: self.n_rotors]
         self._rotor_zeros = np.zeros((self.n_rotors, n))
+        # Where body i's 3 x 6 block (angular rows, inertia columns) sits in a regressor: the
+        # index pair that Y[rows, cols] = blocks (n, 3, 6) needs.
+        bodies = np.arange(n)[:, None, None]
+        rows = 3 * n + 3 * bodies + np.arange(3)[None, :, None]
+        cols = 7 * bodies + 1 + np.arange(6)[None, None, :]
+        self._angular_block = (np.broadcast_to(rows, (n, 3, 6)), np.broadcast_to(cols, (n, 3, 6)))
         self._build_kinematics_index()
-        self._build_regressor_index()
 
     # -- parameters -----------------------------------------------------------------------------
     def true_parameters(self) -> np.ndarray:
@@ -757,11 +693,18 @@ class NonMinimalModel:
         return out
 
     # -- dynamics in the stacked coordinates ----------------------------------------------------
+    def _split(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Theta as (masses (n,), CoM inertia entries (n, 6), armature (n_rotors,))."""
+        theta = np.asarray(theta, dtype=float)
+        n = self.n
+        per_body = theta[: 7 * n].reshape(n, 7)
+        return per_body[:, 0], per_body[:, 1:], theta[7 * n :]
+
     def inertia(self, theta: np.ndarray) -> BlockDiagonal:
         """M(theta) in block form (eq. (3)): m_i I3 blocks, I_i blocks, then the armature."""
-        theta = np.asarray(theta, dtype=float)
-        blocks = theta.take(self._inertia_index) * self._inertia_mask
-        return BlockDiagonal(blocks, theta[7 * self.n :].copy())
+        masses, inertias, armature = self._split(theta)
+        linear = masses[:, None, None] * np.eye(3)
+        return BlockDiagonal(np.concatenate((linear, _symmetric(inertias))), armature.copy())
 
     def mass_matrix(self, theta: np.ndarray) -> np.ndarray:
         """M(theta) as a dense (dim, dim) matrix, for inspection (use :meth:`inertia` in loops)."""
@@ -769,10 +712,15 @@ class NonMinimalModel:
 
     def gravity_vector(self, theta: np.ndarray) -> np.ndarray:
         """g(theta) = col[-m_i g0, 0] (eq. (4)), shape (dim,)."""
+        masses, _, _ = self._split(theta)
         out = np.zeros(self.dim)
-        theta = np.asarray(theta, dtype=float)
-        np.multiply(theta.take(self._mass_rows), self._minus_g0, out=out[: 3 * self.n])
+        out[: 3 * self.n] = (-masses[:, None] * self._g0).reshape(-1)
         return out
+
+    def _angular(self, v: np.ndarray) -> np.ndarray:
+        """The body angular velocities w_i^i of a stacked vector v, shape (n, 3)."""
+        n = self.n
+        return np.asarray(v, dtype=float)[3 * n : 6 * n].reshape(n, 3)
 
     def gyroscopic(
         self, theta: np.ndarray, v: np.ndarray, v_r: np.ndarray | None = None
@@ -783,23 +731,13 @@ class NonMinimalModel:
         equals c(v) at v_r = v and is skew-symmetric in v_r (section 7's C(w) y := y x (I w)).
         """
         n = self.n
-        blocks = self._gyro_blocks(v, v_r)  # (n, 3, 6)
-        inertia = np.asarray(theta, dtype=float).take(self._inertia_params)  # (n, 6, 1)
+        w = self._angular(v)
+        w_r = w if v_r is None else self._angular(v_r)
+        _, inertias, _ = self._split(theta)
+        I_w = (_symmetric(inertias) @ w[:, :, None])[:, :, 0]
         out = np.zeros(self.dim)
-        out[3 * n : 6 * n] = np.matmul(blocks, inertia).reshape(-1)
+        out[3 * n : 6 * n] = _cross(w_r, I_w).reshape(-1)
         return out
-
-    def _gyro_blocks(self, v: np.ndarray, v_r: np.ndarray | None) -> np.ndarray:
-        """Per body, the 3 x 6 block of y x (E_k w) over the six inertia entries k.
-
-        Every entry is a signed product y_a w_b, so the blocks are the 9 products of each body
-        times one constant (9, 18) matrix: two NumPy calls, no cross products.
-        """
-        n = self.n
-        w = np.asarray(v, dtype=float)[3 * n : 6 * n].reshape(n, 1, 3)
-        y = w if v_r is None else np.asarray(v_r, dtype=float)[3 * n : 6 * n].reshape(n, 1, 3)
-        products = (y.reshape(n, 3, 1) * w).reshape(n, 9)
-        return products.dot(self._gyro_map).reshape(n, 3, 6)
 
     def pinocchio_model(self, theta: np.ndarray) -> pin.Model:
         """A copy of the arm's ``pin.Model`` with the dynamic parameters ``theta``.
@@ -818,92 +756,37 @@ class NonMinimalModel:
             model.armature = np.array(theta[7 * n :], dtype=float)
         return model
 
-    def _build_regressor_index(self) -> None:
-        n, dim = self.n, self.dim
-        rows, cols, src = [], [], []
-        # Linear rows of body i: m_i (a_i - g0); the value vector starts with a_lin - g0 (3n).
-        for i in range(n):
-            for k in range(3):
-                rows.append(3 * i + k)
-                cols.append(7 * i)
-                src.append(3 * i + k)
-        # Angular rows: I a = sum over the six entries; value vector continues with the six
-        # columns E_k a per body, i.e. (a0,0,0),(a1,a0,0),(a2,0,a0),(0,a1,0),(0,a2,a1),(0,0,a2).
-        pattern = [
-            (0, 0, 0),  # row x, Ixx, a_x
-            (0, 1, 1),  # row x, Ixy, a_y
-            (1, 1, 0),  # row y, Ixy, a_x
-            (0, 2, 2),  # row x, Ixz, a_z
-            (2, 2, 0),  # row z, Ixz, a_x
-            (1, 3, 1),  # row y, Iyy, a_y
-            (1, 4, 2),  # row y, Iyz, a_z
-            (2, 4, 1),  # row z, Iyz, a_y
-            (2, 5, 2),  # row z, Izz, a_z
-        ]
-        base = 3 * n
-        for i in range(n):
-            for row, field, comp in pattern:
-                rows.append(3 * n + 3 * i + row)
-                cols.append(7 * i + 1 + field)
-                src.append(base + 3 * i + comp)
-        for j in range(self.n_rotors):
-            rows.append(6 * n + j)
-            cols.append(7 * n + j)
-            src.append(base + 3 * n + j)
-        # Y = values.take(index), values = [a - offset, 0]: the last entry is the zero.
-        index = np.full((dim, self.n_parameters), dim, dtype=np.intp)
-        index[rows, cols] = src
-        self._y_index = index
-        self._y_offset = np.concatenate((np.tile(self._g0, n), np.zeros(dim - 3 * n)))
-        self._y_values = np.zeros(dim + 1)
-        # M(theta) blocks as a gather of theta: mass on the diagonal of the linear blocks.
-        take = np.zeros((2 * n, 3, 3), dtype=np.intp)
-        mask = np.zeros((2 * n, 3, 3))
-        for i in range(n):
-            take[i] = 7 * i
-            mask[i] = np.eye(3)
-            take[n + i] = (7 * i + 1 + _SYM).reshape(3, 3)
-            mask[n + i] = 1.0
-        self._inertia_index = take
-        self._inertia_mask = mask
-        self._mass_rows = np.repeat(7 * np.arange(n), 3)
-        self._minus_g0 = -np.tile(self._g0, n)
-        # Gyroscopic regressor: w x (E_k w) for body i, entry k.
-        basis = np.zeros((6, 3, 3))
-        for field, (r, c) in enumerate([(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]):
-            basis[field, r, c] = basis[field, c, r] = 1.0
-        self._inertia_basis = basis
-        # y x (E_k w) = [y]x E_k w: the coefficient of y_a w_b in row r is ([e_a]x E_k)[r, b].
-        gyro_map = np.zeros((3, 3, 3, 6))  # (a, b, r, k)
-        for a in range(3):
-            e_a = np.zeros(3)
-            e_a[a] = 1.0
-            skew = np.cross(e_a, np.eye(3)).T  # [e_a]x, column j = e_a x e_j
-            for k in range(6):
-                gyro_map[a, :, :, k] = (skew @ basis[k]).T
-        self._gyro_map = gyro_map.reshape(9, 18)
-        self._inertia_params = (7 * np.arange(n)[:, None] + 1 + np.arange(6)).reshape(n, 6, 1)
-        bodies, comps, fields = np.meshgrid(np.arange(n), np.arange(3), np.arange(6), indexing="ij")
-        self._gyro_rows = (3 * n + 3 * bodies + comps).reshape(-1)
-        self._gyro_cols = (7 * bodies + 1 + fields).reshape(-1)
-
     def regressor(self, a: np.ndarray) -> np.ndarray:
         """Y(a), shape (dim, n_parameters), with M(theta) a + g(theta) = Y(a) theta (eq. (12)).
+
+        Per body i, the linear rows carry a_i - g0 in the column of m_i, the angular rows
+        E(alpha_i) (I alpha = E(alpha) [Ixx..Izz], :func:`_inertia_action`) in the columns of
+        I_i; rotor row j carries its acceleration in the column of armature_j.
 
         Args:
             a: a stacked acceleration-like vector (dim,).
         """
-        values = self._y_values
-        np.subtract(a, self._y_offset, out=values[:-1])
-        return values.take(self._y_index)
+        n = self.n
+        a = np.asarray(a, dtype=float)
+        Y = np.zeros((self.dim, self.n_parameters))
+        bodies = np.arange(n)
+        linear = (a[: 3 * n].reshape(n, 3) - self._g0).reshape(-1)
+        Y[np.arange(3 * n), np.repeat(7 * bodies, 3)] = linear
+        Y[self._angular_block] = _inertia_action(self._angular(a))  # (n, 3, 6) blocks
+        rotors = np.arange(self.n_rotors)
+        Y[6 * n + rotors, 7 * n + rotors] = a[6 * n :]
+        return Y
 
     def gyroscopic_regressor(self, v: np.ndarray, v_r: np.ndarray | None = None) -> np.ndarray:
         """Y_c(v, v_r), shape (dim, n_parameters), with C(v) v_r = Y_c(v, v_r) theta.
 
-        ``v_r = None`` means v_r = v, so that c(theta, v) = Y_c(v) theta.
+        ``v_r = None`` means v_r = v, so that c(theta, v) = Y_c(v) theta. Per body,
+        w_r x (I w) = [w_r]x E(w) [Ixx..Izz].
         """
+        w = self._angular(v)
+        w_r = w if v_r is None else self._angular(v_r)
         Y = np.zeros((self.dim, self.n_parameters))
-        Y[self._gyro_rows, self._gyro_cols] = self._gyro_blocks(v, v_r).reshape(-1)
+        Y[self._angular_block] = _skew(w_r) @ _inertia_action(w)  # (n, 3, 6) blocks
         return Y
 
     def joint_mass_matrix(self, q: np.ndarray, theta: np.ndarray | None = None) -> np.ndarray:

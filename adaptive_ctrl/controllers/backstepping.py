@@ -56,7 +56,7 @@ from ..actuators import Actuator
 from ..exceptions import GainError, SensorError, ShapeError
 from ..friction import JointFriction
 from ..gains import BacksteppingGains, ResolvedGains
-from ..nonminimal import BlockDiagonal, NonMinimalModel
+from ..nonminimal import NonMinimalModel
 from ..sensors import Measurement
 from . import compiled
 from .base import Controller, Reference
@@ -81,29 +81,6 @@ def _cholesky(gram: np.ndarray) -> tuple[np.ndarray, bool]:  # (factor, lower), 
             "J^T J is not positive definite: the stacked Jacobian lost column rank (a joint "
             "whose axis carries no inertia?)."
         ) from None
-
-
-class _DenseGain:
-    """A dense gain matrix with the two products the controllers need (see :func:`_operator`)."""
-
-    def __init__(self, matrix: np.ndarray) -> None:
-        self.matrix = matrix
-
-    def dot(self, x: np.ndarray) -> np.ndarray:
-        return self.matrix @ x
-
-    def congruence(self, J: np.ndarray) -> np.ndarray:
-        return J.T @ self.matrix @ J
-
-
-def _operator(matrix: np.ndarray, n_blocks: int) -> BlockDiagonal | _DenseGain:
-    """A (dim, dim) gain as a block-diagonal operator where it has M's layout, else dense.
-
-    The paper's scalar gains and the rule's inertia-weighted ones have it; both forms offer
-    ``dot`` and ``congruence``.
-    """
-    blocks = BlockDiagonal.from_dense(matrix, n_blocks)
-    return _DenseGain(np.asarray(matrix)) if blocks is None else blocks
 
 
 @dataclass(frozen=True)
@@ -218,8 +195,6 @@ class _BacksteppingBase(Controller):
         self.gyroscopic = gyroscopic
         self.discretization = discretization
         self._A = np.asarray(actuator.A, dtype=float)
-        self._K_s = _operator(self.g.K_s, 2 * n)  # symmetric (checked), so K_s^T = K_s
-        self._K_o2 = _operator(self.g.K_o2, 2 * n)
         self._layout = self._state_layout()
         self.kernel = self._resolve_kernel(kernel)
         self._compiled: CompiledStep | None = None
@@ -433,7 +408,7 @@ class _BacksteppingBase(Controller):
             Jp_T = scipy.linalg.cho_solve(chol, JT, check_finite=False).T  # J+^T
             w = Jp_T.T @ v_hat  # J+ v_hat
         v_t = v - v_hat
-        force = self._K_s.dot(s) - g_hat
+        force = g.K_s @ s - g_hat  # K_s is symmetric (checked), so K_s^T s = K_s s
         if self.gyroscopic:
             Yc_obs = model.gyroscopic_regressor(v, v_hat)
             Yc_fd = model.gyroscopic_regressor(v_hat, v_r)
@@ -449,7 +424,7 @@ class _BacksteppingBase(Controller):
         if self.observer == "range":
             # (17) premultiplied by J^T, with v_hat = J w (module docstring).
             M_q = M_hat.congruence(J)
-            K_q2 = self._K_o2.congruence(J)
+            K_q2 = JT @ g.K_o2 @ J
             rhs = JT @ (force - M_hat.dot(Jd @ w)) + tau_net
             if semi_implicit:
                 assert dt is not None
@@ -468,11 +443,11 @@ class _BacksteppingBase(Controller):
                 D_v = Jp_T @ (slope[:, None] * Jp_T.T)  # J+^T diag(F') J+
                 v_next = np.linalg.solve(
                     M_dense + dt * (g.K_o2 + D_v),
-                    M_dense @ v_hat + dt * (rhs + self._K_o2.dot(v) + D_v @ v_hat),
+                    M_dense @ v_hat + dt * (rhs + g.K_o2 @ v + D_v @ v_hat),
                 )
                 v_hat_dot = (v_next - v_hat) / dt
             else:
-                v_hat_dot = M_hat.solve(rhs + self._K_o2.dot(v_t))
+                v_hat_dot = M_hat.solve(rhs + g.K_o2 @ v_t)
             Jp_v_hat = w
             # d/dt (J+ v_hat) = J+_dot v_hat + J+ v_hat_dot, with
             # J+_dot = (J^T J)^-1 (J_dot^T - (J_dot^T J + J^T J_dot) J+) (section 5).
@@ -504,7 +479,7 @@ class _BacksteppingBase(Controller):
         theta_hat_dot = -g.Gamma1 @ (s @ Y_s + v_t @ Y_v)[idx]
 
         # Desired force and torque (16); tau_d adds the friction believed at q_dot_r.
-        f_d = M_hat.dot(rho) + g_hat - self._K_s.dot(v_hat - v_r)
+        f_d = M_hat.dot(rho) + g_hat - g.K_s @ (v_hat - v_r)
         if self.gyroscopic:
             f_d += Yc_fd @ theta
         tau_d = JT @ f_d + friction.torque(q_dot_r)
@@ -525,7 +500,7 @@ class _BacksteppingBase(Controller):
         )
         d_theta = np.zeros(theta.shape[0])
         d_theta[idx] = theta_hat_dot
-        f_d_dot = Y_rho @ d_theta + M_hat.dot(rho_dot) - self._K_s.dot(v_hat_dot - v_r_dot)
+        f_d_dot = Y_rho @ d_theta + M_hat.dot(rho_dot) - g.K_s @ (v_hat_dot - v_r_dot)
         if self.gyroscopic:
             # d/dt [Y_c(v_hat, v_r) theta] at fixed theta: bilinear in (v_hat, v_r).
             f_d_dot += model.gyroscopic(theta, v_hat_dot, v_r) + model.gyroscopic(
