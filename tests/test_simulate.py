@@ -105,17 +105,21 @@ class _NeedsTorque(_InPlace):
     needs_torque = True
 
 
-def test_computed_torque_with_a_perfect_model_holds_a_pose_to_round_off(panda):
-    """Perfect model, at rest on a held pose with its holding torque: it stays there (1e-12)."""
+def _held_pose(panda, bandwidth=1e4):
+    """Computed torque with the exact model on a fast torque source, holding a pose at rest."""
     arm, model = panda
-    actuator = Actuator.torque_source(arm.n, 1e4)
+    actuator = Actuator.torque_source(arm.n, bandwidth)
     plant = Plant(arm, actuator, damping=0.0, friction=0.0)
     trajectory = Hold(PANDA_POSE)
     ct = ComputedTorque(model, actuator, Kp=400.0, Kd=40.0)
     tau0 = _holding_torque(arm, trajectory)
-    result = simulate(
-        arm, actuator, ct, trajectory, duration=0.2, plant=plant, initial_state={"tau": tau0}
-    )
+    return (arm, actuator, ct, trajectory), {"plant": plant, "initial_state": {"tau": tau0}}, tau0
+
+
+def test_computed_torque_with_a_perfect_model_holds_a_pose_to_round_off(panda):
+    """Perfect model, at rest on a held pose with its holding torque: it stays there (1e-12)."""
+    objects, run, tau0 = _held_pose(panda)
+    result = simulate(*objects, duration=0.2, **run)
     assert np.abs(result.e_q).max() < 1e-12
     assert np.abs(result.tau - tau0).max() < 1e-9
 
@@ -327,18 +331,12 @@ def test_default_substeps_keep_rk4_stable_on_a_fast_actuator(panda):
     RK4 is unstable for h |lambda| > 2.785: a 1e4 1/s torque source at 1 kHz in one RK4 step
     diverges, the default's 5 steps hold the pose to round-off.
     """
-    arm, model = panda
-    actuator = Actuator.torque_source(arm.n, 1e4)
-    plant = Plant(arm, actuator, damping=0.0, friction=0.0)
-    trajectory = Hold(PANDA_POSE)
-    ct = ComputedTorque(model, actuator, Kp=400.0, Kd=40.0)
-    tau0 = _holding_torque(arm, trajectory)
-    run = {"duration": 0.05, "plant": plant, "initial_state": {"tau": tau0}}
-    result = simulate(arm, actuator, ct, trajectory, **run)
+    objects, run, _ = _held_pose(panda)
+    result = simulate(*objects, duration=0.05, **run)
     assert result.settings["substeps"] == 5
     assert np.abs(result.e_q).max() < 1e-12
     with pytest.raises(SimulationDiverged):
-        simulate(arm, actuator, ct, trajectory, substeps=1, **run)
+        simulate(*objects, duration=0.05, substeps=1, **run)
 
 
 @pytest.mark.parametrize(

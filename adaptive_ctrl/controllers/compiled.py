@@ -248,7 +248,15 @@ class CompiledStep:
         inp[0] = t
         inp[1] = dt
         tau = self._no_torque if meas.tau is None else meas.tau
-        parts = (meas.q, meas.q_dot, tau, ref.q, ref.q_dot, ref.q_ddot, ref.q_dddot)
+        parts: tuple[Any, ...] = (
+            meas.q,
+            meas.q_dot,
+            tau,
+            ref.q,
+            ref.q_dot,
+            ref.q_ddot,
+            ref.q_dddot,
+        )
         try:
             np.concatenate(parts, out=self._inputs)  # one call for the seven vectors
         except ValueError:
