@@ -129,6 +129,18 @@ def time_steps(controller, samples, blocks: int, calls: int, aba) -> dict[str, f
     }
 
 
+def aba_jitter(aba, samples: int = 20000) -> float:
+    """p99 over median of the time of 10 consecutive pin.aba calls (a step's order of size)."""
+    clock = time.perf_counter_ns
+    times = []
+    for _ in range(samples):
+        start = clock()
+        for _ in range(10):
+            aba()
+        times.append(clock() - start)
+    return float(np.percentile(times, 99) / np.median(times))
+
+
 def retained_blocks(controller, samples, steps: int = 2000) -> float:
     """Python memory blocks a step leaves allocated (its u dropped), per step."""
     state = controller.state.copy()
@@ -159,6 +171,9 @@ def main() -> int:
     for _ in range(20000):
         aba()
     print(f"one pin.aba(panda): {(time.perf_counter() - start) / 20000 * 1e6:.2f} us (quiet run)")
+    print(
+        f"the machine's own jitter: p99 / median of {aba_jitter(aba):.2f} for 10 aba calls in a row"
+    )
     cases = [
         ("paper_2dof", "paper_2dof", "masses", False, False),
         ("panda, masses", "panda", "masses", False, False),
