@@ -624,6 +624,10 @@ class ObserverBacksteppingController(_BacksteppingBase):
             adaptation needs the torque error tau - tau_hat, so this option reads a torque
             sensor (``needs_torque`` becomes true) and needs ``gains.Gamma2``. Off by default:
             without a torque signal the actuator is known nominally (design note, section 5).
+        kernel: ``"auto"`` (default: the compiled step where it covers the options, else
+            numpy), ``"numba"`` (the compiled step, :mod:`~adaptive_ctrl.controllers.compiled`;
+            compiled on first use, then cached) or ``"numpy"`` (this module's statement of the
+            equations, the oracle of the compiled step). :attr:`kernel` holds the one in use.
 
     Raises:
         GainError: a gain violates the design's conditions, or an option is unknown.
