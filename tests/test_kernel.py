@@ -32,7 +32,7 @@ from adaptive_ctrl.trajectories import PaperTrajectory
 pytest.importorskip("numba")
 
 TOL = 1e-12
-ARMS = ("paper_2dof", "double_pendulum", "ur5", "panda", "kinova", "xarm7")
+ARMS = ("paper_2dof", "double_pendulum", "ur3", "ur5", "panda", "kinova", "xarm7")
 OPTIONS = [
     {},
     {"observer": "paper"},
@@ -224,3 +224,34 @@ def test_cache_folder_is_named_and_warmup_returns():
     assert compiled.warmup(quiet=True) >= 0.0
     folder = compiled.cache_folder()
     assert folder.startswith("memory") or os.path.isdir(folder)
+
+
+def test_first_use_says_it_compiles_and_later_uses_stay_quiet(monkeypatch, capsys, tmp_path):
+    """One line before a compilation and one with its time after; nothing when the cache is
+    there, nor on later calls in the same process."""
+    from types import SimpleNamespace
+
+    from adaptive_ctrl.controllers import compiled
+
+    def dispatcher(index, misses):
+        cache_file = SimpleNamespace(_index_path=str(index))
+        return SimpleNamespace(
+            _cache=SimpleNamespace(_cache_file=cache_file),
+            stats=SimpleNamespace(cache_misses={"sig": misses}),
+        )
+
+    monkeypatch.setattr(compiled, "_ANNOUNCED", False)
+    monkeypatch.setattr(compiled, "cache_folder", lambda: str(tmp_path))
+    assert compiled._compile_notice(dispatcher(tmp_path / "none.nbi", 1), lambda: 7, False) == 7
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 2
+    assert err[0].startswith("adaptive_ctrl: compiling the controller kernel")
+    assert err[1].startswith("adaptive_ctrl: controller kernel compiled in ")
+    assert str(tmp_path) in err[1]
+    compiled._compile_notice(dispatcher(tmp_path / "none.nbi", 1), lambda: 7, False)
+    assert capsys.readouterr().err == ""  # announced once per process
+    monkeypatch.setattr(compiled, "_ANNOUNCED", False)
+    index = tmp_path / "kernel.nbi"
+    index.write_text("")
+    compiled._compile_notice(dispatcher(index, 0), lambda: 7, False)
+    assert capsys.readouterr().err == ""  # loaded from the cache
