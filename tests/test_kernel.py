@@ -227,8 +227,10 @@ def test_cache_folder_is_named_and_warmup_returns():
 
 
 def test_first_use_says_it_compiles_and_later_uses_stay_quiet(monkeypatch, capsys, tmp_path):
-    """One line before a compilation and one with its time after; nothing when the cache is
-    there, nor on later calls in the same process."""
+    """One line before a compilation and one with its time after, once per process.
+
+    Nothing is printed when the kernel loads from numba's cache.
+    """
     from types import SimpleNamespace
 
     from adaptive_ctrl.controllers import compiled
