@@ -490,6 +490,9 @@ class Plant:
             c += h0_rows
         if kernel is None:
             kernel = self._rk4_kernel()
+            if kernel is None:  # no numba: the same RK4 through the generic vector field
+                self._rk4_inline = None
+                return rk4(self.held_input(u), t0, x0, dt, steps)
         stage, finish = kernel
         aba = pin.aba
         conv = _ABA_CONVENTION
@@ -502,9 +505,15 @@ class Plant:
             finish(X, Z, q_ddot, dt, n)
         return X.copy()
 
-    def _rk4_kernel(self) -> tuple[Any, Any]:
-        """The compiled RK4 stage arithmetic (imported on first use; see ``_rk4_kernel.py``)."""
-        from . import _rk4_kernel
+    def _rk4_kernel(self) -> tuple[Any, Any] | None:
+        """The compiled RK4 stage arithmetic (imported on first use; see ``_rk4_kernel.py``).
+
+        ``None`` where numba cannot be imported.
+        """
+        try:
+            from . import _rk4_kernel
+        except ImportError:
+            return None
 
         functions = (_rk4_kernel.rk4_stage, _rk4_kernel.rk4_finish)
         assert self._rk4_inline is not None

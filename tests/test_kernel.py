@@ -257,3 +257,31 @@ def test_first_use_says_it_compiles_and_later_uses_stay_quiet(monkeypatch, capsy
     index.write_text("")
     compiled._compile_notice(dispatcher(index, 0), lambda: 7, False)
     assert capsys.readouterr().err == ""  # loaded from the cache
+
+
+def test_without_numba_auto_runs_numpy_and_numba_says_what_to_install(monkeypatch):
+    """kernel="auto" needs no numba; kernel="numba" without it names the package."""
+    from adaptive_ctrl.controllers import compiled
+
+    monkeypatch.setattr(compiled, "available", lambda: False)
+    model = NonMinimalModel(load_arm("paper_2dof"))
+    assert ObserverBacksteppingController(model, Actuator.paper(2)).kernel == "numpy"
+    with pytest.raises(GainError, match="pip install numba"):
+        ObserverBacksteppingController(model, Actuator.paper(2), kernel="numba")
+
+
+def test_a_state_of_the_wrong_size_never_reaches_the_kernel():
+    """step() before reset(), or a state of another size, is a ShapeError naming the parts."""
+    from adaptive_ctrl.exceptions import ShapeError
+
+    model = NonMinimalModel(load_arm("paper_2dof"))
+    c = ObserverBacksteppingController(model, Actuator.paper(2), kernel="numba")
+    meas = Measurement(np.array([0.1, 0.2]), np.zeros(2))
+    ref = Reference(*(np.zeros(2) for _ in range(4)))
+    with pytest.raises(ShapeError, match=r"call reset\(\) before the first step"):
+        c.step(0.0, meas, ref, 1e-3)
+    c.reset(0.0, meas, ref)
+    with pytest.raises(ShapeError, match="q_hat, w, tau_hat, theta_hat"):
+        c.evaluate(0.0, np.zeros(3), meas, ref)
+    with pytest.raises(ShapeError, match="seven vectors of 2 entries"):
+        c.step(0.0, Measurement(np.zeros(3), np.zeros(3)), ref, 1e-3)

@@ -1,5 +1,6 @@
 """Properties of the true plant: Pinocchio ABA plus actuator states, and its RK4 integrator."""
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -223,3 +224,29 @@ def test_bad_plant_settings_raise_named_errors(paper_arm):
         )
     with pytest.raises(ShapeError, match="q_dot"):
         Plant(paper_arm, Actuator.paper(2)).state([0, 0], [0, 0, 0], [0, 0])
+
+
+def test_rk4_applied_equals_the_generic_rk4_with_and_without_its_compiled_stages(
+    panda, monkeypatch
+):
+    """rk4_applied (compiled stage arithmetic) and rk4 on held_input agree to round-off.
+
+    Without numba, rk4_applied falls back to the generic RK4 and gives its state exactly.
+    """
+    arm = panda
+    actuator = Actuator.paper(arm.n)
+    rng = np.random.default_rng(3)
+    x = np.concatenate(
+        (arm.random_configuration(rng), rng.normal(size=arm.n), rng.normal(size=arm.n))
+    )
+    u = rng.normal(size=arm.n)
+    plant = Plant(arm, actuator, damping=0.0, friction=0.0)
+    reference = rk4(plant.held_input(u), 0.0, x, 1e-3, 2)
+    compiled = plant.rk4_applied(0.0, x, u, 1e-3, 2)
+    np.testing.assert_allclose(compiled, reference, rtol=1e-13, atol=1e-13)
+    import adaptive_ctrl
+
+    monkeypatch.setitem(sys.modules, "adaptive_ctrl._rk4_kernel", None)  # the import fails
+    monkeypatch.delattr(adaptive_ctrl, "_rk4_kernel", raising=False)
+    plain = Plant(arm, actuator, damping=0.0, friction=0.0)
+    np.testing.assert_array_equal(plain.rk4_applied(0.0, x, u, 1e-3, 2), reference)

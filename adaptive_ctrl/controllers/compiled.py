@@ -207,6 +207,7 @@ class CompiledStep:
         self._next = [np.empty(size), np.empty(size)]
         self._which = 0
         self.x_dot = np.empty(size)
+        self._state_names = tuple(c._layout)
         names: list[tuple[str, int]] = [
             ("e_q", n), ("s", dim), ("q_hat", n), ("v_hat", dim), ("q_t", n), ("v_t", dim),
             ("theta_hat", p), ("tau_d", n), ("tau_d_dot", n), ("v_hat_dot", dim),
@@ -266,24 +267,38 @@ class CompiledStep:
                 f"(q, q_dot, tau, q_d, q_d_dot, q_d_ddot, q_d_dddot); got shapes {sizes}."
             ) from None
 
+    def _state(self, x: np.ndarray) -> np.ndarray:
+        """X as the kernel reads it, refused unless it has the state's size.
+
+        The kernel does not check bounds, so a wrong size must never reach it.
+        """
+        x = np.ascontiguousarray(x, dtype=float)
+        if x.shape != self.x_dot.shape:
+            hint = " (call reset() before the first step)" if x.size == 0 else ""
+            raise ShapeError(
+                f"the controller state has shape {x.shape}; this controller's state "
+                f"({', '.join(self._state_names)}) has shape {self.x_dot.shape}{hint}."
+            )
+        return x
+
     def step(
         self, x: np.ndarray, t: float, meas: Measurement, ref: Reference, dt: float
-    ) -> tuple[np.ndarray, np.ndarray]:  # noqa: E501
-        """U and the next state (a buffer of this object, alternating between two)."""
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The input u and the next state (a buffer of this object, alternating between two)."""
+        x = self._state(x)
         self.fill(t, dt, meas, ref)
         self._which ^= 1
         out = self._next[self._which]
-        u = self._call(np.ascontiguousarray(x, dtype=float), out)
-        return u, out
+        return self._call(x, out), out
 
     def evaluate(
         self, x: np.ndarray, t: float, meas: Measurement, ref: Reference
-    ) -> tuple[np.ndarray, np.ndarray]:  # noqa: E501
-        """U and the state derivative (a new array)."""
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The input u and the state derivative (a new array)."""
+        x = self._state(x)
         self.fill(t, 0.0, meas, ref)
         x_dot = np.empty_like(self.x_dot)
-        u = self._call(np.ascontiguousarray(x, dtype=float), x_dot)
-        return u, x_dot
+        return self._call(x, x_dot), x_dot
 
 
 def warmup(*, quiet: bool = False) -> float:
