@@ -92,66 +92,87 @@ def lyapunov_terms(
     t = np.asarray(result.t)
     N = t.shape[0]
     theta = model.true_parameters()
-    M = model.inertia(theta)
+    M = model.mass_matrix(theta)  # constant: the true M of the stacked coordinates
     idx = controller.adapted_index
     gamma_inv = np.linalg.inv(g.Gamma1)
     truth = JointFriction.none(arm.n) if plant_friction is None else plant_friction
     adapts_friction = controller.friction_mode == "adapt"
+    q, q_dot, tau = (np.asarray(a, dtype=float) for a in (result.q, result.q_dot, result.tau))
+    s, z1, q_t, v_t, e_q = (np.asarray(sig[name]) for name in ("s", "z1", "q_t", "v_t", "e_q"))
+    tau_t = tau - sig["tau_hat"]
+    theta_t = theta[idx] - sig["theta_hat"]
+
+    def quadratic(x: np.ndarray, W: np.ndarray, y: np.ndarray | None = None) -> np.ndarray:
+        """x_k^T W y_k for every sample k."""
+        return np.einsum("ki,ij,kj->k", x, W, x if y is None else y)
+
+    # Per sample, what Pinocchio and the model's kinematics give: the true acceleration, J, J_dot.
+    net = tau - truth.torque(q_dot)
+    dim = model.dim
+    J = np.empty((N, dim, arm.n))
+    J_dot = np.empty((N, dim, arm.n))
+    acc = np.empty_like(q) if q_ddot is None else np.asarray(q_ddot, dtype=float)
     data = arm.model.createData()
-    out = {name: np.zeros(N) for name in _TERMS}
-    names = ("s", "z1", "qt", "taut", "vt", "eq", "theta", "theta_f")
-    parts = {name: np.zeros(N) for name in names}
     for k in range(N):
-        q, q_dot, tau = result.q[k], result.q_dot[k], result.tau[k]
-        s, z1, q_t, v_t, e_q = (sig[name][k] for name in ("s", "z1", "q_t", "v_t", "e_q"))
-        tau_t = tau - sig["tau_hat"][k]
-        theta_t = theta[idx] - sig["theta_hat"][k]
-        theta_hat = controller.theta_nominal.copy()
-        theta_hat[idx] = sig["theta_hat"][k]
-        parts["s"][k] = 0.5 * s @ M.dot(s)
-        parts["z1"][k] = 0.5 * z1 @ z1
-        parts["qt"][k] = 0.5 * q_t @ g.K_q @ q_t
-        parts["taut"][k] = 0.5 * tau_t @ g.P @ tau_t
-        parts["vt"][k] = 0.5 * v_t @ M.dot(v_t)
-        parts["eq"][k] = 0.5 * e_q @ e_q
-        parts["theta"][k] = 0.5 * theta_t @ gamma_inv @ theta_t
-        out["s_Ks_s"][k] = -s @ g.K_s @ s
-        out["z1_c1_z1"][k] = -z1 @ g.c1 @ z1
-        out["qt_KqKo1_qt"][k] = -q_t @ g.K_q @ g.K_o1 @ q_t
-        out["vt_Ko2_vt"][k] = -v_t @ g.K_o2 @ v_t
-        out["taut_Q_taut"][k] = -0.5 * tau_t @ g.Q @ tau_t
-        out["eq_KL_eq"][k] = -e_q @ g.K_L @ e_q
-        out["eq_Jp_s"][k] = sig["cross_eq_s"][k][0]
-        out["cross_rho"][k] = -s @ model.inertia(theta_hat).dot(sig["d_rho"][k])
-        # v_t^T J_perp f with f = M v_dot + c + g the true generalized force.
-        net = tau - truth.torque(q_dot)
-        acc = (
-            q_ddot[k]
-            if q_ddot is not None
-            else pin.aba(arm.model, data, arm.to_pinocchio(q), q_dot, net)
+        J[k], J_dot[k] = model.kinematics(q[k], q_dot[k])
+        if q_ddot is None:
+            acc[k] = pin.aba(arm.model, data, arm.to_pinocchio(q[k]), q_dot[k], net[k])
+
+    parts = {
+        "s": 0.5 * quadratic(s, M),
+        "z1": 0.5 * np.einsum("ki,ki->k", z1, z1),
+        "qt": 0.5 * quadratic(q_t, g.K_q),
+        "taut": 0.5 * quadratic(tau_t, g.P),
+        "vt": 0.5 * quadratic(v_t, M),
+        "eq": 0.5 * np.einsum("ki,ki->k", e_q, e_q),
+        "theta": 0.5 * quadratic(theta_t, gamma_inv),
+        "theta_f": np.zeros(N),
+    }
+    out = {
+        "s_Ks_s": -quadratic(s, g.K_s),
+        "z1_c1_z1": -quadratic(z1, g.c1),
+        "qt_KqKo1_qt": -quadratic(q_t, g.K_q @ g.K_o1),
+        "vt_Ko2_vt": -quadratic(v_t, g.K_o2),
+        "taut_Q_taut": -0.5 * quadratic(tau_t, g.Q),
+        "eq_KL_eq": -quadratic(e_q, g.K_L),
+        "eq_Jp_s": np.asarray(sig["cross_eq_s"])[:, 0],
+    }
+    # -s^T M_hat d_rho with M_hat = M(theta_hat(t)): M is linear in theta, so M(theta_hat) x =
+    # Y(x) theta_hat - g(theta_hat) = sum_j theta_hat_j (M(e_j) x).
+    theta_hat = np.tile(controller.theta_nominal, (N, 1))
+    theta_hat[:, idx] = sig["theta_hat"]
+    basis = np.eye(model.n_parameters)
+    M_of = np.stack([model.mass_matrix(e) for e in basis])  # (p, dim, dim): M(e_j)
+    M_hat_d_rho = np.einsum(
+        "kj,jab,kb->ka", theta_hat, M_of, np.asarray(sig["d_rho"]), optimize=True
+    )
+    out["cross_rho"] = -np.einsum("ka,ka->k", s, M_hat_d_rho)
+    # v_t^T J_perp f with f = M v_dot + c + g the true generalized force.
+    v = np.einsum("kai,ki->ka", J, q_dot)
+    v_dot = np.einsum("kai,ki->ka", J, acc) + np.einsum("kai,ki->ka", J_dot, q_dot)
+    f = v_dot @ M.T + np.stack([model.gyroscopic(theta, v_k) for v_k in v])
+    f += model.gravity_vector(theta)
+    JT = J.transpose(0, 2, 1)
+    Jp = np.linalg.solve(JT @ J, JT)  # J+ = (J^T J)^-1 J^T, per sample
+    JT_f = np.einsum("kia,ka->ki", JT, f)
+    f_perp = f - np.einsum("kia,ki->ka", Jp, JT_f)
+    out["vt_Jperp_f"] = np.einsum("ka,ka->k", v_t, f_perp)
+    # Friction: the desired torque's F_hat(q_dot_r) and the observer's F_hat(w) against the
+    # plant's F(q_dot); with adaptation the estimate's share cancels against V_theta_f.
+    believed = controller.friction_nominal
+    if adapts_friction:
+        theta_f_t = truth.parameters - np.asarray(sig["theta_f_hat"])
+        parts["theta_f"] = 0.5 * np.einsum(
+            "ki,ki->k", theta_f_t, np.linalg.solve(g.Gamma_f, theta_f_t.T).T
         )
-        J, J_dot = model.kinematics(q, q_dot)
-        v = J @ q_dot
-        f = (
-            M.dot(J @ acc + J_dot @ q_dot)
-            + model.gyroscopic(theta, v)
-            + model.gravity_vector(theta)
-        )
-        Jp = model.pseudo_inverse(J)
-        out["vt_Jperp_f"][k] = v_t @ (f - Jp.T @ (J.T @ f))
-        # Friction: the desired torque's F_hat(q_dot_r) and the observer's F_hat(w) against
-        # the plant's F(q_dot); with adaptation the estimate's share cancels against V_theta_f.
-        believed = controller.friction_nominal
-        if adapts_friction:
-            theta_f_t = truth.parameters - sig["theta_f_hat"][k]
-            parts["theta_f"][k] = 0.5 * theta_f_t @ np.linalg.solve(g.Gamma_f, theta_f_t)
-            believed = truth
-        s_q = Jp @ s
-        e_w = Jp @ v_t
-        w = q_dot - e_w
-        q_dot_r = q_dot - s_q
-        out["friction_s"][k] = s_q @ (believed.torque(q_dot_r) - truth.torque(q_dot))
-        out["friction_vt"][k] = e_w @ (believed.torque(w) - truth.torque(q_dot))
+        believed = truth
+    s_q = np.einsum("kia,ka->ki", Jp, s)
+    e_w = np.einsum("kia,ka->ki", Jp, v_t)
+    w = q_dot - e_w
+    q_dot_r = q_dot - s_q
+    F_true = truth.torque(q_dot)
+    out["friction_s"] = np.einsum("ki,ki->k", s_q, believed.torque(q_dot_r) - F_true)
+    out["friction_vt"] = np.einsum("ki,ki->k", e_w, believed.torque(w) - F_true)
     V = np.sum(list(parts.values()), axis=0)
     result_terms: dict[str, np.ndarray] = {"V": V}
     result_terms.update({f"V_{name}": value for name, value in parts.items()})
