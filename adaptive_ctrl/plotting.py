@@ -475,23 +475,35 @@ def save_figure(
         base = base.with_suffix("")
     base.parent.mkdir(parents=True, exist_ok=True)
     written = []
-    for fmt in formats:
-        target = base.with_name(f"{base.name}.{fmt}")
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                # SVG: no date stamp and fixed ids, so that the same run gives the same file.
-                metadata = {"Date": None} if fmt == "svg" else None
-                with matplotlib.rc_context({"svg.hashsalt": "adaptive_ctrl"}):
-                    fig.savefig(fh, format=fmt, dpi=dpi, metadata=metadata)
-            _chmod_default(tmp)
-            os.replace(tmp, target)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        written.append(target)
+    engine = fig.get_layout_engine()
+    try:
+        for fmt in formats:
+            written.append(_save_one(fig, base, fmt, dpi))
+            # The layout is laid out once: later formats reuse the positions (a constrained
+            # layout pass costs about as much as writing an SVG).
+            fig.set_layout_engine("none")
+    finally:
+        fig.set_layout_engine(engine)
     return written
+
+
+def _save_one(fig: Figure, base: Path, fmt: str, dpi: float) -> Path:
+    """Write one format of a figure atomically; returns its path."""
+    target = base.with_name(f"{base.name}.{fmt}")
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            # SVG: no date stamp and fixed ids, so that the same run gives the same file.
+            metadata = {"Date": None} if fmt == "svg" else None
+            with matplotlib.rc_context({"svg.hashsalt": "adaptive_ctrl"}):
+                fig.savefig(fh, format=fmt, dpi=dpi, metadata=metadata)
+        _chmod_default(tmp)
+        os.replace(tmp, target)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return target
 
 
 def _chmod_default(path: str) -> None:
