@@ -115,7 +115,16 @@ def _save_replay(result: Result, path: Path, title: str) -> Path | None:
 
 
 def _workers(value: int | None) -> int:
-    return max(1, value if value is not None else min(4, os.cpu_count() or 1))
+    """The reproduce runs' processes: as asked, else up to 4, and 1 on a 1- or 2-core machine.
+
+    A worker process spends about 3 s importing the package and loading the controller kernel,
+    longer than one of the paper's 10 s runs takes (1.5 s): on 2 cores the four runs finish
+    sooner in this process (6 s) than on two workers (8 s).
+    """
+    if value is not None:
+        return max(1, value)
+    cores = os.cpu_count() or 1
+    return 1 if cores <= 2 else min(4, cores)
 
 
 def _fmt(value: Any, spec: str = ".4g") -> str:
@@ -584,7 +593,10 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--duration", type=float, default=10.0, help="run length [s] (default: 10)")
     rep.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz] (default: 1000)")
     rep.add_argument(
-        "--workers", type=int, default=None, help="processes (default: up to 4; 1 = in process)"
+        "--workers",
+        type=int,
+        default=None,
+        help="processes (default: up to 4, and 1, in process, on 2 cores or fewer)",
     )
     rep.add_argument("--no-replay", action="store_true", help="skip the HTML replays")
     rep.set_defaults(func=_reproduce)
