@@ -11,10 +11,9 @@ Joint 1 is drawn solid and joint 2 dashed, as in the paper.
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import matplotlib
 import numpy as np
@@ -22,6 +21,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from .exceptions import ShapeError
+from .results import write_atomically
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
@@ -489,25 +489,11 @@ def save_figure(
 
 def _save_one(fig: Figure, base: Path, fmt: str, dpi: float) -> Path:
     """Write one format of a figure atomically; returns its path."""
-    target = base.with_name(f"{base.name}.{fmt}")
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            # SVG: no date stamp and fixed ids, so that the same run gives the same file.
-            metadata = {"Date": None} if fmt == "svg" else None
-            with matplotlib.rc_context({"svg.hashsalt": "adaptive_ctrl"}):
-                fig.savefig(fh, format=fmt, dpi=dpi, metadata=metadata)
-        _chmod_default(tmp)
-        os.replace(tmp, target)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return target
+    # SVG: no date stamp and fixed ids, so that the same run gives the same file.
+    metadata = {"Date": None} if fmt == "svg" else None
 
+    def write(fh: IO[bytes]) -> None:
+        with matplotlib.rc_context({"svg.hashsalt": "adaptive_ctrl"}):
+            fig.savefig(fh, format=fmt, dpi=dpi, metadata=metadata)
 
-def _chmod_default(path: str) -> None:
-    """Give a temporary file the mode of a normally created one (mkstemp makes it 0600)."""
-    mask = os.umask(0o022)
-    os.umask(mask)
-    os.chmod(path, 0o666 & ~mask)
+    return write_atomically(base.with_name(f"{base.name}.{fmt}"), write)

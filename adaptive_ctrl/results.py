@@ -12,10 +12,10 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -267,21 +267,7 @@ class Result:
             "meas_tau": self.meas_tau is not None,
         }
         arrays["__meta__"] = np.array(json.dumps(meta))
-        folder = target.parent if str(target.parent) else Path(".")
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=folder)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, allow_pickle=False, **arrays)
-            # mkstemp makes the file 0600; give it the mode of a normally created file.
-            mask = os.umask(0o022)
-            os.umask(mask)
-            os.chmod(tmp, 0o666 & ~mask)
-            os.replace(tmp, target)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        return target
+        return write_atomically(target, lambda fh: np.savez(fh, allow_pickle=False, **arrays))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Result:
@@ -343,3 +329,29 @@ def _columns(name: str, value: np.ndarray) -> Mapping[str, np.ndarray]:
     flat = value.reshape(value.shape[0], -1)
     index = np.ndindex(*value.shape[1:])
     return {f"{name}[{','.join(str(i) for i in idx)}]": flat[:, k] for k, idx in enumerate(index)}
+
+
+def write_atomically(target: str | os.PathLike[str], write: Callable[[IO[bytes]], Any]) -> Path:
+    """Write a file through ``write(fh)`` into a temporary file, then move it into place.
+
+    A crash leaves the old file or the new one, never half of one; the new file gets the mode of
+    a normally created one (``mkstemp`` makes it 0600).
+
+    Returns:
+        The path written.
+    """
+    target = Path(target)
+    folder = target.parent if str(target.parent) else Path(".")
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=folder)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+        mask = os.umask(0o022)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)
+        os.replace(tmp, target)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return target

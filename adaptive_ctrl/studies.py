@@ -54,7 +54,6 @@ import math
 import numbers
 import os
 import re
-import tempfile
 import tomllib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -64,6 +63,7 @@ from typing import TYPE_CHECKING, Any, Literal, NamedTuple, NoReturn
 import numpy as np
 
 from .exceptions import AdaptiveCtrlError, StudyError
+from .results import write_atomically
 
 if TYPE_CHECKING:  # pragma: no cover
     from .actuators import Actuator
@@ -1428,17 +1428,8 @@ def write_atomic(path: str | os.PathLike[str], data: str | bytes) -> Path:
     """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data.encode() if isinstance(data, str) else data)
-        _chmod_default(tmp)
-        os.replace(tmp, target)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return target
+    payload = data.encode() if isinstance(data, str) else data
+    return write_atomically(target, lambda fh: fh.write(payload))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1730,10 +1721,3 @@ def iter_flat_metrics(metrics: Mapping[str, Any], prefix: str = "") -> Iterator[
         else:
             for i, v in enumerate(arr.ravel()):
                 yield f"{prefix}{key}[{i}]", float(v)
-
-
-def _chmod_default(path: str) -> None:
-    """Give a temporary file the mode of a normally created one (mkstemp makes it 0600)."""
-    mask = os.umask(0o022)
-    os.umask(mask)
-    os.chmod(path, 0o666 & ~mask)
