@@ -371,6 +371,7 @@ class NonMinimalModel:
                 if joint > 0:
                     anc[i, joint - 1] = True
         strict = anc & ~np.eye(n, dtype=bool)
+        self._support_mask, self._levers = anc, levers  # also read by the compiled step
         supports = [[int(j) for j in np.flatnonzero(anc[i])] for i in range(n)]
         strict_supports = [[int(j) for j in np.flatnonzero(strict[i])] for i in range(n)]
         has_strict = [int(a) for a in np.flatnonzero(strict.any(axis=1))]

@@ -27,6 +27,7 @@ Pinocchio models, before and after, and picks one by t.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -52,6 +53,20 @@ VectorField = Callable[[float, FloatArray], FloatArray]
 # Pinocchio's ABA gives the same joint accelerations in both conventions (to round-off); the
 # WORLD one is about 10 % faster on serial arms.
 _ABA_CONVENTION = pin.Convention.WORLD
+
+
+@functools.cache
+def _rk4_stages() -> tuple[Any, Any] | None:
+    """The compiled RK4 stage arithmetic (``_rk4_kernel.py``), imported on first use.
+
+    ``None`` where numba cannot be imported.
+    """
+    try:
+        from . import _rk4_kernel
+    except ImportError:
+        return None
+    return _rk4_kernel.rk4_stage, _rk4_kernel.rk4_finish
+
 
 _DEFAULT_IVP_OPTIONS: dict[str, Any] = {"method": "DOP853", "rtol": 1e-10, "atol": 1e-12}
 
@@ -292,7 +307,7 @@ class Plant:
             Z = np.zeros((4, 4 * n))
             self._rk4_inline = (
                 n, np.ascontiguousarray(W), D_rows.dot, h0_rows, self.model, self._data,
-                X, S, S[:n], S[n : 2 * n], Z, tuple(Z[k, 3 * n :] for k in range(4)), None,
+                X, S, S[:n], S[n : 2 * n], Z, tuple(Z[k, 3 * n :] for k in range(4)),
             )  # fmt: skip
 
     # -- layout ---------------------------------------------------------------------------------
@@ -484,16 +499,14 @@ class Plant:
         inline = self._rk4_inline
         if inline is None:
             return rk4(self.held_input(u), t0, x0, dt, steps)
-        n, W, input_dot, h0_rows, model, data, X, S, Sq, Sv, Z, nets, kernel = inline
+        kernel = _rk4_stages()
+        if kernel is None:  # no numba: the same RK4 through the generic vector field
+            return rk4(self.held_input(u), t0, x0, dt, steps)
+        stage, finish = kernel
+        n, W, input_dot, h0_rows, model, data, X, S, Sq, Sv, Z, nets = inline
         c = input_dot(u)  # [0, 0, D u, 0] (4n,): see held_input
         if h0_rows is not None:
             c += h0_rows
-        if kernel is None:
-            kernel = self._rk4_kernel()
-            if kernel is None:  # no numba: the same RK4 through the generic vector field
-                self._rk4_inline = None
-                return rk4(self.held_input(u), t0, x0, dt, steps)
-        stage, finish = kernel
         aba = pin.aba
         conv = _ABA_CONVENTION
         X[:] = x0
@@ -504,21 +517,6 @@ class Plant:
                 q_ddot = aba(model, data, Sq, Sv, nets[k], conv)
             finish(X, Z, q_ddot, dt, n)
         return X.copy()
-
-    def _rk4_kernel(self) -> tuple[Any, Any] | None:
-        """The compiled RK4 stage arithmetic (imported on first use; see ``_rk4_kernel.py``).
-
-        ``None`` where numba cannot be imported.
-        """
-        try:
-            from . import _rk4_kernel
-        except ImportError:
-            return None
-
-        functions = (_rk4_kernel.rk4_stage, _rk4_kernel.rk4_finish)
-        assert self._rk4_inline is not None
-        self._rk4_inline = (*self._rk4_inline[:-1], functions)
-        return functions
 
     def friction_is_stiff(self, dt: float) -> bool:
         """Whether the joint friction is too stiff for an explicit RK4 step of dt [s].

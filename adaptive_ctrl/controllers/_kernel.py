@@ -61,42 +61,6 @@ def _sym_gradient(a0, a1, a2, y0, y1, y2, out, o):
 
 # -- dense linear algebra on small arrays (loops: numba's BLAS calls cost more than the flops) ---
 @jit
-def _mv(A, x):
-    """A @ x."""
-    out = np.zeros(A.shape[0])
-    for i in range(A.shape[0]):
-        acc = 0.0
-        for j in range(A.shape[1]):
-            acc += A[i, j] * x[j]
-        out[i] = acc
-    return out
-
-
-@jit
-def _mtv(A, x):
-    """A.T @ x."""
-    out = np.zeros(A.shape[1])
-    for i in range(A.shape[0]):
-        xi = x[i]
-        for j in range(A.shape[1]):
-            out[j] += A[i, j] * xi
-    return out
-
-
-@jit
-def _mtm(A, B):
-    """A.T @ B."""
-    out = np.zeros((A.shape[1], B.shape[1]))
-    for k in range(A.shape[0]):
-        for i in range(A.shape[1]):
-            a = A[k, i]
-            if a != 0.0:
-                for j in range(B.shape[1]):
-                    out[i, j] += a * B[k, j]
-    return out
-
-
-@jit
 def _gemv(out, A, x, alpha, beta):
     """Out = beta out + alpha A x (out must not be x)."""
     for i in range(A.shape[0]):

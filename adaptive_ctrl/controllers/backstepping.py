@@ -693,12 +693,7 @@ class TorqueSensingBacksteppingController(_BacksteppingBase):
     def _evaluate(
         self, t: float, x_c: np.ndarray, meas: Measurement, ref: Reference, dt: float | None
     ) -> tuple[np.ndarray, np.ndarray]:
-        self.check_reference(ref)
-        if meas.tau is None:
-            raise SensorError(
-                f"{self.name} reads the joint torque, but the measurement has no torque: fit a "
-                "torque sensor (Sensors(tau=Channel(...)))."
-            )
+        self._check_inputs(meas, ref)
         tau_m = np.asarray(meas.tau, dtype=float)
         c = self._core(x_c, tau_m, meas, ref, dt)
         act = self.actuator

@@ -36,8 +36,6 @@ if TYPE_CHECKING:
 
 __all__ = ["CompiledStep", "available", "load_kernel", "unsupported", "warmup"]
 
-_KERNEL: ModuleType | None = None
-
 
 def available() -> bool:
     """Whether numba can be imported (the compiled step needs it)."""
@@ -48,14 +46,11 @@ def available() -> bool:
     return True
 
 
-def load_kernel(*, quiet: bool = False) -> ModuleType:
-    """Import the kernel module (and numba); say so when its first call will compile it."""
-    global _KERNEL
-    if _KERNEL is None:
-        from . import _kernel
+def load_kernel() -> ModuleType:
+    """The kernel module (importing it imports numba; nothing compiles before a first call)."""
+    from . import _kernel
 
-        _KERNEL = _kernel
-    return _KERNEL
+    return _kernel
 
 
 def _cache_index(dispatcher: Any) -> str | None:
@@ -142,7 +137,7 @@ class CompiledStep:
         reason = unsupported(controller)
         if reason is not None:
             raise GainError(f"kernel='numba' does not cover {reason}; use kernel='numpy'.")
-        self.kernel = load_kernel(quiet=quiet)
+        self.kernel = load_kernel()
         self._quiet = quiet
         self._first = True
         c, g, act, model = controller, controller.g, controller.actuator, controller.model
@@ -168,15 +163,11 @@ class CompiledStep:
         header[k.H_SEMI_IMPLICIT] = int(c.discretization == "semi-implicit")
         header[k.H_RHO_MEASURED] = int(c.rho_velocity == "measured")
         header[k.H_SATURATE] = int(act.u_max is not None)
-        supports = np.zeros((n, n), dtype=np.int64)
-        for i in range(n):
-            for joint in arm.model.supports[i + 1]:
-                if joint > 0:
-                    supports[i, joint - 1] = 1
-        strict = supports * (1 - np.eye(n, dtype=np.int64))
+        supports = model._support_mask
+        strict = supports & ~np.eye(n, dtype=bool)
         self.I = np.concatenate((header, np.asarray(c.adapted_index, dtype=np.int64)))
-        self.S = np.ascontiguousarray(np.stack((supports, strict)))
-        levers = np.array([np.asarray(arm.model.inertias[j].lever) for j in range(1, n + 1)])
+        self.S = np.stack((supports, strict)).astype(np.int64)
+        levers = model._levers
         K_s, K_s_tail = _blocks(g.K_s, 2 * n)
         K_o2, K_o2_tail = _blocks(g.K_o2, 2 * n)
         self.B = np.ascontiguousarray(np.concatenate((K_s, K_o2)), dtype=float)
@@ -202,11 +193,12 @@ class CompiledStep:
         self.F = np.concatenate([np.asarray(part, dtype=float).ravel() for part in vectors])
         self.inp = np.zeros(2 + 7 * n)
         self._inputs = self.inp[2:]
+        self._q = self.inp[2 : 2 + n]
         self._no_torque = np.zeros(n)
         size = c._layout[list(c._layout)[-1]].stop
         self._next = [np.empty(size), np.empty(size)]
         self._which = 0
-        self.x_dot = np.empty(size)
+        self._size = size
         self._state_names = tuple(c._layout)
         names: list[tuple[str, int]] = [
             ("e_q", n), ("s", dim), ("q_hat", n), ("v_hat", dim), ("q_t", n), ("v_t", dim),
@@ -230,7 +222,7 @@ class CompiledStep:
 
         The kernel itself returns nothing, which spares numba boxing an array.
         """
-        q = self.inp[2 : 2 + self.n]
+        q = self._q
         q_pin = q if self._identity else self._arm.to_pinocchio(q)
         place = pin.computeStaticRegressor(self._kin, self._kin_data, q_pin)
         jw = pin.computeJointJacobians(self._kin, self._kin_data)
@@ -273,11 +265,11 @@ class CompiledStep:
         The kernel does not check bounds, so a wrong size must never reach it.
         """
         x = np.ascontiguousarray(x, dtype=float)
-        if x.shape != self.x_dot.shape:
+        if x.shape != (self._size,):
             hint = " (call reset() before the first step)" if x.size == 0 else ""
             raise ShapeError(
                 f"the controller state has shape {x.shape}; this controller's state "
-                f"({', '.join(self._state_names)}) has shape {self.x_dot.shape}{hint}."
+                f"({', '.join(self._state_names)}) has shape ({self._size},){hint}."
             )
         return x
 
@@ -297,7 +289,7 @@ class CompiledStep:
         """The input u and the state derivative (a new array)."""
         x = self._state(x)
         self.fill(t, 0.0, meas, ref)
-        x_dot = np.empty_like(self.x_dot)
+        x_dot = np.empty(self._size)
         return self._call(x, x_dot), x_dot
 
 
