@@ -73,15 +73,24 @@ def _check_urdf(args: argparse.Namespace) -> int:
 
 
 # -- shared helpers -----------------------------------------------------------------------------
-def _out_dir(path: str | os.PathLike[str]) -> Path:
-    """The output folder, created if missing; refuse a path that is a file."""
+def _out_dir(path: str | os.PathLike[str], option: str = "--out") -> Path:
+    """The output folder, created if missing; refuse a path that is a file or not writable.
+
+    ``option`` names where the path came from, for the message (``--out`` or a study's
+    ``outputs.dir``).
+    """
     out = Path(path)
+    fix = f"give {option} a folder (it is created if missing); nothing was written."
     if out.exists() and not out.is_dir():
+        raise _OutputError(f"{option}: '{out}' exists and is a file, not a folder: {fix}")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
         raise _OutputError(
-            f"the output path '{out}' exists and is a file, not a folder: give --out a folder "
-            "(it is created if missing); nothing was written."
-        )
-    out.mkdir(parents=True, exist_ok=True)
+            f"{option}: cannot create the folder '{out}' ({err.strerror or err}): {fix}"
+        ) from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise _OutputError(f"{option}: the folder '{out}' is not writable: {fix}")
     return out
 
 
@@ -333,7 +342,12 @@ def _run(args: argparse.Namespace) -> int:
     from .studies import Study, summary_metrics, write_atomic
 
     study = _study_overrides(Study.from_toml(args.study), args)
-    out = _out_dir(args.out or study.outputs.dir or Path("results") / study.name)
+    if args.out:
+        out = _out_dir(args.out)
+    elif study.outputs.dir:
+        out = _out_dir(study.outputs.dir, f"outputs.dir of {args.study}")
+    else:
+        out = _out_dir(Path("results") / study.name)
     written = [write_atomic(out / "study.toml", study.to_toml())]
     print(f"Running {study!r} ...", flush=True)
     start = time.perf_counter()

@@ -37,7 +37,7 @@ def as_gain_matrix(
     Raises:
         GainError: wrong size, non-finite entries, asymmetry or not positive definite.
     """
-    arr = np.asarray(value, dtype=float)
+    arr = _numeric(value, name)
     if arr.ndim == 0:
         mat = float(arr) * np.eye(size)
     elif arr.ndim == 1:
@@ -69,6 +69,29 @@ def as_gain_matrix(
             )
     mat.setflags(write=False)
     return mat
+
+
+def _numeric(value: Any, name: str) -> np.ndarray:
+    """``value`` as a float array, or a GainError that names the gain and the value."""
+    if isinstance(value, str | bytes | bool | np.bool_) or value is None:
+        raise GainError(
+            f"gain {name} must be a number, a list of diagonal entries or a matrix; got {value!r}."
+        )
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise GainError(
+            f"gain {name} must be a number, a list of diagonal entries or a matrix; got {value!r}."
+        ) from None
+    if arr.ndim > 2:
+        raise GainError(f"gain {name} has {arr.ndim} dimensions; a gain has at most 2.")
+    if not np.all(np.isfinite(arr)):
+        raise GainError(f"gain {name} has non-finite entries: {value!r}.")
+    if arr.ndim <= 1 and arr.size and not np.all(arr > 0.0):
+        raise GainError(
+            f"gain {name} must be positive (a scalar or diagonal entries > 0); got {value!r}."
+        )
+    return arr
 
 
 @dataclass(frozen=True)
@@ -138,6 +161,12 @@ class BacksteppingGains:
     Gamma2: Any = None
     Gamma_f: Any = None
     _tags: tuple[str, ...] = field(default=(), repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        for name in ("K_L", "K_s", "c1", "K_o1", "K_o2", "K_q", "P", "Gamma1", "Gamma2", "Gamma_f"):
+            value = getattr(self, name)
+            if value is not None or name in ("K_L", "K_s", "c1", "K_o1", "K_o2", "K_q", "P"):
+                _numeric(value, name)
 
     @classmethod
     def paper(cls) -> BacksteppingGains:

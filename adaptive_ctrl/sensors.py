@@ -29,6 +29,9 @@ __all__ = ["Channel", "Measurement", "Sensors"]
 FloatArray = NDArray[np.floating[Any]]
 
 
+MAX_DELAY = 2**31 - 1  # samples; a run is refused anyway if the delay outlasts it
+
+
 @dataclass(frozen=True, slots=True)
 class Measurement:
     """What the controller reads at one sample.
@@ -118,6 +121,11 @@ class Channel:
             )
         if self.delay < 0:
             raise SensorError(f"Channel.delay must be non-negative, got {self.delay}")
+        if self.delay > MAX_DELAY:
+            raise SensorError(
+                f"Channel.delay is {self.delay} samples, more than {MAX_DELAY}: give the delay "
+                "in samples of the control period (e.g. 2 for 2 ms at 1 kHz)"
+            )
         object.__setattr__(self, "noise_std", std)
         object.__setattr__(self, "bias", bias)
         object.__setattr__(self, "bias_step", step)

@@ -31,8 +31,10 @@ inside the loop because this check reports them, with more context.
 from __future__ import annotations
 
 import math
+import numbers
 import sys
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -55,6 +57,7 @@ from .trajectories import Trajectory
 __all__ = ["simulate"]
 
 _INTEGRATORS = ("rk4", "solve_ivp")
+MAX_PERIODS = 500_000  # control periods a run may have unless max_periods says more
 _REFERENCE_BLOCK = 500  # samples of the reference evaluated per vectorised call
 _MODES = ("digital", "continuous")
 
@@ -78,6 +81,7 @@ def simulate(
     max_state: float = 1e6,
     ivp_options: Mapping[str, Any] | None = None,
     callback: Callable[[float, np.ndarray, np.ndarray], Any] | None = None,
+    max_periods: int = MAX_PERIODS,
 ) -> Result:
     """Simulate the closed loop (see the module docstring for the two loops).
 
@@ -113,20 +117,26 @@ def simulate(
             the desired q_d (both (n,), copies); for example
             ``adaptive_ctrl.viewer.LiveView(arm).as_callback()`` streams the run to a meshcat
             server as it is computed.
+        max_periods: the largest number of control periods ``duration / control_period`` that
+            a run may have (default 500 000: 500 s at 1 kHz, a few minutes of computing and
+            about 30 MB of log per joint). Raise it to run longer; a typo such as
+            ``control_period=1e-9`` is refused instead of running for hours.
 
     Returns:
         The :class:`~adaptive_ctrl.results.Result`, K + 1 samples at t_k = k T.
 
     Raises:
-        SimulationError: bad duration, period, substeps, integrator, mode or max_state, an
-            unknown initial_state key, or a plant built for another actuator.
+        SimulationError: bad duration, period, substeps, integrator, mode, seed or max_state,
+            more than ``max_periods`` periods, an unknown initial_state key, or a plant built
+            for another actuator.
         ShapeError: the trajectory, controller or actuator has another n than the arm, an
             initial state part is not (n,), or the controller returns u of another shape.
         TrajectoryError: the trajectory lacks a derivative the controller (or the log) needs.
         SensorError: the controller needs a torque measurement the sensors do not provide.
         SimulationDiverged: the state or the input went non-finite or past ``max_state``.
     """
-    T, K, substeps = _check_timing(duration, control_period, substeps, max_state)
+    T, K, substeps = _check_timing(duration, control_period, substeps, max_state, max_periods)
+    seed = _check_seed(seed)
     if integrator not in _INTEGRATORS:
         raise SimulationError(f"unknown integrator '{integrator}': use one of {_INTEGRATORS}.")
     if mode not in _MODES:
@@ -145,6 +155,7 @@ def simulate(
         substeps = _stable_substeps(actuator, T)
     if mode == "digital":
         sensors = _digital_sensors(sensors, controller, n)
+        _check_delays(sensors, K)
         if seed is not None:
             sensors.reset(seed)
         with_torque = sensors.has_torque_sensor
@@ -598,11 +609,22 @@ def _stable_substeps(actuator: Any, T: float) -> int:
     return max(1, math.ceil(T * fastest / 2.0))
 
 
+def _real(value: Any, name: str, unit: str) -> float:
+    """A real number given as an int or float (not a bool or a string), as a float."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
+        raise SimulationError(f"{name} must be a number [{unit}]; got {value!r}.")
+    return float(value)
+
+
 def _check_timing(
-    duration: float, control_period: float, substeps: int | None, max_state: float
+    duration: float,
+    control_period: float,
+    substeps: int | None,
+    max_state: float,
+    max_periods: int = MAX_PERIODS,
 ) -> tuple[float, int, int | None]:
-    duration = float(duration)
-    T = float(control_period)
+    duration = _real(duration, "duration", "s")
+    T = _real(control_period, "control_period", "s")
     if not (math.isfinite(duration) and duration > 0.0):
         raise SimulationError(f"duration must be positive and finite [s]; got {duration}.")
     if not (math.isfinite(T) and T > 0.0):
@@ -613,13 +635,37 @@ def _check_timing(
             "no control period; shorten the period or lengthen the run."
         )
     if substeps is not None and (
-        isinstance(substeps, bool) or int(substeps) != substeps or substeps < 1
+        isinstance(substeps, bool)
+        or not isinstance(substeps, numbers.Real)
+        or int(substeps) != substeps
+        or substeps < 1
     ):
         raise SimulationError(f"substeps must be an integer >= 1 (or None); got {substeps!r}.")
-    if not (float(max_state) > 0.0):
+    max_state = _real(max_state, "max_state", "state units")
+    if not (max_state > 0.0):
         raise SimulationError(f"max_state must be positive; got {max_state}.")
-    K = int(math.floor(duration / T + 1e-9))
+    if isinstance(max_periods, bool) or not isinstance(max_periods, numbers.Integral):
+        raise SimulationError(f"max_periods must be an integer; got {max_periods!r}.")
+    periods = duration / T
+    if periods > max_periods + 1e-9 * periods:
+        raise SimulationError(
+            f"duration {duration:g} s at control_period {T:g} s ({1.0 / T:g} Hz) is "
+            f"{periods:.3g} control periods, more than max_periods = {max_periods}: check the "
+            "rate and the duration, or pass a larger max_periods (the study key "
+            "'max_periods') to run it anyway."
+        )
+    K = int(math.floor(periods + 1e-9))
     return T, K, None if substeps is None else int(substeps)
+
+
+def _check_seed(seed: Any) -> int | None:
+    if seed is None:
+        return None
+    if isinstance(seed, bool | np.bool_) or not isinstance(seed, numbers.Integral) or seed < 0:
+        raise SimulationError(
+            f"seed must be a non-negative integer (or None to keep the sensors' own); got {seed!r}."
+        )
+    return int(seed)
 
 
 def _check_sizes(
@@ -669,6 +715,17 @@ def _digital_sensors(sensors: Sensors | None, controller: Controller, n: int) ->
     if sensors.n is not None and sensors.n != n:
         raise SensorError(f"the sensors are set up for n = {sensors.n} joints; the arm has {n}.")
     return sensors
+
+
+def _check_delays(sensors: Sensors, K: int) -> None:
+    for name in ("q", "q_dot", "tau"):
+        channel = getattr(sensors, name)
+        if channel is not None and channel.delay > K:
+            raise SensorError(
+                f"sensors.{name}: a delay of {channel.delay} samples is longer than the run "
+                f"({K} control periods), so the controller would only ever see the first "
+                f"measurement; use a delay below {K} samples (delays count control periods)."
+            )
 
 
 def _continuous_sensors(sensors: Sensors | None, controller: Controller) -> bool:
@@ -734,6 +791,8 @@ def _settings(
     ivp = timing["ivp_options"]
     return {
         "robot": arm.name,
+        "urdf": None if arm.urdf_path is None else str(Path(arm.urdf_path).resolve()),
+        "locked_joints": dict(arm.locked_joints),
         "n": arm.n,
         "controller": controller.name,
         "controller_repr": repr(controller),

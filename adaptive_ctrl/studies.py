@@ -279,6 +279,21 @@ def _vector(value: Any, path: str) -> tuple[float, ...]:
     return out
 
 
+def _rescale_windows(d: dict[str, Any], old_duration: float) -> None:
+    """Scale ``d``'s explicit metric windows to its duration, from ``old_duration``."""
+    windows = (d.get("outputs") or {}).get("windows")
+    duration = d.get("duration", old_duration)
+    if not windows or not _is_number(duration) or duration == old_duration:
+        return
+    pairs = all(
+        isinstance(w, list | tuple) and len(w) == 2 and all(_is_number(t) for t in w)
+        for w in windows
+    )
+    if pairs:  # anything else is left for from_dict to refuse, with its key path
+        scale = float(duration) / old_duration
+        d["outputs"]["windows"] = [[float(t0) * scale, float(t1) * scale] for t0, t1 in windows]
+
+
 def _strings_or_keyword(keywords: Sequence[str]) -> Check:
     def check(value: Any, path: str) -> Any:
         if isinstance(value, str):
@@ -879,6 +894,7 @@ _SCALARS: dict[str, _Key] = {
     "mode": _Key(_choice(("digital", "continuous"))),
     "substeps": _Key(_integer(minimum=1)),
     "integrator": _Key(_choice(("rk4", "solve_ivp"))),
+    "max_periods": _Key(_integer(minimum=1)),
 }
 
 
@@ -901,6 +917,9 @@ class Study:
         substeps: plant RK4 steps per control period; ``None`` (the default) lets
             :func:`~adaptive_ctrl.simulate.simulate` choose (1 unless the actuator is faster).
         integrator: ``"rk4"`` or ``"solve_ivp"``.
+        max_periods: the largest number of control periods (duration x rate) the study may
+            have; ``None`` (the default) is :data:`adaptive_ctrl.simulate.MAX_PERIODS`
+            (500 000). A larger study is refused unless it raises this.
     """
 
     name: str = "study"
@@ -919,6 +938,7 @@ class Study:
     substeps: int | None = None
     integrator: str = "rk4"
     outputs: OutputsSpec = field(default_factory=OutputsSpec)
+    max_periods: int | None = None
 
     # -- reading and writing --------------------------------------------------------------------
     @classmethod
@@ -967,10 +987,22 @@ class Study:
         try:
             with path.open("rb") as fh:
                 data = tomllib.load(fh)
+        except IsADirectoryError:
+            raise StudyError(f"'{path}' is a folder; give the study file (.toml).") from None
         except OSError as err:
             raise StudyError(f"cannot read the study file '{path}': {err.strerror}.") from err
+        except UnicodeDecodeError as err:
+            raise StudyError(
+                f"'{path}' is not UTF-8 text (byte {err.start}): a study file is TOML, which is "
+                "UTF-8; save it as UTF-8."
+            ) from None
         except tomllib.TOMLDecodeError as err:
             raise StudyError(f"'{path}' is not valid TOML: {err}.") from err
+        if not data:
+            raise StudyError(
+                f"'{path}' holds no settings: a study file sets at least its robot "
+                "([robot] source = ...); see the files in studies/ for examples."
+            )
         robot = data.get("robot")
         if isinstance(robot, dict) and isinstance(robot.get("source"), str):
             source = robot["source"]
@@ -987,7 +1019,7 @@ class Study:
         """The study as plain values (lists, dicts, numbers, strings); ``from_dict`` inverts it."""
         out: dict[str, Any] = {"format": _FORMAT}
         for key in _SCALARS:
-            if getattr(self, key) is not None:  # substeps = None: the simulator's choice
+            if getattr(self, key) is not None:  # None: the simulator's choice
                 out[key] = getattr(self, key)
         for key in _SECTIONS:
             out[key] = getattr(self, key).to_dict()
@@ -1004,14 +1036,18 @@ class Study:
     def with_values(self, values: Mapping[str, Any]) -> Study:
         """A copy with values set at dotted key paths, e.g. ``{"sensors.tau.noise_std": 0.1}``.
 
-        Missing tables on the way are created. Setting a sensor's ``noise_std`` drops its
-        ``variance`` and the other way round (two spellings of one setting). The result is
+        Missing tables on the way are created. A new ``duration`` rescales the metric windows
+        ``outputs.windows`` by new / old duration (a window [1, 2] of a 2 s run becomes [0.5, 1]
+        of a 1 s run: the same part of the run), unless the values set the windows too. Setting
+        a sensor's ``noise_std`` drops its ``variance`` and the other way round (two spellings of
+        one setting). The result is
         checked as :meth:`from_dict` does.
 
         Raises:
             StudyError: a path leads through a value that is not a table, or a value is invalid.
         """
         d = self.to_dict()
+        explicit_windows = any(k in ("outputs", "outputs.windows") for k in values)
         for dotted, value in values.items():
             parts = dotted.split(".")
             node = d
@@ -1024,11 +1060,19 @@ class Study:
             node[parts[-1]] = _thaw(value.tolist() if isinstance(value, np.ndarray) else value)
             if parts[0] == "sensors" and parts[-1] in _SPELLINGS:
                 node.pop(_SPELLINGS[parts[-1]], None)  # one setting, two spellings
+        if not explicit_windows:
+            _rescale_windows(d, self.duration)
         return Study.from_dict(d)
 
     def replace(self, **changes: Any) -> Study:
-        """A copy with top-level fields replaced (``dataclasses.replace``), checked."""
-        return Study.from_dict({**self.to_dict(), **_thaw_sections(changes)})
+        """A copy with top-level fields replaced (``dataclasses.replace``), checked.
+
+        A new duration rescales the metric windows, as in :meth:`with_values`.
+        """
+        d = {**self.to_dict(), **_thaw_sections(changes)}
+        if "outputs" not in changes:
+            _rescale_windows(d, self.duration)
+        return Study.from_dict(d)
 
     # -- checks across sections -----------------------------------------------------------------
     def _check_consistency(self) -> None:
@@ -1055,6 +1099,35 @@ class Study:
             raise StudyError(
                 f"rate: one control period (1 / {self.rate} s) is longer than the duration "
                 f"({self.duration} s)."
+            )
+        self._check_size()
+        for i, (t0, t1) in enumerate(self.outputs.windows or ()):
+            if t1 > self.duration * (1.0 + 1e-12):
+                raise StudyError(
+                    f"outputs.windows[{i}]: [{t0:g}, {t1:g}] s ends after the run (duration "
+                    f"{self.duration:g} s); a metric window lies within [0, duration]."
+                )
+        periods = self.duration * self.rate
+        for name in ("q", "q_dot", "tau"):
+            channel = getattr(self.sensors, name)
+            delay = channel.get("delay", 0) if channel else 0
+            if delay > periods:
+                raise StudyError(
+                    f"sensors.{name}.delay: {float(delay):.6g} samples is longer than the run "
+                    f"({periods:.0f} control periods), so the controller would only ever see "
+                    f"the first measurement; delays count control periods (2 = 2 ms at 1 kHz)."
+                )
+
+    def _check_size(self) -> None:
+        from .simulate import MAX_PERIODS
+
+        limit = MAX_PERIODS if self.max_periods is None else self.max_periods
+        periods = self.duration * self.rate
+        if periods > limit * (1.0 + 1e-12):
+            raise StudyError(
+                f"rate: {self.duration:g} s at {self.rate:g} Hz is {periods:.3g} control "
+                f"periods, more than max_periods = {limit}; check the rate and the duration, "
+                f"or set max_periods = {math.ceil(periods)} at the top of the study to run it."
             )
 
     @property
@@ -1133,6 +1206,8 @@ class Study:
             "mode": self.mode,
             "plant": plant,
         }
+        if self.max_periods is not None:
+            kwargs["max_periods"] = self.max_periods
         return BuiltStudy(arm, actuator, controller, trajectory, sensors, kwargs)
 
     def run(self, *, progress: bool | None = False) -> Result:
@@ -1210,14 +1285,19 @@ class Study:
             )
             initial = ObserverInitialState(**_thaw(c.initial))
             p = len(model.select(adapted)) if isinstance(adapted, str) else len(set(adapted))
-            sizes = {"q_hat": model.n, "v_hat": model.dim, "tau_hat": model.n, "theta_hat": p}
-            for name, size in sizes.items():
+            arm_name = model.arm.name
+            sizes = {
+                "q_hat": (model.n, f"one per joint of '{arm_name}'"),
+                "v_hat": (model.dim, f"6 per body of '{arm_name}', 1 per rotor"),
+                "tau_hat": (model.n, f"one per joint of '{arm_name}'"),
+                "theta_hat": (p, "one per adapted parameter"),
+            }
+            for name, (size, what) in sizes.items():
                 value = c.initial.get(name)
                 if isinstance(value, tuple) and len(value) != size:
                     raise StudyError(
                         f"controller.initial.{name}: has {len(value)} entries; it needs {size} "
-                        f"(arm '{model.arm.name}', {len(model.select(adapted))} adapted "
-                        "parameters)."
+                        f"({what})."
                     )
             if gains:
                 chosen = BacksteppingGains(**gains)

@@ -112,17 +112,44 @@ def _meshcat() -> Any:
 
 # -- inputs ----------------------------------------------------------------------------------
 def _as_arm(arm: Arm | str | os.PathLike[str] | None, result: Any) -> Arm:
+    """The arm to show: as given, else the one the result was simulated with.
+
+    A result knows its robot's name, URDF file and locked joints (``arm_name``,
+    ``settings["urdf"]``, ``settings["locked_joints"]``): the arm is loaded by name when the name
+    is a bundled or example-robot-data robot with that very URDF, else from the URDF file.
+    """
     if isinstance(arm, Arm):
         return arm
     if arm is not None:
         return load_arm(arm if isinstance(arm, str) else Path(arm))
     name = getattr(result, "arm_name", None)
-    if not name:
+    settings = getattr(result, "settings", None) or {}
+    urdf = settings.get("urdf") if isinstance(settings.get("urdf"), str) else None
+    locked = settings.get("locked_joints")
+    if not name and urdf is None:
         raise TypeError(
             "the viewer needs an arm: pass arm= (an Arm, a robot name or a URDF path), or a "
             "result with an arm_name."
         )
-    return load_arm(name)
+    by_name: Arm | None = None
+    if name:
+        try:
+            by_name = load_arm(name, locked_joints=locked, check_inertia=False)
+        except RobotLoadError:
+            by_name = None
+    if by_name is not None and (urdf is None or _same_file(by_name.urdf_path, urdf)):
+        return by_name
+    if urdf is not None and Path(urdf).is_file():
+        return load_arm(Path(urdf), locked_joints=locked, check_inertia=False)
+    where = f", and its URDF '{urdf}' is not a file here" if urdf else ""
+    raise RobotLoadError(
+        f"cannot reload the arm of this result: '{name}' is not a known robot{where}; pass "
+        "arm= (an Arm or the URDF path)."
+    )
+
+
+def _same_file(path: Path | None, other: str) -> bool:
+    return path is not None and Path(path).resolve() == Path(other).resolve()
 
 
 def _time_axis(t: Any) -> np.ndarray:
