@@ -3,6 +3,8 @@
 Every error the package raises on purpose derives from :class:`AdaptiveCtrlError`. Errors about
 bad input also derive from the matching builtin (``ValueError``, ``TypeError``, ``ImportError``),
 so that generic handlers keep working. Messages say what was wrong and what would be right.
+:class:`SweepTerminated` is the one exception outside the hierarchy: an interrupt (SIGTERM during a
+sweep), not an error, so it derives from ``KeyboardInterrupt``.
 """
 
 from __future__ import annotations
@@ -86,3 +88,24 @@ class StudyError(AdaptiveCtrlError, ValueError):
 
 class MissingExtraError(AdaptiveCtrlError, ImportError):
     """An optional dependency is needed but not installed."""
+
+
+class ResultFileError(SimulationError):
+    """A saved Result cannot be written or read back.
+
+    The file is missing, not an ``.npz`` archive, truncated or corrupted, or its entries or
+    metadata disagree with what :meth:`~adaptive_ctrl.results.Result.save` writes. A
+    :class:`SimulationError` (and so a ``ValueError``), as every refused Result file was before.
+    """
+
+
+class SchedulerError(AdaptiveCtrlError, ConnectionError):
+    """The Dask scheduler of a sweep cannot be reached."""
+
+
+class SweepTerminated(KeyboardInterrupt):
+    """A sweep received SIGTERM; it stops as on Ctrl-C (the finished runs stay stored).
+
+    Not an error but an interrupt: a ``KeyboardInterrupt``, so that ``except Exception`` does not
+    swallow it, and the one exception of the package outside :class:`AdaptiveCtrlError`.
+    """

@@ -19,7 +19,7 @@ from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
-from .exceptions import ShapeError, SimulationError
+from .exceptions import ResultFileError, ShapeError, SimulationError
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
@@ -40,6 +40,14 @@ _JOINT_FIELDS = (
     "meas_tau",
 )
 _FORMAT = "adaptive_ctrl.Result/1"
+#: The keys of a saved Result's metadata and their JSON types.
+_META_TYPES: dict[str, tuple[type, str]] = {
+    "format": (str, "a string"),
+    "arm_name": (str, "a string"),
+    "settings": (dict, "an object"),
+    "signals": (dict, "an object"),
+    "meas_tau": (bool, "a boolean"),
+}
 
 
 @dataclass(eq=False)
@@ -241,14 +249,38 @@ class Result:
         The arrays are stored as they are (dtype and bits); the settings as a JSON string. The
         file is written to a temporary file in the same folder and moved over ``path`` with
         ``os.replace``, so a crash leaves either the old file or the new one, never half of one.
+        A missing folder is created (with its parents); a folder at ``path`` is never replaced.
 
         Args:
             path: the file to write (no suffix is added).
 
         Returns:
             The path written.
+
+        Raises:
+            ResultFileError: ``path`` is a folder, or its folder is a file or cannot be created
+                (the message names the path).
+            OSError: the file cannot be written (disk full, no permission); an existing file at
+                ``path`` is then left as it was.
         """
         target = Path(path)
+        if target.is_dir():
+            raise ResultFileError(
+                f"cannot save the Result to '{target}': it is a folder; give a file path such "
+                f"as '{target / 'run.npz'}'."
+            )
+        folder = target.parent
+        if folder.exists() and not folder.is_dir():
+            raise ResultFileError(
+                f"cannot save the Result to '{target}': '{folder}' is a file, not a folder."
+            )
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise ResultFileError(
+                f"cannot save the Result to '{target}': its folder '{folder}' cannot be created "
+                f"({err.strerror or err})."
+            ) from err
         arrays: dict[str, np.ndarray] = {"t": self.t}
         for name in _JOINT_FIELDS:
             value = getattr(self, name)
@@ -271,23 +303,100 @@ class Result:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Result:
-        """Read a Result written by :meth:`save`.
+        """Read a Result written by :meth:`save`, checking everything it reads.
+
+        The file must be a complete ``.npz`` archive whose metadata (``__meta__``, a JSON object
+        with ``format``, ``arm_name``, ``settings``, ``signals`` and ``meas_tau`` of the right
+        types) describes its entries: ``t`` (N,) floats, every joint field (N, n) real numbers
+        (``meas_tau`` exactly when the metadata says so), and each signal numbers with N rows.
 
         Raises:
-            SimulationError: the file is not a saved Result.
+            ResultFileError: the file is missing, a folder, empty, not a zip/npz file, truncated
+                or corrupted, or its metadata or entries are not those of a saved Result (the
+                message names the file and what is wrong). A :class:`SimulationError`.
         """
-        with np.load(Path(path), allow_pickle=False) as data:
-            if "__meta__" not in data.files:
-                raise SimulationError(f"'{path}' is not a saved Result (no __meta__ entry).")
-            meta = json.loads(str(data["__meta__"]))
-            if meta.get("format") != _FORMAT:
-                raise SimulationError(
-                    f"'{path}' has format {meta.get('format')!r}; expected {_FORMAT!r}."
+        source = Path(path)
+        entries = _read_npz(source)
+        where = f"Result file '{source}'"
+        meta = _read_meta(where, entries.pop("__meta__", None))
+        signal_entries: dict[str, str] = meta["signals"]
+        expected = {"t", *_JOINT_FIELDS}
+        if not meta["meas_tau"]:
+            expected.discard("meas_tau")
+        missing = [name for name in ("t", *_JOINT_FIELDS) if name in expected - set(entries)]
+        if missing:
+            names = ", ".join(f"'{name}'" for name in missing)
+            verb = "is" if len(missing) == 1 else "are"
+            hint = (
+                " (its metadata says the run had a torque sensor)" if "meas_tau" in missing else ""
+            )
+            raise ResultFileError(
+                f"{where}: field{'s' if len(missing) > 1 else ''} {names} {verb} missing{hint}; "
+                f"a saved Result has t, {', '.join(_JOINT_FIELDS)}."
+            )
+        for entry in signal_entries:
+            if entry not in entries:
+                raise ResultFileError(
+                    f"{where}: the entry {entry!r} of signal {signal_entries[entry]!r} is missing."
                 )
-            fields = {name: data[name] for name in ("t", *_JOINT_FIELDS) if name in data.files}
-            signals = {key: data[entry] for entry, key in meta["signals"].items()}
+        unknown = sorted(set(entries) - expected - set(signal_entries))
+        if unknown:
+            hint = (
+                " (its metadata says the run had no torque sensor)"
+                if unknown == ["meas_tau"]
+                else ""
+            )
+            raise ResultFileError(
+                f"{where}: it has an entry {unknown[0]!r} that its metadata does not "
+                f"describe{hint}; a saved Result has t, the joint fields and the listed signals."
+            )
+        t = entries["t"]
+        if t.dtype.kind != "f" or t.ndim != 1:
+            raise ResultFileError(
+                f"{where}: field 't' is a {t.dtype} array of shape {t.shape}; expected the "
+                "sample times, floats of shape (N,)."
+            )
+        N = t.shape[0]
+        q = entries["q"]
+        if q.dtype.kind not in "iuf" or q.ndim != 2:
+            raise ResultFileError(
+                f"{where}: field 'q' is a {q.dtype} array of shape {q.shape}; expected real "
+                f"numbers of shape (N, n) = ({N}, n)."
+            )
+        for name in _JOINT_FIELDS:
+            if name not in entries:
+                continue
+            value = entries[name]
+            if value.dtype.kind not in "iuf":
+                raise ResultFileError(
+                    f"{where}: field {name!r} has dtype {value.dtype}; expected real numbers."
+                )
+            if value.ndim != 2 or value.shape[0] != N:
+                raise ResultFileError(
+                    f"{where}: field {name!r} has shape {value.shape}: "
+                    f"{value.shape[0] if value.ndim else 0} samples, t has {N}; expected "
+                    f"({N}, n)."
+                )
+            if value.shape != q.shape:
+                raise ResultFileError(
+                    f"{where}: field {name!r} has shape {value.shape}; expected {q.shape} like q."
+                )
+        signals = {}
+        for entry, key in signal_entries.items():
+            value = entries[entry]
+            if value.dtype.kind not in "biufc":
+                raise ResultFileError(
+                    f"{where}: signal {key!r} has dtype {value.dtype}; expected numbers."
+                )
+            samples = value.shape[0] if value.ndim else 0
+            if value.ndim == 0 or samples != N:
+                raise ResultFileError(
+                    f"{where}: signal {key!r} has {samples} samples, t has {N} (its shape is "
+                    f"{value.shape}; expected ({N}, ...))."
+                )
+            signals[key] = value
         return cls(
-            **fields,
+            **{name: entries[name] for name in ("t", *_JOINT_FIELDS) if name in entries},
             signals=signals,
             settings=meta["settings"],
             arm_name=meta["arm_name"],
@@ -329,6 +438,121 @@ def _columns(name: str, value: np.ndarray) -> Mapping[str, np.ndarray]:
     flat = value.reshape(value.shape[0], -1)
     index = np.ndindex(*value.shape[1:])
     return {f"{name}[{','.join(str(i) for i in idx)}]": flat[:, k] for k, idx in enumerate(index)}
+
+
+def _json_type(value: Any) -> str:
+    if isinstance(value, bool):
+        return "boolean"
+    if isinstance(value, int | float):
+        return "number"
+    names = {str: "string", dict: "object", list: "array", type(None): "null"}
+    return names.get(type(value), type(value).__name__)
+
+
+def _read_npz(path: Path) -> dict[str, np.ndarray]:
+    """Every entry of the npz file ``path``; ResultFileError for anything that is not one."""
+    where = f"Result file '{path}'"
+    try:
+        fh = open(path, "rb")  # closed by the with below, also when parsing fails
+    except FileNotFoundError as err:
+        raise ResultFileError(
+            f"{where} does not exist; give the path of a file written by Result.save."
+        ) from err
+    except IsADirectoryError as err:
+        raise ResultFileError(
+            f"{where} is a folder; give the path of a file written by Result.save."
+        ) from err
+    except OSError as err:
+        raise ResultFileError(f"{where} cannot be read: {err.strerror or err}.") from err
+    with fh:
+        head = fh.read(8)
+        if not head:
+            raise ResultFileError(
+                f"{where} is empty (0 bytes), not a saved Result; it was cut off or never written."
+            )
+        if not head.startswith((b"PK\x03\x04", b"PK\x05\x06")):
+            kind = "a .npy array file" if head.startswith(b"\x93NUMPY") else f"starts with {head!r}"
+            raise ResultFileError(
+                f"{where} is not a zip/npz file ({kind}); Result.load reads the .npz files that "
+                "Result.save writes."
+            )
+        fh.seek(0)
+        try:
+            data = np.load(fh, allow_pickle=False)
+        except Exception as err:  # any failure to parse the archive means a damaged file
+            raise ResultFileError(
+                f"{where} is truncated or corrupted: it starts like a zip/npz file but its zip "
+                f"directory cannot be read ({type(err).__name__}: {err}); save the run again."
+            ) from err
+        entries: dict[str, np.ndarray] = {}
+        with data:
+            for name in data.files:
+                try:
+                    entries[name] = data[name]
+                except Exception as err:  # as above: bad CRC, short data, bad header, pickle
+                    raise ResultFileError(
+                        f"{where} is truncated or corrupted: its entry {name!r} cannot be read "
+                        f"({type(err).__name__}: {err}); save the run again."
+                    ) from err
+                if not isinstance(entries[name], np.ndarray):  # numpy hands back other bytes
+                    raise ResultFileError(
+                        f"{where} is corrupted: its entry {name!r} is not a .npy array (its "
+                        "header is damaged); save the run again."
+                    )
+    return entries
+
+
+def _read_meta(where: str, value: np.ndarray | None) -> dict[str, Any]:
+    """The checked metadata of a saved Result, from its ``__meta__`` entry."""
+    if value is None:
+        raise ResultFileError(
+            f"{where} is not a saved Result (no __meta__ entry; Result.save writes one with the "
+            "metadata)."
+        )
+    if value.ndim != 0 or value.dtype.kind != "U":
+        raise ResultFileError(
+            f"{where}: its metadata (__meta__) is a {value.dtype} array of shape {value.shape}; "
+            "expected one JSON string."
+        )
+    try:
+        meta = json.loads(str(value))
+    except (ValueError, RecursionError) as err:
+        raise ResultFileError(
+            f"{where}: its metadata (__meta__) is not valid JSON ({err})."
+        ) from err
+    keys = ", ".join(_META_TYPES)
+    if not isinstance(meta, dict):
+        raise ResultFileError(
+            f"{where}: its metadata (__meta__) is a JSON {_json_type(meta)}; expected an object "
+            f"with the keys {keys}."
+        )
+    if "format" in meta and meta["format"] != _FORMAT:
+        raise ResultFileError(f"{where} has format {meta['format']!r}; expected {_FORMAT!r}.")
+    for key, (kind, name) in _META_TYPES.items():
+        if key not in meta:
+            raise ResultFileError(
+                f"{where}: its metadata key {key!r} is missing; a saved Result's metadata has "
+                f"{keys}."
+            )
+        if not isinstance(meta[key], kind):
+            raise ResultFileError(
+                f"{where}: its metadata {key!r} is a JSON {_json_type(meta[key])}; expected {name}."
+            )
+    seen: set[str] = set()
+    for entry, key in meta["signals"].items():
+        if not isinstance(key, str):
+            raise ResultFileError(
+                f"{where}: its metadata names signal entry {entry!r} with a JSON "
+                f"{_json_type(key)}; expected a string."
+            )
+        if key in seen:
+            raise ResultFileError(f"{where}: its metadata lists signal {key!r} twice.")
+        if entry in ("t", "__meta__", *_JOINT_FIELDS):
+            raise ResultFileError(
+                f"{where}: its metadata lists the field {entry!r} as signal {key!r}."
+            )
+        seen.add(key)
+    return meta
 
 
 def write_atomically(target: str | os.PathLike[str], write: Callable[[IO[bytes]], Any]) -> Path:

@@ -1,12 +1,13 @@
 """Properties of Result: exact files, the DataFrame view, metrics, slicing, validation."""
 
+import json
 import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from adaptive_ctrl.exceptions import ShapeError, SimulationError
+from adaptive_ctrl.exceptions import ResultFileError, ShapeError, SimulationError
 from adaptive_ctrl.results import Result
 
 
@@ -203,3 +204,94 @@ def test_saved_file_has_the_normal_mode(tmp_path):
     result = Result(t, z, z, z, z, z, z, z, z, z)
     path = result.save(tmp_path / "run.npz")
     assert os.stat(path).st_mode & 0o777 == os.stat(probe).st_mode & 0o777
+
+
+# -- damaged files ------------------------------------------------------------------------------
+def _entries(path: Path) -> dict:
+    with np.load(path) as data:
+        return {name: data[name] for name in data.files}
+
+
+def _rewrite(path: Path, entries: dict) -> Path:
+    np.savez(path, allow_pickle=False, **entries)
+    return path
+
+
+def _damaged_files(tmp_path: Path) -> dict[str, tuple[Path, str]]:
+    """Each damaged file and a phrase its error must contain."""
+    path = _result(np.random.default_rng(5)).save(tmp_path / "run.npz")
+    raw = path.read_bytes()
+    entries = _entries(path)
+    meta = json.loads(str(entries["__meta__"]))
+    out: dict[str, tuple[Path, str]] = {}
+
+    def put(name: str, content: bytes, phrase: str) -> None:
+        (tmp_path / name).write_bytes(content)
+        out[name] = (tmp_path / name, phrase)
+
+    put("truncated.npz", raw[: len(raw) // 2], "truncated")
+    flipped = bytearray(raw)
+    flipped[len(raw) // 3] ^= 0xFF
+    put("corrupted.npz", bytes(flipped), "corrupted")
+    put("empty.npz", b"", "empty (0 bytes)")
+    put("text.npz", b"t,q\n0,1\n", "not a zip/npz file")
+    no_q = {k: v for k, v in entries.items() if k != "q"}
+    out["no_q.npz"] = (_rewrite(tmp_path / "no_q.npz", no_q), "field 'q' is missing")
+    short = {**entries, "signal_0000": entries["signal_0000"][:5]}
+    out["short.npz"] = (
+        _rewrite(tmp_path / "short.npz", short),
+        "signal 'V' has 5 samples, t has 50",
+    )
+    bad_json = {**entries, "__meta__": np.array("{'format': 1")}
+    out["bad_json.npz"] = (
+        _rewrite(tmp_path / "bad_json.npz", bad_json),
+        "metadata (__meta__) is not valid JSON",
+    )
+    no_key = {**entries, "__meta__": np.array(json.dumps({**meta, "signals": None}))}
+    out["no_key.npz"] = (
+        _rewrite(tmp_path / "no_key.npz", no_key),
+        "metadata 'signals' is a JSON null; expected an object",
+    )
+    text_u = {**entries, "u": entries["u"].astype(str)}
+    out["text_u.npz"] = (_rewrite(tmp_path / "text_u.npz", text_u), "field 'u' has dtype <U")
+    wide = {**entries, "tau": np.zeros((50, 4))}
+    out["wide.npz"] = (_rewrite(tmp_path / "wide.npz", wide), "expected (50, 3) like q")
+    return out
+
+
+def test_load_refuses_every_damaged_file_with_one_error(tmp_path: Path):
+    """Each damaged file raises ResultFileError naming the file and what is wrong.
+
+    Truncated, corrupted, empty, text, a missing field, a short signal, bad metadata, bad dtypes
+    and shapes.
+    """
+    for name, (path, phrase) in _damaged_files(tmp_path).items():
+        with pytest.raises(ResultFileError) as info:
+            Result.load(path)
+        message = str(info.value)
+        assert str(path) in message, name
+        assert phrase in message, (name, message)
+        assert isinstance(info.value, SimulationError) and isinstance(info.value, ValueError)
+
+
+def test_load_of_a_missing_file_or_a_folder(tmp_path: Path):
+    """A missing path or a folder: ResultFileError saying so."""
+    with pytest.raises(ResultFileError, match="does not exist"):
+        Result.load(tmp_path / "nope.npz")
+    with pytest.raises(ResultFileError, match="is a folder"):
+        Result.load(tmp_path)
+
+
+def test_save_to_a_folder_is_refused_and_a_missing_folder_is_created(tmp_path: Path):
+    """save() to a folder names it and leaves it; a missing parent folder is created."""
+    result = _result(np.random.default_rng(6))
+    (tmp_path / "keep").mkdir()
+    (tmp_path / "keep" / "inside.txt").write_text("keep me")
+    with pytest.raises(ResultFileError, match=r"it is a folder; give a file path such as"):
+        result.save(tmp_path / "keep")
+    assert (tmp_path / "keep" / "inside.txt").read_text() == "keep me"
+    path = result.save(tmp_path / "new" / "deeper" / "run.npz")
+    _assert_identical(result, Result.load(path))
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ResultFileError, match="is a file, not a folder"):
+        result.save(tmp_path / "file" / "run.npz")
