@@ -120,9 +120,16 @@ def _workers(value: int | None) -> int:
     A worker process spends about 3 s importing the package and loading the controller kernel,
     longer than one of the paper's 10 s runs takes (1.5 s): on 2 cores the four runs finish
     sooner in this process (6 s) than on two workers (8 s).
+
+    Raises:
+        StudyError: ``value`` is less than 1.
     """
     if value is not None:
-        return max(1, value)
+        if value < 1:
+            from .exceptions import StudyError
+
+            raise StudyError(f"--workers must be >= 1 (the number of processes); got {value}.")
+        return value
     cores = os.cpu_count() or 1
     return 1 if cores <= 2 else min(4, cores)
 
@@ -396,7 +403,14 @@ def _markdown_table(rows: list[dict[str, Any]], columns: Sequence[tuple[str, str
 def _run_sweep_command(
     sweep: Any, out: Path, args: argparse.Namespace
 ) -> tuple[Any, list[Path], float]:
-    from .sweeps import run_sweep
+    """Run the sweep into ``out/runs``; on Ctrl-C or SIGTERM say what is stored, then stop.
+
+    Ctrl-C ends the command with status 130 (as before), SIGTERM with 143 (128 + 15, what a
+    shell reports for a process that SIGTERM killed); either way the worker processes are ended
+    and a rerun of the same command finishes the other runs.
+    """
+    from .exceptions import SweepTerminated
+    from .sweeps import count_stored, run_sweep
 
     executor = _executor(args)
     store = out / "runs"
@@ -418,13 +432,17 @@ def _run_sweep_command(
             keep_results=args.keep_results,
             progress=sys.stderr.isatty(),
         )
-    except KeyboardInterrupt:
-        stored = len(list(store.glob("*.json")))
+    except KeyboardInterrupt as err:
+        stored = count_stored(sweep, store, keep_results=args.keep_results)
         print(
             f"\nInterrupted: {stored} of {total} runs are stored in {store}/; run the same "
             "command again to finish the others.",
             file=sys.stderr,
+            flush=True,
         )
+        if isinstance(err, SweepTerminated):
+            print("adaptive-ctrl: terminated (SIGTERM).", file=sys.stderr, flush=True)
+            raise SystemExit(143) from None
         raise
     elapsed = time.perf_counter() - start
     cached = int(df["cached"].sum())
@@ -559,6 +577,17 @@ def _sweep_study(args: argparse.Namespace) -> int:
 
 # -- the parser ---------------------------------------------------------------------------------
 def _add_sweep_options(p: argparse.ArgumentParser) -> None:
+    def workers(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = 0
+        if value < 1:
+            raise argparse.ArgumentTypeError(
+                f"--workers must be an integer >= 1 (the number of worker processes); got {text!r}"
+            )
+        return value
+
     p.add_argument(
         "--executor",
         choices=("process", "dask", "serial"),
@@ -569,7 +598,7 @@ def _add_sweep_options(p: argparse.ArgumentParser) -> None:
         "--scheduler", default=None, help="a Dask scheduler address, e.g. tcp://10.0.0.5:8786"
     )
     p.add_argument(
-        "--workers", type=int, default=None, help="worker processes (default: the CPU count)"
+        "--workers", type=workers, default=None, help="worker processes (default: the CPU count)"
     )
     p.add_argument("--keep-results", action="store_true", help="store every run's Result too")
 

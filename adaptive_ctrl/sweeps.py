@@ -22,19 +22,31 @@ controllers (a) and (b) against the torque sensor's noise level and fault size.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
+import logging
 import math
 import multiprocessing
+import numbers
 import os
+import signal
+import threading
 import time
-from collections.abc import Callable, Generator, Mapping, Sequence
+from collections.abc import Callable, Generator, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .exceptions import MissingExtraError, SimulationDiverged, StudyError
+from .exceptions import (
+    AdaptiveCtrlError,
+    MissingExtraError,
+    SchedulerError,
+    SimulationDiverged,
+    StudyError,
+    SweepTerminated,
+)
 from .studies import Study, iter_flat_metrics, paper_study, summary_metrics, write_atomic
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -52,6 +64,7 @@ __all__ = [
     "any_arm_study",
     "any_arm_sweep",
     "any_arm_table",
+    "count_stored",
     "noise_figures",
     "noise_sensitivity",
     "noise_summary",
@@ -61,6 +74,9 @@ __all__ = [
 
 _RECORD_FORMAT = "adaptive_ctrl.SweepRun/1"
 _EXECUTORS = ("process", "dask", "serial")
+#: How long [s] the Dask executor waits to reach a scheduler given by its address.
+DASK_CONNECT_TIMEOUT = 5.0
+_log = logging.getLogger(__name__)
 Window = tuple[float | None, float | None]
 
 
@@ -196,6 +212,20 @@ def _check_executor(executor: str) -> None:
         raise StudyError(f"executor: unknown value {executor!r}; allowed values: {_EXECUTORS}.")
 
 
+def _check_workers(max_workers: int | None) -> None:
+    if max_workers is None:
+        return
+    if (
+        isinstance(max_workers, bool)
+        or not isinstance(max_workers, numbers.Integral)
+        or max_workers < 1
+    ):
+        raise StudyError(
+            f"max_workers must be an integer >= 1 (the number of worker processes), or None for "
+            f"the CPU count; got {max_workers!r}."
+        )
+
+
 def _map_unordered(
     fn: Callable[..., Any],
     jobs: Sequence[tuple[Any, ...]],
@@ -204,8 +234,13 @@ def _map_unordered(
     scheduler: Any,
     max_workers: int | None,
 ) -> Generator[tuple[int, Any], None, None]:
-    """Yield (job index, fn(*job)) as the jobs finish; closing the generator cancels the rest."""
+    """Yield (job index, fn(*job)) as the jobs finish; closing the generator cancels the rest.
+
+    Closed early (an interrupt, an error, or the caller stops), the process pool ends its worker
+    processes at once instead of letting their runs finish.
+    """
     _check_executor(executor)
+    _check_workers(max_workers)
     if not jobs:
         return
     if executor == "serial":
@@ -222,6 +257,7 @@ def _map_unordered(
             compiled.warmup()
         context = multiprocessing.get_context("spawn")
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=context)
+        finished = False
         try:
             futures = {pool.submit(fn, *args): i for i, args in enumerate(jobs)}
             pending = set(futures)
@@ -229,10 +265,28 @@ def _map_unordered(
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for future in sorted(done, key=futures.__getitem__):
                     yield futures[future], _result(future, jobs[futures[future]])
+            finished = True
         finally:
+            if not finished:
+                _end_workers(pool)
             pool.shutdown(wait=True, cancel_futures=True)
         return
     yield from _map_dask(fn, jobs, scheduler=scheduler, max_workers=max_workers)
+
+
+def _end_workers(pool: ProcessPoolExecutor) -> None:
+    """End the pool's worker processes now (their runs are abandoned; nothing is stored)."""
+    # The executor has no public way to do this before Python 3.14 (terminate_workers).
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    for process in processes:
+        process.join(timeout=5.0)
+        if process.is_alive():  # pragma: no cover - a worker that ignores SIGTERM
+            process.kill()
+            process.join()
 
 
 def _map_dask(
@@ -260,7 +314,16 @@ def _map_dask(
         client = Client(cluster)
         own = True
     elif isinstance(scheduler, str):
-        client, own = Client(scheduler), True
+        try:
+            client = Client(scheduler, timeout=DASK_CONNECT_TIMEOUT)
+        except (OSError, ValueError) as err:  # TimeoutError is an OSError
+            raise SchedulerError(
+                f"cannot reach the Dask scheduler at {scheduler!r} within "
+                f"{DASK_CONNECT_TIMEOUT:g} s ({type(err).__name__}: {err}); start a scheduler "
+                "there (dask scheduler), or drop --scheduler (scheduler=None) to run on this "
+                "machine."
+            ) from err
+        own = True
     else:
         client, own = scheduler, False  # an existing Client
     futures = []
@@ -309,14 +372,141 @@ def _describe_job(args: tuple[Any, ...]) -> str:
 # ---------------------------------------------------------------------------------------------
 
 
-def _load_record(path: Path) -> dict[str, Any] | None:
+#: The fields of a stored run's record and the JSON types they may have.
+_RECORD_FIELDS: dict[str, tuple[type, ...]] = {
+    "format": (str,),
+    "key": (str,),
+    "status": (str,),
+    "error": (str, type(None)),
+    "diverged_at": (int, float, type(None)),
+    "elapsed_s": (int, float),
+    "metrics": (dict,),
+    "study": (dict,),
+    "values": (dict,),
+}
+
+
+class _InvalidEntry(AdaptiveCtrlError, ValueError):
+    """A stored run's file is not what run_sweep writes (the message says why)."""
+
+    def __init__(self, path: Path, reason: str) -> None:
+        super().__init__(f"'{path}': {reason}")
+        self.path = path
+        self.reason = reason
+
+
+def _read_record(path: Path, key: str) -> dict[str, Any]:
+    """The stored record of run ``key`` at ``path``, checked; _InvalidEntry if it is not one."""
     try:
-        record = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    if not isinstance(record, dict) or record.get("format") != _RECORD_FORMAT:
-        return None
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as err:
+        raise _InvalidEntry(path, f"cannot be read ({err})") from err
+    try:
+        record = json.loads(text)
+    except (ValueError, RecursionError) as err:
+        raise _InvalidEntry(path, f"is not valid JSON ({err})") from err
+    if not isinstance(record, dict):
+        raise _InvalidEntry(path, f"holds a JSON {type(record).__name__}, not a run's record")
+    if record.get("format") != _RECORD_FORMAT:
+        raise _InvalidEntry(
+            path, f"has format {record.get('format')!r}, expected {_RECORD_FORMAT!r}"
+        )
+    for name, types in _RECORD_FIELDS.items():
+        if name not in record:
+            raise _InvalidEntry(path, f"has no field {name!r}")
+        value = record[name]
+        if isinstance(value, bool) or not isinstance(value, types):
+            raise _InvalidEntry(path, f"field {name!r} has the wrong type ({value!r})")
+    if record["key"] != key:
+        raise _InvalidEntry(path, f"holds run {record['key']!r}, not {key!r}")
+    if record["status"] not in ("ok", "diverged"):
+        raise _InvalidEntry(path, f"has status {record['status']!r}, expected 'ok' or 'diverged'")
     return record
+
+
+def _read_stored(store: Path, key: str, keep_results: bool) -> dict[str, Any] | None:
+    """The checked record of a stored run; None if it is not stored (no JSON file).
+
+    Raises:
+        _InvalidEntry: its JSON, or with ``keep_results`` its npz, is damaged or not its run's.
+    """
+    from .results import Result
+
+    path = store / f"{key}.json"
+    if not path.exists():
+        return None
+    record = _read_record(path, key)
+    if keep_results:
+        npz = store / f"{key}.npz"
+        if not npz.exists():
+            return None  # stored before results were kept: run it again for its Result
+        try:
+            Result.load(npz)
+        except AdaptiveCtrlError as err:
+            raise _InvalidEntry(npz, f"does not load as a Result ({err})") from err
+    return record
+
+
+def _move_aside(path: Path) -> Path:
+    """Rename a damaged file to ``<name>.corrupt`` (``.corrupt.1``, ... if that is taken)."""
+    target = path.with_name(f"{path.name}.corrupt")
+    i = 0
+    while target.exists():
+        i += 1
+        target = path.with_name(f"{path.name}.corrupt.{i}")
+    os.replace(path, target)
+    return target
+
+
+def count_stored(
+    sweep: Sweep, store_dir: str | os.PathLike[str], *, keep_results: bool = False
+) -> int:
+    """How many of the sweep's runs the store holds, as :func:`run_sweep` would read them.
+
+    Only each run's JSON record is checked (its npz, with ``keep_results``, only for being
+    there: the record is written after it), so counting is quick.
+    """
+    store = Path(store_dir)
+    count = 0
+    for run in sweep.runs():
+        try:
+            _read_record(store / f"{run.key}.json", run.key)
+        except _InvalidEntry:
+            continue
+        if not keep_results or (store / f"{run.key}.npz").exists():
+            count += 1
+    return count
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """While the block runs, SIGTERM raises SweepTerminated (a KeyboardInterrupt) once.
+
+    Installed only in the main thread and only over the default action (a handler the program
+    set itself is left alone); the previous handler is restored afterwards. A second SIGTERM
+    while the sweep stops is ignored, so that the clean-up finishes.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.getsignal(signal.SIGTERM)
+    if previous != signal.SIG_DFL:
+        yield
+        return
+    fired = False
+
+    def handler(signum: int, frame: Any) -> None:
+        nonlocal fired
+        if fired:
+            return
+        fired = True
+        raise SweepTerminated(f"the sweep received signal {signal.Signals(signum).name}")
+
+    signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def run_sweep(
@@ -338,6 +528,18 @@ def run_sweep(
     run that diverges is stored with status ``"diverged"`` and NaN metrics; any other error
     stops the sweep (the runs finished so far stay stored).
 
+    Each stored run is checked before it counts: its JSON must parse, be a run record (format,
+    key, status, metrics, study, values, ... of the right types) and carry the run's key, and
+    with ``keep_results`` its npz must load through :meth:`Result.load
+    <adaptive_ctrl.results.Result.load>`. A damaged file is never deleted: it is renamed to
+    ``<file>.corrupt`` (``.corrupt.1``, ... if taken), a warning on the ``adaptive_ctrl.sweeps``
+    logger says so, and the run executes again.
+
+    SIGTERM stops the sweep as Ctrl-C does: while it runs (in the main thread, when SIGTERM has
+    its default action) a SIGTERM raises :class:`~adaptive_ctrl.exceptions.SweepTerminated`, a
+    ``KeyboardInterrupt``; the worker processes are ended, the finished runs stay stored, and
+    the previous handler is restored when the sweep returns or stops.
+
     Args:
         sweep: the sweep.
         store_dir: the store folder (created if missing).
@@ -358,13 +560,40 @@ def run_sweep(
         metrics as ``"<window>.<name>"`` (e.g. ``"late.rms_e_q_norm"``, ``"late.chatter[0]"``).
 
     Raises:
-        StudyError: an unknown executor, or the store path is a file.
+        StudyError: an unknown executor, ``max_workers`` < 1, or the store path is a file.
         MissingExtraError: the Dask executor without dask.distributed.
+        SchedulerError: the Dask scheduler at ``scheduler`` cannot be reached within
+            :data:`DASK_CONNECT_TIMEOUT` (5 s).
+        SweepTerminated: SIGTERM arrived (the finished runs stay stored).
     """
+    _check_executor(executor)
+    _check_workers(max_workers)
+    with _sigterm_as_interrupt():
+        return _run_sweep(
+            sweep,
+            Path(store_dir),
+            executor=executor,
+            scheduler=scheduler,
+            max_workers=max_workers,
+            keep_results=keep_results,
+            on_result=on_result,
+            progress=progress,
+        )
+
+
+def _run_sweep(
+    sweep: Sweep,
+    store: Path,
+    *,
+    executor: str,
+    scheduler: Any,
+    max_workers: int | None,
+    keep_results: bool,
+    on_result: Callable[[dict[str, Any]], None] | None,
+    progress: bool,
+) -> pd.DataFrame:
     import pandas as pd
 
-    _check_executor(executor)
-    store = Path(store_dir)
     if store.exists() and not store.is_dir():
         raise StudyError(f"the sweep store '{store}' exists and is not a folder.")
     store.mkdir(parents=True, exist_ok=True)
@@ -372,9 +601,23 @@ def run_sweep(
     windows = dict(sweep.windows or {})
     records: dict[int, dict[str, Any]] = {}
     todo: dict[str, list[SweepRun]] = {}
+    stored: dict[str, dict[str, Any] | None] = {}
     for run in runs:
-        record = _load_record(store / f"{run.key}.json")
-        if record is not None and (not keep_results or (store / f"{run.key}.npz").exists()):
+        if run.key not in stored:
+            try:
+                stored[run.key] = _read_stored(store, run.key, keep_results)
+            except _InvalidEntry as err:
+                moved = _move_aside(err.path)
+                _log.warning(
+                    "sweep store: %s %s; moved it to %s, and run %s runs again.",
+                    err.path.name,
+                    err.reason,
+                    moved.name,
+                    run.key,
+                )
+                stored[run.key] = None
+        record = stored[run.key]
+        if record is not None:
             records[run.index] = {**record, "cached": True}
         else:
             todo.setdefault(run.key, []).append(run)

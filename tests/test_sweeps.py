@@ -285,3 +285,123 @@ def test_noise_sensitivity_grid():
     assert sweep.windows == {"all": (0.0, 10.0), "late": (5.0, 10.0)}
     first = sweep.runs()[0].study
     assert first.sensors.tau == {"noise_std": 0.0, "bias_step": 0.0, "bias_time": 3.0}
+
+
+# -- damaged stores, bad settings, SIGTERM ------------------------------------------------------
+def _one_run_sweep() -> Sweep:
+    return Sweep(paper_study("a", duration=DURATION), seeds=[0])
+
+
+def test_a_truncated_npz_in_the_store_is_moved_aside_and_run_again(tmp_path, caplog):
+    """With keep_results, an npz that does not load is renamed .corrupt and its run executes."""
+    first = run_sweep(_one_run_sweep(), tmp_path, executor="serial", keep_results=True)
+    key = first["key"].iloc[0]
+    npz = tmp_path / f"{key}.npz"
+    damaged = npz.read_bytes()[:1000]
+    npz.write_bytes(damaged)
+    with caplog.at_level("WARNING", logger="adaptive_ctrl.sweeps"):
+        again = run_sweep(_one_run_sweep(), tmp_path, executor="serial", keep_results=True)
+    assert not again["cached"].any()
+    assert (tmp_path / f"{key}.npz.corrupt").read_bytes() == damaged
+    message = caplog.text
+    assert f"{key}.npz does not load as a Result" in message and "truncated" in message
+    assert f"moved it to {key}.npz.corrupt, and run {key} runs again" in message
+    Result.load(npz)  # rewritten whole
+    third = run_sweep(_one_run_sweep(), tmp_path, executor="serial", keep_results=True)
+    assert third["cached"].all()
+
+
+@pytest.mark.parametrize(
+    ("content", "reason"),
+    [
+        ("{truncated", "is not valid JSON"),
+        ('{"format": "adaptive_ctrl.SweepRun/1"}', "has no field 'key'"),
+        ("[]", "holds a JSON list"),
+    ],
+)
+def test_a_damaged_record_is_moved_aside_and_run_again(tmp_path, caplog, content, reason):
+    """A JSON record that does not parse or lacks its fields is renamed .corrupt and rerun."""
+    key = run_sweep(_one_run_sweep(), tmp_path, executor="serial")["key"].iloc[0]
+    (tmp_path / f"{key}.json").write_text(content)
+    with caplog.at_level("WARNING", logger="adaptive_ctrl.sweeps"):
+        again = run_sweep(_one_run_sweep(), tmp_path, executor="serial")
+    assert not again["cached"].any() and again["status"].iloc[0] == "ok"
+    assert (tmp_path / f"{key}.json.corrupt").read_text() == content
+    assert f"{key}.json {reason}" in caplog.text
+
+
+def test_a_record_of_another_run_is_not_counted(tmp_path, caplog):
+    """A record copied under another run's name (its key differs) is not that run's."""
+    sweep = Sweep(paper_study("a", duration=DURATION), seeds=[0, 1])
+    keys = list(run_sweep(sweep, tmp_path, executor="serial")["key"])
+    (tmp_path / f"{keys[1]}.json").write_text((tmp_path / f"{keys[0]}.json").read_text())
+    with caplog.at_level("WARNING", logger="adaptive_ctrl.sweeps"):
+        again = run_sweep(sweep, tmp_path, executor="serial")
+    assert list(again["cached"]) == [True, False]
+    assert f"holds run '{keys[0]}', not '{keys[1]}'" in caplog.text
+
+
+def test_workers_below_one_are_refused():
+    """max_workers 0 or -3: StudyError naming the value, before any run or store."""
+    for value in (0, -3):
+        with pytest.raises(StudyError, match=rf"max_workers must be an integer >= 1.*got {value}"):
+            run_sweep(_one_run_sweep(), "unused", max_workers=value)
+        with pytest.raises(StudyError, match="max_workers must be an integer >= 1"):
+            run_studies([paper_study("a", duration=DURATION)], max_workers=value)
+
+
+@pytest.mark.filterwarnings(*DASK_NOISE)
+def test_an_unreachable_scheduler_is_a_package_error_soon(tmp_path, monkeypatch):
+    """A scheduler address nobody listens on: SchedulerError naming it, after the timeout."""
+    pytest.importorskip("dask.distributed")
+    import socket
+    import time
+
+    from adaptive_ctrl import sweeps
+    from adaptive_ctrl.exceptions import SchedulerError
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        address = f"tcp://127.0.0.1:{sock.getsockname()[1]}"
+    monkeypatch.setattr(sweeps, "DASK_CONNECT_TIMEOUT", 1.0)
+    start = time.perf_counter()
+    with _quiet(), pytest.raises(SchedulerError) as info:
+        run_sweep(_one_run_sweep(), tmp_path, executor="dask", scheduler=address)
+    assert time.perf_counter() - start < 15.0
+    message = str(info.value)
+    assert f"cannot reach the Dask scheduler at '{address}' within 1 s" in message
+    assert "start a scheduler there" in message and "drop --scheduler" in message
+    assert isinstance(info.value, ConnectionError)
+
+
+def test_the_sigterm_handler_is_installed_only_while_a_sweep_runs(tmp_path):
+    """During a sweep SIGTERM has the sweep's handler; afterwards the previous one again."""
+    import signal
+
+    seen = []
+    before = signal.getsignal(signal.SIGTERM)
+    run_sweep(
+        _one_run_sweep(),
+        tmp_path,
+        executor="serial",
+        on_result=lambda r: seen.append(signal.getsignal(signal.SIGTERM)),
+    )
+    assert before == signal.SIG_DFL
+    assert seen[0] not in (signal.SIG_DFL, None) and callable(seen[0])
+    assert signal.getsignal(signal.SIGTERM) == before
+
+    def own(signum, frame):  # a program's own handler is left alone
+        pass
+
+    signal.signal(signal.SIGTERM, own)
+    try:
+        seen.clear()
+        run_sweep(
+            _one_run_sweep(),
+            tmp_path / "other",
+            executor="serial",
+            on_result=lambda r: seen.append(signal.getsignal(signal.SIGTERM)),
+        )
+        assert seen == [own]
+    finally:
+        signal.signal(signal.SIGTERM, before)
