@@ -201,3 +201,109 @@ def test_warmup_readies_the_kernel(capsys):
     assert main(["warmup"]) == 0
     out = capsys.readouterr().out
     assert out.startswith("controller kernel ready in ") and "(" in out
+
+
+# -- sweeps: bad worker counts and SIGTERM ------------------------------------------------------
+@pytest.mark.parametrize("value", ["0", "-3", "two"])
+def test_sweep_refuses_workers_below_one(tmp_path, capsys, value):
+    """`sweep --workers 0` (or -3): an argparse error naming the option and the value."""
+    argv = ["sweep", "noise", "--out", str(tmp_path / "out"), "--workers", value]
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert (
+        f"--workers must be an integer >= 1 (the number of worker processes); got '{value}'" in err
+    )
+    assert not (tmp_path / "out").exists()
+
+
+def test_reproduce_refuses_workers_below_one(tmp_path, capsys):
+    """`reproduce --workers 0`: the package's error and status 2, before any run."""
+    assert main(["reproduce", "--out", str(tmp_path), "--workers", "0"]) == 2
+    assert "--workers must be >= 1 (the number of processes); got 0" in capsys.readouterr().err
+
+
+def _session(sid: int) -> list[tuple[int, str]]:
+    """(pid, command name) of every live process of session ``sid``, read from /proc."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        name = stat[stat.index("(") + 1 : stat.rindex(")")]
+        state, _ppid, _pgrp, session = stat[stat.rindex(")") + 2 :].split()[:4]
+        if int(session) == sid and state != "Z":
+            found.append((int(entry.name), name))
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads processes from /proc")
+def test_sigterm_stops_a_sweep_like_ctrl_c_and_leaves_no_process(tmp_path, capsys):
+    """SIGTERM to `sweep` on 2 workers: the Ctrl-C message, status 143, no process left.
+
+    The same command then finishes the other runs.
+    """
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    argv = [
+        "sweep", "noise", "--out", str(out), "--levels", "0", "0.3", "--faults", "0", "0.5",
+        "--seeds", "0", "1", "--duration", "0.3", "--fault-time", "0.05",
+    ]  # fmt: skip
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
+    }
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "adaptive_ctrl.cli",
+            *argv,
+            "--executor",
+            "process",
+            "--workers",
+            "2",
+        ],
+        start_new_session=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    try:
+        deadline = time.monotonic() + 240
+        while not list(out.glob("runs/*.json")):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "no run was stored in time"
+            time.sleep(0.05)
+        workers = [p for p in _session(proc.pid) if p[0] != proc.pid]
+        assert len(workers) >= 2, workers  # the two workers (and the resource tracker)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 143, err
+    stored = len(list(out.glob("runs/*.json")))
+    assert 1 <= stored < 16
+    assert f"Interrupted: {stored} of 16 runs are stored in {out / 'runs'}/; run the same" in err
+    assert "adaptive-ctrl: terminated (SIGTERM)." in err
+    deadline = time.monotonic() + 10
+    while _session(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _session(proc.pid) == []
+    capsys.readouterr()
+    assert main([*argv, "--executor", "serial"]) == 0
+    assert (
+        f"16 runs ({stored} read from the store, {16 - stored} executed)" in capsys.readouterr().out
+    )
