@@ -595,7 +595,9 @@ def _add_sweep_options(p: argparse.ArgumentParser) -> None:
         help="where the runs execute (default: process, or dask with --scheduler)",
     )
     p.add_argument(
-        "--scheduler", default=None, help="a Dask scheduler address, e.g. tcp://10.0.0.5:8786"
+        "--scheduler",
+        default=None,
+        help="a Dask scheduler address, e.g. tcp://10.0.0.5:8786 (it must answer within 5 s)",
     )
     p.add_argument(
         "--workers", type=workers, default=None, help="worker processes (default: the CPU count)"

@@ -7,14 +7,18 @@ per run. Each finished run is written to the store folder at once, as ``<key>.js
 ``<key>.npz`` with the whole Result when asked), where the key is a hash of the run's settings;
 the write is atomic (temporary file, then ``os.replace``). Rerunning a sweep reads the runs that
 are already stored and executes only the others, so an interrupted sweep resumes where it
-stopped, and a sweep that shares runs with an earlier one reuses them.
+stopped, and a sweep that shares runs with an earlier one reuses them. Each stored run is checked
+before it is reused; a damaged file is renamed ``<file>.corrupt`` and its run executes again.
+SIGTERM stops a sweep as Ctrl-C does (:class:`~adaptive_ctrl.exceptions.SweepTerminated`).
 
 Executors: ``"serial"`` (in this process), ``"process"`` (a local
 ``concurrent.futures.ProcessPoolExecutor`` with the spawn start method, so it is safe from
 threads, notebooks and macOS alike) and ``"dask"`` (``dask.distributed.Client(scheduler)``, or a
-local cluster when no scheduler is given). The runs are deterministic: the three executors give
-the same numbers for the same seeds. A script that uses the process pool needs the usual
-``if __name__ == "__main__":`` guard (spawned workers import the main module).
+local cluster when no scheduler is given; a scheduler that does not answer within
+:data:`DASK_CONNECT_TIMEOUT` = 5 s is a :class:`~adaptive_ctrl.exceptions.SchedulerError`). The
+runs are deterministic: the three executors give the same numbers for the same seeds. A script
+that uses the process pool needs the usual ``if __name__ == "__main__":`` guard (spawned workers
+import the main module).
 
 :func:`noise_sensitivity` is the paper's question as a sweep: the tracking error and chatter of
 controllers (a) and (b) against the torque sensor's noise level and fault size.
