@@ -12,9 +12,13 @@ the same n components in both conventions.
 
 from __future__ import annotations
 
+import os
+import sys
+import tempfile
 import tomllib
 import xml.etree.ElementTree as ET
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -164,32 +168,252 @@ def _body_names(model: pin.Model) -> list[str]:
     return names
 
 
-def _read_urdf(path: Path) -> pin.Model:
+_MOVING_TYPES = frozenset({"revolute", "continuous", "prismatic"})
+_URDF_JOINT_TYPES = _MOVING_TYPES | {"fixed", "floating", "planar"}
+_MULTI_DOF_TYPES = {"floating": "6 DOF", "planar": "3 DOF"}
+
+
+@dataclass(frozen=True)
+class _UrdfInfo:
+    """What the XML of a URDF says that Pinocchio's model does not keep.
+
+    Attributes:
+        mimics: each joint with a ``<mimic>`` tag, and the joint it follows.
+        no_inertial: the links without an ``<inertial>`` element.
+    """
+
+    mimics: Mapping[str, str]
+    no_inertial: frozenset[str]
+
+
+def _named(elements: list[ET.Element], what: str, path: Path) -> dict[str, ET.Element]:
+    """Map name -> element; every element needs a unique, non-empty name."""
+    out: dict[str, ET.Element] = {}
+    for index, element in enumerate(elements, start=1):
+        name = element.get("name", "").strip()
+        if not name:
+            raise RobotLoadError(
+                f"URDF file '{path}': <{what}> number {index} has no name attribute; every "
+                f'<{what}> needs a unique name="...".'
+            )
+        if name in out:
+            raise RobotLoadError(
+                f"URDF file '{path}' has two <{what}> elements named '{name}': {what} names must "
+                "be unique; rename or remove one of them."
+            )
+        out[name] = element
+    return out
+
+
+def _joint_link(joint: ET.Element, role: str, links: Mapping[str, ET.Element], path: Path) -> str:
+    """The link named by a joint's <parent> or <child>, which must be a <link> of the file."""
+    name = joint.get("name")
+    tag = joint.find(role)
+    link = (tag.get("link", "") if tag is not None else "").strip()
+    if not link:
+        raise RobotLoadError(
+            f"joint '{name}' in '{path}' has no <{role} link=\"...\"/>: every joint needs a "
+            "parent and a child link."
+        )
+    if link not in links:
+        raise RobotLoadError(
+            f"joint '{name}' in '{path}' names {role} link '{link}', which is not a <link> of the "
+            f"file (links: {sorted(links)}); add the link or fix the name."
+        )
+    return link
+
+
+def _check_axis(joint: ET.Element, path: Path) -> None:
+    """A moving joint's axis must be three finite numbers, not all zero (default 1 0 0)."""
+    axis = joint.find("axis")
+    if axis is None:
+        return
+    text = axis.get("xyz", "1 0 0")
+    try:
+        values = [float(v) for v in text.split()]
+    except ValueError:
+        values = []
+    name = joint.get("name")
+    if len(values) != 3 or not all(np.isfinite(values)):
+        raise RobotLoadError(
+            f"joint '{name}' in '{path}' has axis xyz=\"{text}\": an axis needs three finite "
+            'numbers, e.g. xyz="0 0 1".'
+        )
+    if not any(values):
+        raise RobotLoadError(
+            f"joint '{name}' in '{path}' has axis xyz=\"{text}\": an axis needs a non-zero "
+            'vector (the direction the joint turns about or slides along), e.g. xyz="0 0 1".'
+        )
+
+
+def _check_tree(parent_of: Mapping[str, tuple[str, str]], links: Sequence[str], path: Path) -> None:
+    """The links and joints must form one tree: no closed loop, one root link."""
+    for link in links:
+        seen = [link]
+        chain: list[str] = []
+        current = link
+        while current in parent_of:
+            joint, current = parent_of[current]
+            chain.append(joint)
+            if current == link:
+                raise RobotLoadError(
+                    f"URDF file '{path}' has a closed kinematic loop: link '{link}' is its own "
+                    f"ancestor through joints {chain}; a URDF must be a tree (closed loops are "
+                    "not supported): remove one of these joints."
+                )
+            if current in seen:
+                break  # a loop above this link: reported when its own links are visited
+            seen.append(current)
+    roots = [link for link in links if link not in parent_of]
+    if len(roots) > 1:
+        raise RobotLoadError(
+            f"URDF file '{path}' has {len(roots)} root links {roots} (links that are the child "
+            "of no joint): a URDF must be one tree; connect each extra root to the tree with a "
+            "joint, or remove it."
+        )
+
+
+def _validate_urdf(path: Path) -> _UrdfInfo:
+    """Check the text and the structure of a URDF before Pinocchio parses it.
+
+    Raises:
+        RobotLoadError: the file is missing, empty, not UTF-8, not XML, not a ``<robot>``, or its
+            links and joints are not one tree of named elements; the message names the element.
+        UnsupportedJointError: a joint is floating, planar or of an unknown type.
+    """
     if not path.is_file():
         raise RobotLoadError(f"URDF file '{path}' does not exist (or is not a file).")
     try:
-        root = ET.parse(path).getroot()
+        data = path.read_bytes()
+    except OSError as err:
+        raise RobotLoadError(f"URDF file '{path}' cannot be read: {err}.") from err
+    if not data.strip():
+        raise RobotLoadError(f"URDF file '{path}' is empty; a URDF needs a <robot> element.")
+    try:
+        data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        line = data[: err.start].count(b"\n") + 1
+        raise RobotLoadError(
+            f"URDF file '{path}' is not UTF-8 text: byte 0x{data[err.start]:02x} at line {line} "
+            "cannot be decoded; save the file as UTF-8."
+        ) from err
+    try:
+        root = ET.fromstring(data)
     except ET.ParseError as err:
         raise RobotLoadError(f"URDF file '{path}' is not well-formed XML: {err}.") from err
     if root.tag != "robot":
         raise RobotLoadError(
             f"URDF file '{path}' has root element <{root.tag}>; a URDF needs <robot>."
         )
-    for joint in root.iter("joint"):
+    links = _named(root.findall("link"), "link", path)
+    if not links:
+        raise RobotLoadError(f"URDF file '{path}' has no <link>; an arm needs links and joints.")
+    joints = _named(root.findall("joint"), "joint", path)
+    parent_of: dict[str, tuple[str, str]] = {}
+    mimics: dict[str, str] = {}
+    for name, joint in joints.items():
         kind = joint.get("type", "")
-        if kind in {"floating", "planar"}:
+        if kind not in _URDF_JOINT_TYPES:
             raise UnsupportedJointError(
-                f"joint '{joint.get('name')}' in '{path}' is of type '{kind}': only 1-DOF "
-                "joints (revolute, continuous, prismatic) or fixed joints are supported; "
-                "an arm must have a fixed base."
+                f"joint '{name}' in '{path}' has type '{kind}', which is not a URDF joint type: "
+                f"use one of {sorted(_URDF_JOINT_TYPES)} (an arm's moving joints are revolute, "
+                "continuous or prismatic)."
             )
+        if kind in _MULTI_DOF_TYPES:
+            raise UnsupportedJointError(
+                f"joint '{name}' in '{path}' is a {kind} joint (URDF type '{kind}', "
+                f"{_MULTI_DOF_TYPES[kind]}): only 1-DOF joints (revolute, continuous, prismatic) "
+                "are supported and an arm must have a fixed base. Make it a fixed joint (to weld "
+                "the base to the world) or remove it from the URDF."
+            )
+        parent = _joint_link(joint, "parent", links, path)
+        child = _joint_link(joint, "child", links, path)
+        if child in parent_of:
+            other = parent_of[child][0]
+            raise RobotLoadError(
+                f"URDF file '{path}' has a closed kinematic loop: link '{child}' is the child "
+                f"of two joints, '{other}' and '{name}'; a URDF must be a tree (closed loops are "
+                "not supported): remove one of the joints, or give it its own child link."
+            )
+        parent_of[child] = (name, parent)
+        if kind in _MOVING_TYPES:
+            _check_axis(joint, path)
+        mimic = joint.find("mimic")
+        if mimic is not None and kind in _MOVING_TYPES:
+            leader = mimic.get("joint", "").strip()
+            if leader not in joints or leader == name:
+                raise RobotLoadError(
+                    f"joint '{name}' in '{path}' has <mimic joint=\"{leader}\">, which is not "
+                    f"another joint of the file (joints: {sorted(joints)})."
+                )
+            mimics[name] = leader
+    _check_tree(parent_of, list(links), path)
+    if not any(j.get("type") in _MOVING_TYPES for j in joints.values()):
+        raise RobotLoadError(
+            f"URDF file '{path}' has no moving joint (joints: {sorted(joints)}): an arm needs at "
+            "least one revolute, continuous or prismatic joint."
+        )
+    no_inertial = frozenset(n for n, link in links.items() if link.find("inertial") is None)
+    return _UrdfInfo(mimics, no_inertial)
+
+
+@contextmanager
+def _captured_stderr() -> Iterator[list[str]]:
+    """Capture what C++ code writes to file descriptor 2 (urdfdom's parse errors).
+
+    Yields a list that holds the captured text once the block is left. When descriptor 2
+    cannot be redirected, nothing is captured and the output goes where it went.
+    """
+    out: list[str] = []
     try:
-        return pin.buildModelFromUrdf(str(path))
-    except (ValueError, RuntimeError) as err:
-        raise RobotLoadError(f"Pinocchio could not parse URDF file '{path}': {err}") from err
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):
+        yield out
+        return
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield out
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            out.append(tmp.read().decode("utf-8", "replace"))
+
+
+def _parser_errors(text: str) -> list[str]:
+    """The 'Error:' messages of urdfdom's log, without their source locations."""
+    return [
+        line.split(":", 1)[1].strip()
+        for line in text.splitlines()
+        if line.startswith("Error:") and line.split(":", 1)[1].strip()
+    ]
+
+
+def _read_urdf(path: Path) -> tuple[pin.Model, _UrdfInfo]:
+    info = _validate_urdf(path)
+    with _captured_stderr() as log:
+        try:
+            model: pin.Model | None = pin.buildModelFromUrdf(str(path))
+            failure: Exception | None = None
+        except Exception as err:  # any parser failure means a bad file
+            model, failure = None, err
+    errors = _parser_errors("".join(log))
+    if failure is not None or errors or model is None:
+        detail = "; ".join(errors) if errors else str(failure)
+        raise RobotLoadError(
+            f"URDF file '{path}' is not a valid URDF: {detail}. Fix the element named above."
+        ) from failure
+    return model, info
 
 
 def _check_joints(model: pin.Model, origin: str) -> None:
+    if model.njoints <= 1:
+        raise RobotLoadError(
+            f"{origin} has no moving joint: an arm needs at least one revolute, continuous or "
+            "prismatic joint."
+        )
     for j in range(1, model.njoints):
         joint = model.joints[j]
         if joint.nv != 1:
@@ -364,6 +588,20 @@ def _frozen(arr: np.ndarray) -> np.ndarray:
     return arr
 
 
+def _mimic_joints(path: Path) -> dict[str, str]:
+    """The mimic joints of a URDF and the joints they follow; empty if the file cannot be read."""
+    try:
+        root = ET.parse(path).getroot()
+    except (OSError, ET.ParseError):
+        return {}
+    out = {}
+    for joint in root.findall("joint"):
+        mimic = joint.find("mimic")
+        if mimic is not None and joint.get("name") and mimic.get("joint"):
+            out[str(joint.get("name"))] = str(mimic.get("joint"))
+    return out
+
+
 def _resolve(source: str | Path) -> tuple[pin.Model, dict[str, Any]]:
     """Find and parse a robot; return its model and what we know about it."""
     text = str(source)
@@ -373,8 +611,10 @@ def _resolve(source: str | Path) -> tuple[pin.Model, dict[str, Any]]:
         with open(folder / "robot.toml", "rb") as fh:
             meta = tomllib.load(fh)
         path = folder / meta.get("urdf", f"{text}.urdf")
-        return _read_urdf(path), {
+        model, info = _read_urdf(path)
+        return model, {
             "name": text,
+            "info": info,
             "urdf_path": path,
             "package_dirs": [folder],
             "gravity": meta.get("gravity"),
@@ -392,6 +632,7 @@ def _resolve(source: str | Path) -> tuple[pin.Model, dict[str, Any]]:
             urdf = Path(robot_loader.df_path)
             return model, {
                 "name": text,
+                "info": _UrdfInfo(_mimic_joints(urdf), frozenset()),
                 "urdf_path": urdf,
                 "package_dirs": [Path(robot_loader.model_path).parent.parent, urdf.parent],
                 "gravity": None,
@@ -402,9 +643,10 @@ def _resolve(source: str | Path) -> tuple[pin.Model, dict[str, Any]]:
             f"{list(bundled_robots())}, or an example-robot-data name {list(erd_names)}."
         )
     path = Path(source).expanduser().resolve()
-    model = _read_urdf(path)
+    model, info = _read_urdf(path)
     return model, {
         "name": model.name or path.stem,
+        "info": info,
         "urdf_path": path,
         "package_dirs": [path.parent, *path.parents[:2]],
         "gravity": None,
@@ -464,7 +706,13 @@ def load_arm(
             else:
                 q_ref[joint.idx_q] = value
         model = pin.buildReducedModel(model, ids, q_ref)
+        if model.nv == 0:
+            raise RobotLoadError(
+                f"robot '{name}' has no moving joint left once {sorted(locked)} are locked: an "
+                "arm needs at least one joint; lock fewer joints."
+            )
     _check_joints(model, f"robot '{name}'")
+    _check_mimics(model, meta["info"].mimics, name, meta["urdf_path"])
     g = gravity if gravity is not None else meta["gravity"]
     g = _GRAVITY_DEFAULT if g is None else g
     g_arr = np.asarray(g, dtype=float)
@@ -479,13 +727,7 @@ def load_arm(
     if check_inertia:
         bad = [r for r in audit_inertia(model) if not r.ok]
         if bad:
-            lines = "\n  ".join(r.describe() for r in bad)
-            raise InertiaError(
-                f"robot '{name}' has non-physical inertia:\n  {lines}\nEvery moving body needs "
-                "mass > 0 and a positive-definite rotational inertia whose principal moments "
-                "satisfy the triangle inequality. Fix the URDF's <inertial> tags, or pass "
-                "check_inertia=False to load it anyway."
-            )
+            raise InertiaError(_inertia_message(model, bad, name, meta))
     return Arm(
         model,
         name=name,
@@ -493,6 +735,53 @@ def load_arm(
         package_dirs=meta["package_dirs"],
         end_frame=meta["end_frame"],
         locked_joints=locked,
+    )
+
+
+def _check_mimics(
+    model: pin.Model, mimics: Mapping[str, str], name: str, urdf: Path | None
+) -> None:
+    """Refuse the mimic joints that are still joints of the model (i.e. were not locked)."""
+    left = [j for j in mimics if model.existJointName(j)]
+    if left:
+        joint_name, leader = left[0], mimics[left[0]]
+        where = f" ('{urdf}')" if urdf else ""
+        others = f" (mimic joints left: {left})" if len(left) > 1 else ""
+        raise UnsupportedJointError(
+            f"joint '{joint_name}' of robot '{name}'{where} mimics joint '{leader}' (a <mimic> "
+            f"tag){others}: a mimic joint is not an independent degree of freedom and is not "
+            f"supported. Lock it (and '{leader}' if it should not move either) with "
+            f"locked_joints={left}, or remove the <mimic> tag to make it an independent joint."
+        )
+
+
+def _inertia_message(
+    model: pin.Model, bad: Sequence[InertiaReport], name: str, meta: Mapping[str, Any]
+) -> str:
+    """The InertiaError message: the bad bodies, the file, links without <inertial>, the fix."""
+    lines = "\n  ".join(r.describe() for r in bad)
+    where = f" ('{meta['urdf_path']}')" if meta.get("urdf_path") else ""
+    no_inertial: frozenset[str] = meta["info"].no_inertial
+    missing = sorted(
+        {
+            frame.name
+            for report in bad
+            for frame in model.frames
+            if frame.type == pin.FrameType.BODY
+            and frame.parentJoint == model.getJointId(report.joint)
+            and frame.name in no_inertial
+        }
+    )
+    hint = (
+        f"\nLinks {missing} have no <inertial> element, so they carry no mass; give them one."
+        if missing
+        else ""
+    )
+    return (
+        f"robot '{name}'{where} has non-physical inertia:\n  {lines}{hint}\nEvery moving body "
+        "needs mass > 0 and a positive-definite rotational inertia whose principal moments "
+        "satisfy the triangle inequality. Fix the URDF's <inertial> tags, or pass "
+        "check_inertia=False to load it anyway."
     )
 
 
