@@ -17,6 +17,7 @@ from .controllers.baselines import ComputedTorque, PDGravity, SlotineLi
 from .exceptions import (
     ActuatorError,
     AdaptiveCtrlError,
+    CheckError,
     GainError,
     InertiaError,
     MissingExtraError,
@@ -60,6 +61,7 @@ __all__ = [
     "BacksteppingGains",
     "BlockDiagonal",
     "Channel",
+    "CheckError",
     "ComputedTorque",
     "Controller",
     "FunctionTrajectory",

@@ -13,6 +13,7 @@ import numpy as np
 import pinocchio as pin
 
 from .arm import Arm
+from .exceptions import CheckError
 from .nonminimal import NonMinimalModel
 
 __all__ = ["ModelCheck", "model_checks"]
@@ -54,7 +55,15 @@ def model_checks(arm: Arm, *, samples: int = 5, seed: int = 0) -> list[ModelChec
 
     Returns:
         The checks, each with its largest error over the samples.
+
+    Raises:
+        CheckError: ``samples`` is not an integer >= 1 (zero samples would check nothing).
     """
+    if isinstance(samples, bool) or not isinstance(samples, int | np.integer) or samples < 1:
+        raise CheckError(
+            f"samples must be an integer >= 1 (the number of random configurations to check); "
+            f"got {samples!r}."
+        )
     model = NonMinimalModel(arm)
     theta = model.true_parameters()
     M = model.inertia(theta)

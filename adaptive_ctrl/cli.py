@@ -56,20 +56,48 @@ def _check_urdf(args: argparse.Namespace) -> int:
     for report in reports:
         print(f"  {report.describe()}")
     if not all(r.ok for r in reports):
-        print("The inertia audit failed; the model checks below may fail too.")
-    model = NonMinimalModel(arm)
-    print(f"Non-minimal model: {model!r}, {model.n_parameters} parameters")
-    if args.show_jacobian:
-        q = arm.neutral()
-        with np.printoptions(precision=4, suppress=True, linewidth=120):
-            print(f"J(q) at q = {q}:\n{model.jacobian(q)}")
-    print(f"Model checks against Pinocchio ({args.samples} random configurations):")
-    checks = model_checks(arm, samples=args.samples, seed=args.seed)
+        print(
+            "The inertia audit failed: every moving body needs mass > 0 and a positive-definite "
+            "rotational inertia whose principal moments satisfy the triangle inequality; fix the "
+            "URDF's <inertial> tags. The model checks need a physical arm and were skipped."
+        )
+        print("Some checks FAILED.")
+        return 1
+    try:
+        model = NonMinimalModel(arm)
+        print(f"Non-minimal model: {model!r}, {model.n_parameters} parameters")
+        if args.show_jacobian:
+            q = arm.neutral()
+            with np.printoptions(precision=4, suppress=True, linewidth=120):
+                print(f"J(q) at q = {q}:\n{model.jacobian(q)}")
+        print(f"Model checks against Pinocchio ({args.samples} random configurations):")
+        checks = model_checks(arm, samples=args.samples, seed=args.seed)
+    except AdaptiveCtrlError:
+        raise
+    except (ArithmeticError, ValueError) as err:
+        print(f"The model checks could not be computed on this arm: {type(err).__name__}: {err}")
+        print("Some checks FAILED.")
+        return 1
     for check in checks:
         print(f"  {check.describe()}")
-    ok = all(c.passed for c in checks) and all(r.ok for r in reports)
+    ok = all(c.passed for c in checks)
     print("All checks passed." if ok else "Some checks FAILED.")
     return 0 if ok else 1
+
+
+def _sample_count(text: str) -> int:
+    """The argparse type of ``check-urdf --samples``: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not an integer; --samples must be an integer >= 1"
+        ) from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(
+            f"{value} random configurations would check nothing; --samples must be >= 1"
+        )
+    return value
 
 
 # -- shared helpers -----------------------------------------------------------------------------
@@ -697,12 +725,27 @@ def _parser() -> argparse.ArgumentParser:
     warm.set_defaults(func=_warmup)
 
     check = sub.add_parser(
-        "check-urdf", help="audit a robot's inertia and check its model against Pinocchio"
+        "check-urdf",
+        help="audit a robot's inertia and check its model against Pinocchio",
+        description="Load a robot (refusing a URDF that is malformed, has a closed loop, a "
+        "floating, planar or mimic joint, a zero axis or no moving joint), audit the inertia of "
+        "every moving body (mass > 0, positive-definite inertia, triangle inequality) and, if "
+        "the audit passes, compare the non-minimal model with Pinocchio (CRBA, gravity, RNEA, "
+        "J_dot, J+ J) at random configurations. Exits 0 if every check passes, 1 if one fails, "
+        "2 if the robot cannot be loaded.",
     )
     check.add_argument("source", help="URDF path, bundled robot or example-robot-data name")
-    check.add_argument("--samples", type=int, default=5, help="random configurations")
-    check.add_argument("--seed", type=int, default=0)
-    check.add_argument("--show-jacobian", action="store_true", help="print J at q = 0")
+    check.add_argument(
+        "--samples", type=_sample_count, default=5,
+        help="random configurations of the model checks, >= 1 (default: %(default)s)",
+    )  # fmt: skip
+    check.add_argument(
+        "--seed", type=int, default=0, help="seed of the configurations (default: %(default)s)"
+    )
+    check.add_argument(
+        "--show-jacobian", action="store_true",
+        help="print J at the neutral configuration (default: %(default)s)",
+    )  # fmt: skip
     check.set_defaults(func=_check_urdf)
     return parser
 

@@ -86,3 +86,7 @@ class StudyError(AdaptiveCtrlError, ValueError):
 
 class MissingExtraError(AdaptiveCtrlError, ImportError):
     """An optional dependency is needed but not installed."""
+
+
+class CheckError(AdaptiveCtrlError, ValueError):
+    """The settings of a model check are invalid (e.g. fewer than one sample)."""
