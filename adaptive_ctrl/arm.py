@@ -773,7 +773,7 @@ def _inertia_message(
         }
     )
     hint = (
-        f"\nLinks {missing} have no <inertial> element, so they carry no mass; give them one."
+        f"\nThe URDF gives no <inertial> element (hence no mass) to links {missing}; give each one."
         if missing
         else ""
     )
