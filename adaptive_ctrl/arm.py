@@ -399,12 +399,15 @@ def _read_urdf(path: Path) -> tuple[pin.Model, _UrdfInfo]:
             failure: Exception | None = None
         except Exception as err:  # any parser failure means a bad file
             model, failure = None, err
-    errors = _parser_errors("".join(log))
+    text = "".join(log)
+    errors = _parser_errors(text)
     if failure is not None or errors or model is None:
         detail = "; ".join(errors) if errors else str(failure)
         raise RobotLoadError(
-            f"URDF file '{path}' is not a valid URDF: {detail}. Fix the element named above."
+            f"URDF file '{path}' is not a valid URDF: {detail}. Fix the element that this names."
         ) from failure
+    if text:
+        sys.stderr.write(text)  # the parser's warnings, as they would have been shown
     return model, info
 
 
@@ -684,10 +687,14 @@ def load_arm(
         The :class:`Arm`.
 
     Raises:
-        RobotLoadError: the source is unknown, the file is missing or malformed, or a locked joint
-            name is not in the model.
+        RobotLoadError: the source is unknown; the file is missing, empty, not UTF-8, not XML or
+            not a ``<robot>``; its links and joints are not one tree (a closed loop, two roots, a
+            duplicate name, a joint naming a missing link); a moving joint's axis is zero or
+            malformed; no moving joint is left; or a locked joint name is not in the model. The
+            message names the file and the element.
         UnsupportedJointError: a joint that stays is not a 1-DOF joint (floating, planar,
-            spherical, ...); the message names the joint and its type.
+            spherical, ...) or is a mimic joint; the message names the joint and its type (and
+            the joint a mimic joint follows).
         InertiaError: a moving body fails the audit; the message names the link, its mass and its
             principal moments.
     """
