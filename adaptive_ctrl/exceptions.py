@@ -109,3 +109,7 @@ class SweepTerminated(KeyboardInterrupt):
     Not an error but an interrupt: a ``KeyboardInterrupt``, so that ``except Exception`` does not
     swallow it, and the one exception of the package outside :class:`AdaptiveCtrlError`.
     """
+
+
+class CheckError(AdaptiveCtrlError, ValueError):
+    """The settings of a model check are invalid (e.g. fewer than one sample)."""

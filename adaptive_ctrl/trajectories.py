@@ -443,7 +443,18 @@ class SplineTrajectory(Trajectory):
         degree = _BOUNDARIES[boundary]
         zeros = np.zeros(self._n)
         ends = [(j, zeros) for j in range(1, (degree - 1) // 2 + 1)]
-        spline = make_interp_spline(t, y, k=degree, bc_type=(ends, ends))
+        unusable = TrajectoryError(
+            f"no spline of degree {degree} through these waypoints has finite derivatives up "
+            f"to order {MAX_ORDER}: the times span {t[0]:g} to {t[-1]:g} s with steps from "
+            f"{steps.min():g} to {steps.max():g} s and the waypoints reach "
+            f"{np.abs(y).max():g}; space the times more evenly (steps within a factor of about "
+            "1e6) and keep the waypoints and the times of a sensible size"
+        )
+        try:
+            with np.errstate(all="ignore"):
+                spline = make_interp_spline(t, y, k=degree, bc_type=(ends, ends))
+        except (ValueError, np.linalg.LinAlgError):
+            raise unusable from None
         self._times = t
         self._waypoints = y
         self._boundary = boundary
@@ -451,16 +462,20 @@ class SplineTrajectory(Trajectory):
         self._breaks = np.unique(spline.t[(spline.t >= t[0]) & (spline.t <= t[-1])])
         self._break_list = self._breaks.tolist()
         # Taylor coefficients of each piece at its left break: c[i, j] = y^(j)(x_i) / j!.
-        taylor = np.stack(
-            [spline(self._breaks[:-1], nu=j) / math.factorial(j) for j in range(degree + 1)],
-            axis=1,
-        )  # (pieces, degree + 1, n)
+        with np.errstate(all="ignore"):
+            taylor = np.stack(
+                [spline(self._breaks[:-1], nu=j) / math.factorial(j) for j in range(degree + 1)],
+                axis=1,
+            )  # (pieces, degree + 1, n)
         # Coefficients of derivative m in powers of (t - x_i): sum_p c[p + m] (p + m)!/p! dt^p.
         coefficients = np.zeros((taylor.shape[0], MAX_ORDER + 1, degree + 1, self._n))
         for m in range(MAX_ORDER + 1):
             for p in range(degree + 1 - m):
                 factor = math.factorial(p + m) / math.factorial(p)
-                coefficients[:, m, p] = factor * taylor[:, p + m]
+                with np.errstate(all="ignore"):
+                    coefficients[:, m, p] = factor * taylor[:, p + m]
+        if not np.all(np.isfinite(coefficients)):
+            raise unusable
         coefficients.setflags(write=False)
         self._coefficients = coefficients
         self._powers = np.arange(degree + 1)
