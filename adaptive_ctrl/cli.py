@@ -2,12 +2,16 @@
 
 Subcommands:
 
-* ``reproduce``: the paper's study, controllers (a) and (b), Figs. 1-3, the metrics table, the
-  saved runs, and the check that (a) is the same with and without the sensor's noise and fault;
+* ``reproduce``: the paper's study, controllers (a) and (b), Figs. 1-3, the Lyapunov function
+  along run (a) (Fig. 4), the metrics table, the saved runs, and the check that (a) is the same
+  with and without the sensor's noise and fault;
 * ``run STUDY.toml``: any study file (see :mod:`adaptive_ctrl.studies`);
 * ``sweep noise``: the noise-sensitivity sweep on a process pool or a Dask cluster, resumable;
   ``sweep study STUDY.toml --vary PATH=V1,V2,...``: any grid over a study file;
 * ``check-urdf PATH``: the inertia audit and the model checks of a robot.
+
+The command imports the numerical stack only in the subcommand that runs, so ``--help`` answers
+at once.
 
 Every file is written atomically (a temporary file beside it, then ``os.replace``), so an
 interrupted command never leaves a half-written file, and ``--out`` must be a folder.
@@ -25,8 +29,6 @@ import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
-
-import numpy as np
 
 from .exceptions import AdaptiveCtrlError
 
@@ -68,8 +70,10 @@ def _check_urdf(args: argparse.Namespace) -> int:
         print(f"Non-minimal model: {model!r}, {model.n_parameters} parameters")
         if args.show_jacobian:
             q = arm.neutral()
-            with np.printoptions(precision=4, suppress=True, linewidth=120):
-                print(f"J(q) at q = {q}:\n{model.jacobian(q)}")
+            import numpy as np
+
+        with np.printoptions(precision=4, suppress=True, linewidth=120):
+            print(f"J(q) at q = {q}:\n{model.jacobian(q)}")
         print(f"Model checks against Pinocchio ({args.samples} random configurations):")
         checks = model_checks(arm, samples=args.samples, seed=args.seed)
     except AdaptiveCtrlError:
@@ -301,7 +305,8 @@ def _reproduce(args: argparse.Namespace) -> int:
     theta = comparison["theta_hat_final"]
     print(
         f"  final theta_hat (masses, true {comparison['theta_true']}): (a) "
-        f"{np.round(theta['a'], 4).tolist()}, (b) {np.round(theta['b'], 4).tolist()}"
+        f"{[round(float(x), 4) for x in theta['a']]}, (b) "
+        f"{[round(float(x), 4) for x in theta['b']]}"
     )
     # The sufficient condition of the paper's proof, for the gains of the run (eq. (32)).
     from .lyapunov import gain_condition
@@ -656,10 +661,11 @@ def _parser() -> argparse.ArgumentParser:
 
     rep = sub.add_parser(
         "reproduce",
-        help="reproduce the paper's study: Figs. 1-3, the metrics table and the saved runs",
+        help="reproduce the paper's study: Figs. 1-4, the metrics table and the saved runs",
         description="Run the paper's Section V with controllers (a) and (b) (and both with an "
-        "exact torque sensor), and write Figs. 1-3 (PNG, SVG), metrics.md, metrics.json, the "
-        "runs (a.npz, b.npz, ...), the study files and HTML replays to --out.",
+        "exact torque sensor), and write Figs. 1-3 of the paper and Fig. 4 (the Lyapunov "
+        "function along run (a)) as PNG and SVG, metrics.md, metrics.json, the runs (a.npz, "
+        "b.npz, ...), the study files and HTML replays to --out.",
     )
     rep.add_argument("--out", default="results/paper", help="output folder (default: %(default)s)")
     rep.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default: 0)")

@@ -56,6 +56,9 @@ def as_gain_matrix(
         )
     if not np.all(np.isfinite(mat)):
         raise GainError(f"gain {name} has non-finite entries.")
+    if mat.size == 0:
+        mat.setflags(write=False)
+        return mat
     if symmetric and not np.allclose(mat, mat.T, rtol=1e-12, atol=1e-12 * np.abs(mat).max()):
         raise GainError(
             f"gain {name} must be symmetric; its largest asymmetry is "

@@ -158,7 +158,7 @@ def fig_lyapunov(
     missing = [k for k in ("V", "V_dot", *_TERM_LABELS) if k not in terms]
     if missing:
         raise ShapeError(f"the Lyapunov terms lack {missing}; use lyapunov_terms(result, ...).")
-    fig = Figure(figsize=(6.4, 6.0), layout="constrained")
+    fig = Figure(figsize=(8.0, 6.0), layout="constrained")
     top, bottom = fig.subplots(2, 1, sharex=True)
     top.semilogy(t, np.maximum(terms["V"], 1e-300), color="C0", lw=1.2, label="$V$")
     top.set_ylabel("V")
@@ -173,7 +173,8 @@ def fig_lyapunov(
     bottom.set_ylabel(r"terms of $\dot V$")
     bottom.set_xlabel("t [s]")
     bottom.grid(alpha=0.3)
-    bottom.legend(loc="lower right", fontsize=7, ncol=2)
+    # Beside the panel, not on it: the terms fill the whole V_dot axis.
+    bottom.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, borderaxespad=0.0)
     fig.suptitle(title or "Lyapunov function and the terms of its derivative, controller (a)")
     return fig
 

@@ -58,6 +58,7 @@ __all__ = ["simulate"]
 
 _INTEGRATORS = ("rk4", "solve_ivp")
 MAX_PERIODS = 500_000  # control periods a run may have unless max_periods says more
+MAX_SUBSTEPS = 1000  # plant steps per control period
 _REFERENCE_BLOCK = 500  # samples of the reference evaluated per vectorised call
 _MODES = ("digital", "continuous")
 
@@ -101,7 +102,7 @@ def simulate(
             whole plant state [q, q_dot, tau] (3n,).
         seed: the sensors' noise seed (``sensors.reset(seed)``); ``None`` keeps the sensors'
             own seed.
-        substeps: RK4 steps per control period, >= 1. ``None`` (the default) takes the fewest
+        substeps: RK4 steps per control period, 1 to 1000. ``None`` (the default) takes the fewest
             that keep RK4 stable on the actuator, T |lambda_max(A)| / substeps <= 2: one at
             1 kHz for actuators up to 300 Hz (at 1 kHz more substeps change the bundled
             studies' tracking error by under 1e-3 of itself).
@@ -152,7 +153,7 @@ def simulate(
             "...) with the same actuator as simulate()'s."
         )
     if substeps is None:
-        substeps = _stable_substeps(actuator, T)
+        substeps = _stable_substeps(actuator, T) if integrator == "rk4" else 1
     if mode == "digital":
         sensors = _digital_sensors(sensors, controller, n)
         _check_delays(sensors, K)
@@ -606,7 +607,15 @@ def _stable_substeps(actuator: Any, T: float) -> int:
     keeps the actuator's fastest mode resolved to better than 1 %.
     """
     fastest = float(np.max(np.abs(actuator.eigenvalues)))
-    return max(1, math.ceil(T * fastest / 2.0))
+    needed = T * fastest / 2.0
+    if not needed <= MAX_SUBSTEPS:
+        raise SimulationError(
+            f"the actuator's fastest mode, |lambda| = {fastest:.3g} 1/s, needs "
+            f"{needed:.3g} RK4 steps per control period of {T:g} s to stay stable, more than "
+            f"{MAX_SUBSTEPS}: raise the control rate, model a slower actuator, or use "
+            "integrator='solve_ivp'."
+        )
+    return max(1, math.ceil(needed))
 
 
 def _real(value: Any, name: str, unit: str) -> float:
@@ -641,6 +650,11 @@ def _check_timing(
         or substeps < 1
     ):
         raise SimulationError(f"substeps must be an integer >= 1 (or None); got {substeps!r}.")
+    if substeps is not None and substeps > MAX_SUBSTEPS:
+        raise SimulationError(
+            f"substeps = {substeps:g} plant steps per control period is more than "
+            f"{MAX_SUBSTEPS}; raise the control rate instead (a period is {T:g} s)."
+        )
     max_state = _real(max_state, "max_state", "state units")
     if not (max_state > 0.0):
         raise SimulationError(f"max_state must be positive; got {max_state}.")

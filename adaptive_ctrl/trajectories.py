@@ -658,6 +658,9 @@ def within_limits(
     return trajectory._limit_violation(lower, upper, t_end, 0.0, samples) is None
 
 
+MAX_WAYPOINTS = 10_000  # of a random spline
+
+
 def random_spline(
     n: int,
     lower: ArrayLike,
@@ -682,7 +685,7 @@ def random_spline(
         lower: lower joint limits, scalar or (n,) [rad].
         upper: upper joint limits, scalar or (n,) [rad].
         duration: time of the last waypoint [s].
-        n_waypoints: number of waypoints, at least 2.
+        n_waypoints: number of waypoints, 2 to 10 000.
         rng: a numpy Generator or a seed for ``numpy.random.default_rng``.
         margin: fraction of each joint's range kept free at each side, in [0, 0.5).
         boundary: spline boundary type (see :class:`SplineTrajectory`).
@@ -708,8 +711,10 @@ def random_spline(
         raise TrajectoryError(f"margin must be in [0, 0.5), got {margin}")
     if not (math.isfinite(duration) and duration > 0.0):
         raise TrajectoryError(f"duration must be positive and finite, got {duration}")
-    if n_waypoints < 2:
-        raise TrajectoryError(f"n_waypoints must be at least 2, got {n_waypoints}")
+    if not 2 <= n_waypoints <= MAX_WAYPOINTS:
+        raise TrajectoryError(
+            f"n_waypoints must be an integer from 2 to {MAX_WAYPOINTS}, got {n_waypoints}"
+        )
     generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     span = high - low
     inner_low, inner_high = low + margin * span, high - margin * span

@@ -41,40 +41,64 @@ vectors = st.lists(numbers, min_size=0, max_size=4)
 matrices = st.lists(st.lists(numbers, min_size=1, max_size=3), min_size=1, max_size=3)
 values = st.one_of(scalars, vectors, matrices, st.dictionaries(st.text(max_size=5), scalars))
 
-# Key paths a study has, with the sections' kinds, so that most examples reach the checks
-# behind the first level.
-PATHS = [
-    "name", "description", "duration", "rate", "seed", "mode", "substeps", "integrator",
-    "max_periods", "robot.source", "robot.locked_joints", "robot.gravity", "robot.armature",
-    "actuator.kind", "actuator.parameters.bandwidth", "actuator.parameters.u_max",
-    "actuator.parameters.A", "actuator.parameters.D", "actuator.parameters.h",
-    "actuator.parameters.gear_ratio", "controller.kind", "controller.adapted",
-    "controller.theta_nominal_scale", "controller.theta_nominal", "controller.gains.K_L",
-    "controller.gains.K_s", "controller.gains.c1", "controller.gains.K_o2", "controller.gains.P",
-    "controller.gains.Gamma1", "controller.gains.Kp", "controller.gains.Kd",
-    "controller.initial.q_hat", "controller.initial.v_hat", "controller.initial.tau_hat",
-    "controller.initial.theta_hat", "controller.options.observer", "controller.options.friction",
-    "controller.options.gyroscopic", "controller.gain_rule.tracking", "trajectory.kind",
-    "trajectory.parameters.times", "trajectory.parameters.waypoints",
-    "trajectory.parameters.offset", "trajectory.parameters.amplitude",
-    "trajectory.parameters.frequency", "trajectory.parameters.duration",
-    "trajectory.parameters.n_waypoints", "trajectory.parameters.margin",
-    "trajectory.parameters.seed", "trajectory.parameters.q", "trajectory.parameters.lower",
-    "sensors.q.noise_std", "sensors.q.delay", "sensors.q.resolution", "sensors.q_dot.bias",
-    "sensors.tau.variance", "sensors.tau.bias_step", "sensors.tau.bias_time", "sensors.tau.delay",
-    "initial.q", "initial.q_dot", "initial.tau", "plant.damping", "plant.friction",
-    "plant.payload.mass", "plant.payload.time", "plant.coulomb_velocity", "outputs.windows",
-    "outputs.dir",
-]  # fmt: skip
-KINDS = {
+# Key paths of a study and the type of value each takes. Most examples get a value of the right
+# type (often of a wrong size or sign, sometimes extreme), so that they reach the checks behind
+# the first level and the run itself; the others get anything at all.
+NUM, VEC, MAT, INT = "number", "vector", "matrix", "integer"
+PATHS: dict[str, Any] = {
+    "duration": NUM, "rate": NUM, "seed": INT, "substeps": INT, "max_periods": INT,
+    "mode": ["digital", "continuous"], "integrator": ["rk4", "solve_ivp"],
+    "robot.source": ["paper_2dof", "no_such_robot", "", "x.urdf"], "robot.gravity": VEC,
+    "robot.armature": VEC, "robot.locked_joints": [["joint1"], ["nope"], {"joint2": 0.1}],
     "actuator.kind": ["paper", "dc_motor", "torque_source", "matrix"],
+    "actuator.parameters.bandwidth": NUM, "actuator.parameters.u_max": VEC,
+    "actuator.parameters.A": MAT, "actuator.parameters.D": MAT, "actuator.parameters.h": VEC,
+    "actuator.parameters.gear_ratio": VEC, "actuator.parameters.torque_constant": VEC,
+    "actuator.parameters.back_emf_constant": VEC, "actuator.parameters.resistance": VEC,
+    "actuator.parameters.inductance": VEC,
     "controller.kind": [
         "observer_backstepping", "torque_sensing_backstepping", "computed_torque",
         "pd_gravity", "slotine_li",
-    ],  # fmt: skip
+    ],
+    "controller.adapted": ["all", "masses", "inertias", "armature", ["link1.mass"], ["x"]],
+    "controller.theta_nominal_scale": NUM, "controller.theta_nominal": VEC,
+    "controller.gains.K_L": VEC, "controller.gains.K_s": NUM, "controller.gains.c1": VEC,
+    "controller.gains.K_o2": NUM, "controller.gains.P": MAT, "controller.gains.Gamma1": VEC,
+    "controller.gains.Kp": VEC, "controller.gains.Kd": NUM, "controller.gains.K_D": NUM,
+    "controller.gains.Lambda": NUM, "controller.gains.Gamma": NUM,
+    "controller.initial.q_hat": VEC, "controller.initial.v_hat": VEC,
+    "controller.initial.tau_hat": VEC, "controller.initial.theta_hat": VEC,
+    "controller.options.observer": ["range", "paper", "x"],
+    "controller.options.friction": ["nominal", "adapt", "none"],
+    "controller.options.gyroscopic": [True, False], "controller.gain_rule.tracking": NUM,
+    "controller.gain_rule.observer": NUM,
     "trajectory.kind": ["paper", "sinusoids", "spline", "random_spline", "hold"],
-    "robot.source": ["paper_2dof", "no_such_robot", "", "x.urdf"],
-    "mode": ["digital", "continuous"],
+    "trajectory.parameters.times": VEC, "trajectory.parameters.waypoints": MAT,
+    "trajectory.parameters.offset": VEC, "trajectory.parameters.amplitude": VEC,
+    "trajectory.parameters.frequency": VEC, "trajectory.parameters.phase": VEC,
+    "trajectory.parameters.duration": NUM, "trajectory.parameters.n_waypoints": INT,
+    "trajectory.parameters.margin": NUM, "trajectory.parameters.seed": INT,
+    "trajectory.parameters.q": VEC, "trajectory.parameters.lower": VEC,
+    "trajectory.parameters.upper": VEC, "trajectory.parameters.boundary": ["zero", "rest"],
+    "sensors.q.noise_std": VEC, "sensors.q.delay": INT, "sensors.q.resolution": VEC,
+    "sensors.q_dot.bias": VEC, "sensors.q_dot.noise_std": NUM, "sensors.tau.variance": VEC,
+    "sensors.tau.bias_step": VEC, "sensors.tau.bias_time": NUM, "sensors.tau.delay": INT,
+    "initial.q": VEC, "initial.q_dot": VEC, "initial.tau": VEC, "plant.damping": VEC,
+    "plant.friction": VEC, "plant.payload.mass": NUM, "plant.payload.time": NUM,
+    "plant.payload.com": VEC, "plant.coulomb_velocity": NUM, "outputs.windows": MAT,
+}  # fmt: skip
+plausible = st.one_of(
+    st.floats(min_value=-10.0, max_value=10.0),
+    st.floats(min_value=1e-3, max_value=1e3),
+    st.sampled_from([0.0, 1.0, 0.02, 1e-300, 1e-9, 1e9, 1e300, -1.0]),
+)
+TYPED = {
+    NUM: plausible,
+    INT: st.one_of(st.integers(-2, 50), st.sampled_from([10**6, 2**63, 10**300])),
+    VEC: st.lists(plausible, min_size=1, max_size=3).map(
+        lambda v: v if len(v) != 3 else v[:2]  # mostly 2 entries: the arm's joint count
+    ),
+    MAT: st.lists(st.lists(plausible, min_size=2, max_size=2), min_size=1, max_size=3),
 }
 
 
@@ -89,15 +113,72 @@ def _set(d: dict[str, Any], dotted: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
+# Valid sections of every kind: an example starts from one of each, then changes a few keys.
+VARIANTS: dict[str, list[dict[str, Any]]] = {
+    "actuator": [
+        {"kind": "paper"},
+        {"kind": "torque_source", "parameters": {"bandwidth": 100.0, "u_max": [50.0, 50.0]}},
+        {
+            "kind": "dc_motor",
+            "parameters": {
+                "gear_ratio": 50, "torque_constant": 0.05, "back_emf_constant": 0.05,
+                "resistance": 1.0, "inductance": 0.005, "voltage_limit": [24.0, 24.0],
+            },
+        },
+        {"kind": "matrix", "parameters": {"A": [[-50.0, 0], [0, -60.0]], "D": 10.0}},
+    ],
+    "controller": [
+        BASE["controller"],
+        {"kind": "torque_sensing_backstepping", "adapted": "masses"},
+        {"kind": "observer_backstepping", "adapted": "all", "options": {"gyroscopic": True}},
+        {"kind": "computed_torque", "gains": {"Kp": 100.0, "Kd": 20.0}},
+        {"kind": "pd_gravity", "gains": {"Kp": 100.0, "Kd": 20.0}},
+        {"kind": "slotine_li", "gains": {"K_D": 10.0, "Lambda": 5.0, "Gamma": 0.01}},
+    ],
+    "trajectory": [
+        {"kind": "paper"},
+        {
+            "kind": "sinusoids",
+            "parameters": {"offset": [0.1, 0.2], "amplitude": [0.3, 0.2], "frequency": [1, 2]},
+        },
+        {
+            "kind": "spline",
+            "parameters": {"times": [0.0, 0.01, 0.02], "waypoints": [[0, 0], [0.1, 0.1], [0, 0]]},
+        },
+        {"kind": "random_spline", "parameters": {"duration": 0.02, "n_waypoints": 3}},
+        {"kind": "hold", "parameters": {"q": [0.1, 0.2]}},
+    ],
+    "sensors": [
+        BASE["sensors"],
+        {"q": {"noise_std": 1e-4, "delay": 2}, "q_dot": {"resolution": 1e-3}, "tau": {}},
+    ],
+}  # fmt: skip
+
+
+def _leaves(d: Any, prefix: str = "") -> list[str]:
+    """The dotted key paths of a nested dict's values."""
+    if not isinstance(d, dict) or not d:
+        return [prefix] if prefix else []
+    return [leaf for k, v in d.items() for leaf in _leaves(v, f"{prefix}.{k}" if prefix else k)]
+
+
 @st.composite
 def studies(draw: st.DrawFn) -> dict[str, Any]:
     d = copy.deepcopy(BASE)
-    for _ in range(draw(st.integers(1, 4))):
-        path = draw(st.sampled_from(PATHS))
-        if path in KINDS and draw(st.booleans()):
-            value = draw(st.sampled_from(KINDS[path]))
-        else:
+    for section, variants in VARIANTS.items():
+        d[section] = copy.deepcopy(draw(st.sampled_from(variants)))
+    if d["controller"]["kind"] == "torque_sensing_backstepping" and not d["sensors"].get("tau"):
+        d["sensors"]["tau"] = {}
+    existing = sorted(set(_leaves(d)) - {"format", "name", "description"})
+    for _ in range(draw(st.integers(0, 3))):
+        path = draw(st.sampled_from(existing if draw(st.booleans()) else sorted(PATHS)))
+        kind = PATHS.get(path, VEC)
+        if draw(st.integers(0, 9)) == 0:
             value = draw(values)
+        elif isinstance(kind, list):
+            value = draw(st.sampled_from(kind))
+        else:
+            value = draw(TYPED[kind])
         _set(d, path, value)
     return d
 
@@ -127,9 +208,7 @@ BASE_TOML = ac.Study.from_dict(BASE).to_toml().encode()
     st.one_of(
         st.binary(max_size=200),
         st.builds(
-            lambda cut, flips: bytes(
-                b ^ flips.get(i, 0) for i, b in enumerate(BASE_TOML[:cut])
-            ),
+            lambda cut, flips: bytes(b ^ flips.get(i, 0) for i, b in enumerate(BASE_TOML[:cut])),
             st.integers(0, len(BASE_TOML)),
             st.dictionaries(st.integers(0, len(BASE_TOML) - 1), st.integers(1, 255), max_size=4),
         ),
