@@ -69,11 +69,11 @@ def _check_urdf(args: argparse.Namespace) -> int:
         model = NonMinimalModel(arm)
         print(f"Non-minimal model: {model!r}, {model.n_parameters} parameters")
         if args.show_jacobian:
-            q = arm.neutral()
             import numpy as np
 
-        with np.printoptions(precision=4, suppress=True, linewidth=120):
-            print(f"J(q) at q = {q}:\n{model.jacobian(q)}")
+            q = arm.neutral()
+            with np.printoptions(precision=4, suppress=True, linewidth=120):
+                print(f"J(q) at q = {q}:\n{model.jacobian(q)}")
         print(f"Model checks against Pinocchio ({args.samples} random configurations):")
         checks = model_checks(arm, samples=args.samples, seed=args.seed)
     except AdaptiveCtrlError:

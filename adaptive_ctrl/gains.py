@@ -92,7 +92,8 @@ def _numeric(value: Any, name: str) -> np.ndarray:
         raise GainError(f"gain {name} has non-finite entries: {value!r}.")
     if arr.ndim <= 1 and arr.size and not np.all(arr > 0.0):
         raise GainError(
-            f"gain {name} must be positive (a scalar or diagonal entries > 0); got {value!r}."
+            f"gain {name} must be positive definite (a scalar or diagonal entries > 0); got "
+            f"{value!r}."
         )
     return arr
 
