@@ -47,6 +47,15 @@ if TYPE_CHECKING:  # what the lazy imports below provide, for type checkers and 
     )
     from .controllers.base import Controller, Reference
     from .controllers.baselines import ComputedTorque, PDGravity, SlotineLi
+    from .excitation import (
+        FourierTrajectory,
+        exciting_trajectory,
+        fourier_candidates,
+        identifiable,
+        identification_regressor,
+        parameter_scale,
+        regressor_condition,
+    )
     from .friction import JointFriction
     from .gains import BacksteppingGains
     from .lyapunov import gain_condition, lyapunov_terms
@@ -89,6 +98,15 @@ _LAZY: dict[str, tuple[str, ...]] = {
         "ComputedTorque",
         "PDGravity",
         "SlotineLi",
+    ),
+    "excitation": (
+        "FourierTrajectory",
+        "exciting_trajectory",
+        "fourier_candidates",
+        "identifiable",
+        "identification_regressor",
+        "parameter_scale",
+        "regressor_condition",
     ),
     "friction": ("JointFriction",),
     "gains": ("BacksteppingGains",),
@@ -146,6 +164,7 @@ __all__ = [
     "CheckError",
     "ComputedTorque",
     "Controller",
+    "FourierTrajectory",
     "FunctionTrajectory",
     "GainError",
     "Hold",
@@ -184,12 +203,18 @@ __all__ = [
     "UnsupportedJointError",
     "audit_inertia",
     "bundled_robots",
+    "exciting_trajectory",
+    "fourier_candidates",
     "gain_condition",
+    "identifiable",
+    "identification_regressor",
     "load_arm",
     "lyapunov_terms",
     "noise_sensitivity",
     "paper_study",
+    "parameter_scale",
     "random_spline",
+    "regressor_condition",
     "run_studies",
     "run_sweep",
     "simulate",
