@@ -717,7 +717,7 @@ def fourier_candidates(
         acceleration_limit,
         start_at_rest,
     )
-    n = model.n
+    n, base_frequency = model.n, float(base_frequency)
     return [
         _fitted(
             rng.standard_normal((n, harmonics)),
@@ -749,7 +749,11 @@ def _search_setup(
             "start_at_rest needs harmonics >= 2: with one harmonic q_dot(0) = q_ddot(0) = 0 "
             "leaves no motion"
         )
-    if not (isinstance(base_frequency, int | float) and 0 < base_frequency < math.inf):
+    try:
+        frequency = float(base_frequency)
+    except (TypeError, ValueError):
+        frequency = math.nan
+    if not 0 < frequency < math.inf:
         raise TrajectoryError(
             f"base_frequency must be positive and finite [Hz], got {base_frequency!r}"
         )
@@ -834,9 +838,11 @@ def exciting_trajectory(
         acceleration_limit,
         start_at_rest,
     )
-    n, L = model.n, harmonics
+    n, L, base_frequency = model.n, harmonics, float(base_frequency)
     if isinstance(refine, bool) or not isinstance(refine, int | np.integer) or refine < 0:
         raise TrajectoryError(f"refine must be a non-negative integer, got {refine!r}")
+    if isinstance(samples, bool) or not isinstance(samples, int | np.integer) or samples < 1:
+        raise ParameterError(f"samples must be a positive integer, got {samples!r}")
     find = indices == "identifiable" if isinstance(indices, str) else False
     columns = np.arange(model.n_parameters) if find else _indices(model, indices)
     scale = parameter_scale(model)
