@@ -23,11 +23,14 @@ Measured on a shared 2-core machine with the defaults of :func:`exciting_traject
 =============================  =======  =========  ========  ===========  ========
 arm, ``indices``               columns  condition  time [s]  refined      time [s]
 =============================  =======  =========  ========  ===========  ========
-paper_2dof, ``"masses"``       2        11.2       1.5       9.3          3.6
-paper_2dof, ``"identifiable"`` 4        28.1       1.5       25.2         3.6
-panda, ``"masses"``            7        5.8e4      2.1       5.6e4        5.2
-panda, ``"identifiable"``      37       1.4e3      3.0       1.4e3        7.2
+paper_2dof, ``"masses"``       2        11.2       1.5-2.4   9.3          3.6
+paper_2dof, ``"identifiable"`` 4        28.1       1.5-2.4   25.2         3.6
+panda, ``"masses"``            7        5.8e4      2.1-3.6   5.6e4        5.2
+panda, ``"identifiable"``      37       1.4e3      3.0-4.8   1.4e3        7.2
 =============================  =======  =========  ========  ===========  ========
+
+(times vary with the load of the machine; most of a paper_2dof run is the 2000-point grid of
+each candidate's limits, most of a Panda run Pinocchio's regressor at 200 times per candidate).
 
 With the centres of mass known, the planar arm's identifiable set is the two masses and the two
 Izz (no joint turns about x or y). The Panda's has 37 of its 49 parameters: body 1 turns about
