@@ -29,8 +29,9 @@ panda, ``"masses"``            7        5.8e4      2.1-3.6   5.6e4        5.2
 panda, ``"identifiable"``      37       1.4e3      3.0-4.8   1.4e3        7.2
 =============================  =======  =========  ========  ===========  ========
 
-(times vary with the load of the machine; most of a paper_2dof run is the 2000-point grid of
-each candidate's limits, most of a Panda run Pinocchio's regressor at 200 times per candidate).
+(times vary with the load of the machine; about two thirds of a paper_2dof run and half of a
+Panda run is the 2000-point grid on which each candidate is fitted into the limits, the rest
+mostly Pinocchio's regressor at 200 times per candidate).
 
 With the centres of mass known, the planar arm's identifiable set is the two masses and the two
 Izz (no joint turns about x or y). The Panda's has 37 of its 49 parameters: body 1 turns about
