@@ -51,6 +51,7 @@ if TYPE_CHECKING:  # what the lazy imports below provide, for type checkers and 
     from .gains import BacksteppingGains
     from .lyapunov import gain_condition, lyapunov_terms
     from .nonminimal import BlockDiagonal, NonMinimalModel
+    from .physical import PhysicalSet, natural_rate, natural_step
     from .plant import Payload, Plant
     from .results import Result
     from .sensors import Channel, Measurement, Sensors
@@ -99,6 +100,11 @@ _LAZY: dict[str, tuple[str, ...]] = {
     "nonminimal": (
         "BlockDiagonal",
         "NonMinimalModel",
+    ),
+    "physical": (
+        "PhysicalSet",
+        "natural_rate",
+        "natural_step",
     ),
     "plant": (
         "Payload",
@@ -160,6 +166,7 @@ __all__ = [
     "PaperTrajectory",
     "ParameterError",
     "Payload",
+    "PhysicalSet",
     "Plant",
     "Reference",
     "Result",
@@ -187,6 +194,8 @@ __all__ = [
     "gain_condition",
     "load_arm",
     "lyapunov_terms",
+    "natural_rate",
+    "natural_step",
     "noise_sensitivity",
     "paper_study",
     "random_spline",
