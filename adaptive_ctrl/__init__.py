@@ -60,6 +60,7 @@ if TYPE_CHECKING:  # what the lazy imports below provide, for type checkers and 
     from .gains import BacksteppingGains
     from .lyapunov import gain_condition, lyapunov_terms
     from .nonminimal import BlockDiagonal, NonMinimalModel
+    from .physical import PhysicalSet, natural_rate, natural_step
     from .plant import Payload, Plant
     from .results import Result
     from .sensors import Channel, Measurement, Sensors
@@ -117,6 +118,11 @@ _LAZY: dict[str, tuple[str, ...]] = {
     "nonminimal": (
         "BlockDiagonal",
         "NonMinimalModel",
+    ),
+    "physical": (
+        "PhysicalSet",
+        "natural_rate",
+        "natural_step",
     ),
     "plant": (
         "Payload",
@@ -179,6 +185,7 @@ __all__ = [
     "PaperTrajectory",
     "ParameterError",
     "Payload",
+    "PhysicalSet",
     "Plant",
     "Reference",
     "Result",
@@ -210,6 +217,8 @@ __all__ = [
     "identification_regressor",
     "load_arm",
     "lyapunov_terms",
+    "natural_rate",
+    "natural_step",
     "noise_sensitivity",
     "paper_study",
     "parameter_scale",
