@@ -376,10 +376,34 @@ def _metrics_markdown(study: Study, metrics: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _parameters_markdown(parameters: dict[str, Any] | None) -> str:
+    if parameters is None:
+        return ""
+    lines = [
+        "",
+        "Adapted parameters at the end of the run (true values from the URDF):",
+        "",
+        "| parameter | true | final | relative error |",
+        "| --- | ---: | ---: | ---: |",
+    ]
+    for name, p in parameters["parameters"].items():
+        lines.append(
+            f"| {name} | {_fmt(p['true'])} | {_fmt(p['final'])} | {_fmt(p['relative_error'])} |"
+        )
+    law = parameters.get("adaptation") or {}
+    if law:
+        lines += [
+            "",
+            f"Adaptation law: {law.get('law')}; the projection acted in "
+            f"{law.get('projections', 0)} periods (largest move {_fmt(law.get('max_distance'))}).",
+        ]
+    return "\n".join(lines) + "\n"
+
+
 def _run(args: argparse.Namespace) -> int:
     from .exceptions import SimulationDiverged
-    from .plotting import plot_result, save_figure
-    from .studies import Study, summary_metrics, write_atomic
+    from .plotting import fig_parameter_error, plot_result, save_figure
+    from .studies import Study, parameter_metrics, summary_metrics, write_atomic
 
     study = _study_overrides(Study.from_toml(args.study), args)
     if args.out:
@@ -408,11 +432,16 @@ def _run(args: argparse.Namespace) -> int:
     for t0, t1 in study.metric_windows():
         window = (t0, min(t1, t_end))
         metrics[f"[{window[0]:g}, {window[1]:g}] s"] = summary_metrics(result, window)
+    parameters = parameter_metrics(result)
     if outputs.metrics:
-        written.append(write_atomic(out / "metrics.json", json.dumps(metrics, indent=2) + "\n"))
-        written.append(write_atomic(out / "metrics.md", _metrics_markdown(study, metrics)))
+        document = metrics if parameters is None else {**metrics, "parameters": parameters}
+        written.append(write_atomic(out / "metrics.json", json.dumps(document, indent=2) + "\n"))
+        markdown = _metrics_markdown(study, metrics) + _parameters_markdown(parameters)
+        written.append(write_atomic(out / "metrics.md", markdown))
     if outputs.figures:
         written.extend(save_figure(plot_result(result, t_from=0.05), out / "overview"))
+        if parameters is not None:
+            written.extend(save_figure(fig_parameter_error(result), out / "parameters"))
     if outputs.replay and not args.no_replay:
         path = _save_replay(result, out / "replay.html", study.name)
         if path is not None:
@@ -424,6 +453,11 @@ def _run(args: argparse.Namespace) -> int:
             f"{_fmt(m['max_e_q_norm'], '.3e')} rad, RMS torque error "
             f"{_fmt(m['rms_torque_error_norm'], '.3g')} N m, chatter "
             f"{_fmt(m['chatter_total'], '.3g')} u/s"
+        )
+    if parameters is not None:
+        print(
+            f"  parameters: largest relative error {parameters['max_relative_error']:.3g}, RMS "
+            f"{parameters['rms_relative_error']:.3g} (of {len(parameters['parameters'])})"
         )
     print(f"Wrote to {out}/: {_relative(written, out)}")
     return 0

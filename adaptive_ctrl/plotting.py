@@ -31,6 +31,7 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = [
     "fig_control_inputs",
     "fig_lyapunov",
+    "fig_parameter_error",
     "fig_torque_estimation_error",
     "fig_tracking_errors",
     "plot_comparison",
@@ -498,3 +499,46 @@ def _save_one(fig: Figure, base: Path, fmt: str, dpi: float) -> Path:
             fig.savefig(fh, format=fmt, dpi=dpi, metadata=metadata)
 
     return write_atomically(base.with_name(f"{base.name}.{fmt}"), write)
+
+
+def fig_parameter_error(
+    results: Mapping[str, Result] | Result, *, title: str | None = None
+) -> Figure:
+    """The relative error |theta_hat_j - theta_j| / |theta_j| of each adapted parameter over time.
+
+    Args:
+        results: one Result or several by label, each from :meth:`~adaptive_ctrl.studies.Study.run`
+            (their settings hold ``theta_true``) with ``theta_hat`` logged.
+        title: the figure title.
+
+    Raises:
+        ShapeError: a result has no ``theta_hat`` signal or no ``theta_true`` setting.
+    """
+    from .results import Result
+
+    runs = {"": results} if isinstance(results, Result) else dict(results)
+    fig = Figure(figsize=(7.2, 2.6 * len(runs) + 0.6), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(len(runs), 1, sharex=True, squeeze=False)[:, 0])
+    for ax, (label, result) in zip(axes, runs.items(), strict=True):
+        truth = result.settings.get("theta_true")
+        theta = result.signals.get("theta_hat")
+        if not truth or theta is None:
+            raise ShapeError(
+                f"run {label or result.arm_name!r} has no theta_hat or theta_true: use the "
+                "Result of Study.run with an adaptive controller."
+            )
+        true = np.array(list(truth.values()), dtype=float)
+        rel = np.abs(theta - true) / np.maximum(np.abs(true), 1e-12)
+        names = list(truth)
+        for j in range(rel.shape[1]):
+            ax.semilogy(result.t, np.maximum(rel[:, j], 1e-6), lw=0.9,
+                        label=names[j] if len(names) <= 10 else None)  # fmt: skip
+        ax.set_ylabel("relative error")
+        ax.grid(alpha=0.3, which="both")
+        if label:
+            ax.set_title(label, fontsize=9)
+        if len(names) <= 10:
+            ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, borderaxespad=0)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(title or "Parameter estimates: relative error against the URDF's values")
+    return fig

@@ -187,10 +187,22 @@ def simulate(
                     ivp_options=ivp_options, max_state=max_state, with_torque=with_torque,
                     callback=callback,
                 )  # fmt: skip
+    except SimulationDiverged as err:
+        if err.result is not None:
+            _add_adaptation(err.result.settings, controller)
+        raise
     finally:
         if bar is not None:
             bar.close()
+    _add_adaptation(settings, controller)
     return log.result(K + 1)
+
+
+def _add_adaptation(settings: dict[str, Any], controller: Controller) -> None:
+    """How the controller kept its estimates physical, if it says (``settings["adaptation"]``)."""
+    summary = getattr(controller, "adaptation_summary", None)
+    if callable(summary):
+        settings["adaptation"] = summary()
 
 
 # -- the two loops ------------------------------------------------------------------------------

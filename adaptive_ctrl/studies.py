@@ -81,6 +81,7 @@ __all__ = [
     "identical_runs",
     "iter_flat_metrics",
     "paper_table_markdown",
+    "parameter_metrics",
     "summary_metrics",
     "write_atomic",
 ]
@@ -442,6 +443,10 @@ _BACKSTEPPING_OPTIONS = {
     "rho_velocity": _Key(_choice(("observer", "measured"))),
     "gyroscopic": _Key(_boolean),
     "discretization": _Key(_choice(("semi-implicit", "euler"))),
+    "adaptation": _Key(_choice(("projected", "gradient", "natural"))),
+    "natural_gain": _Key(_number(positive=True)),
+    "bounds": _Key(_number(positive=True, below=1.0)),
+    "total_mass": _Key(_number(positive=True)),
 }
 _CONTROLLER_OPTIONS: dict[str, dict[str, _Key]] = {
     "observer_backstepping": _BACKSTEPPING_OPTIONS,
@@ -476,6 +481,18 @@ _TRAJECTORY_PARAMETERS: dict[str, dict[str, _Key]] = {
         "upper": _Key(_array(max_ndim=1)),
     },
     "hold": {"q": _Key(_array(max_ndim=1), True)},
+    "fourier": {
+        "harmonics": _Key(_integer(minimum=2)),
+        "base_frequency": _Key(_number(positive=True)),
+        "indices": _Key(_choice(("masses", "all", "identifiable"))),
+        "candidates": _Key(_integer(minimum=1)),
+        "seed": _Key(_integer(minimum=0)),
+        "margin": _Key(_number(nonnegative=True, below=0.5)),
+        "start_at_rest": _Key(_boolean),
+        "velocity_limit": _Key(_array(max_ndim=1, positive=True)),
+        "acceleration_limit": _Key(_array(max_ndim=1, positive=True)),
+        "refine": _Key(_integer(minimum=0)),
+    },
 }
 
 _CHANNEL = {
@@ -719,7 +736,11 @@ class TrajectorySpec:
         kind: ``"paper"`` (eq. (51)), ``"sinusoids"`` (offset, amplitude, frequency, phase),
             ``"spline"`` (times, waypoints, boundary), ``"random_spline"`` (duration,
             n_waypoints, margin, boundary, seed, lower, upper; the limits default to the arm's,
-            the duration to the study's and the seed to the study's) or ``"hold"`` (q).
+            the duration to the study's and the seed to the study's), ``"hold"`` (q) or
+            ``"fourier"``, an exciting trajectory for identification
+            (:func:`~adaptive_ctrl.excitation.exciting_trajectory`: harmonics, base_frequency,
+            indices, candidates, seed, margin, start_at_rest, velocity_limit,
+            acceleration_limit, refine; the seed defaults to the study's).
         parameters: the parameters of that kind.
     """
 
@@ -1168,7 +1189,7 @@ class Study:
             model = NonMinimalModel(arm)
         controller = self._build_controller(model, actuator)
         with _at("trajectory"):
-            trajectory = self._build_trajectory(arm)
+            trajectory = self._build_trajectory(arm, model)
         if trajectory.n != arm.n:
             raise StudyError(
                 f"trajectory.parameters: the {self.trajectory.kind} reference has {trajectory.n} "
@@ -1224,14 +1245,29 @@ class Study:
         from .simulate import simulate
 
         arm, actuator, controller, trajectory, _, kwargs = self.build()
+        truth = self._true_adapted(controller, kwargs["plant"])
         try:
             result = simulate(arm, actuator, controller, trajectory, progress=progress, **kwargs)
         except SimulationDiverged as err:
             if err.result is not None:
                 err.result.settings["study"] = self.to_dict()
+                if truth is not None:
+                    err.result.settings["theta_true"] = truth
             raise
+        if truth is not None:
+            result.settings["theta_true"] = truth
         result.settings["study"] = json.loads(json.dumps(self.to_dict()))
         return result
+
+    @staticmethod
+    def _true_adapted(controller: Controller, plant: Any) -> dict[str, float] | None:
+        """The true values of the adapted parameters (the plant's URDF), by name."""
+        index = getattr(controller, "adapted_index", None)
+        model = getattr(controller, "model", None)
+        if index is None or model is None or getattr(plant, "payload", None) is not None:
+            return None
+        truth = model.true_parameters()
+        return {model.parameter_names[i]: float(truth[i]) for i in index}
 
     def _build_actuator(self, n: int) -> Actuator:
         from .actuators import Actuator
@@ -1311,6 +1347,18 @@ class Study:
                         control_period=1.0 / self.rate,
                         **_thaw(c.gain_rule),
                     )
+            options = _thaw(c.options)
+            bounds, total_mass = options.pop("bounds", None), options.pop("total_mass", None)
+            if bounds is not None or total_mass is not None:
+                from .physical import PhysicalSet
+
+                with _at("controller.options"):
+                    index = model.select(adapted)
+                    extra = {} if total_mass is None else {"total_mass": total_mass}
+                    if bounds is None:
+                        options["physical"] = PhysicalSet(model, index, **extra)
+                    else:
+                        options["physical"] = PhysicalSet.relative(model, index, bounds, **extra)
             with _at("controller"), _at("controller.gains", gains=True):
                 return cls(
                     model,
@@ -1319,7 +1367,7 @@ class Study:
                     adapted=adapted,
                     theta_nominal=theta,
                     initial=initial,
-                    **_thaw(c.options),
+                    **options,
                 )
         from .controllers.baselines import ComputedTorque, PDGravity, SlotineLi
 
@@ -1338,11 +1386,17 @@ class Study:
                 theta_hat=theta,
             )
 
-    def _build_trajectory(self, arm: Arm) -> Trajectory:
+    def _build_trajectory(self, arm: Arm, model: Any) -> Trajectory:
         from .trajectories import Hold, PaperTrajectory, Sinusoids, SplineTrajectory, random_spline
 
         spec = self.trajectory
         p = _thaw(spec.parameters)
+        if spec.kind == "fourier":
+            from .excitation import exciting_trajectory
+
+            p.setdefault("seed", self.seed)
+            trajectory, _ = exciting_trajectory(model, **p)
+            return trajectory
         if spec.kind == "paper":
             if arm.n != 2:
                 raise StudyError(
@@ -1631,6 +1685,35 @@ def summary_metrics(result: Result, window: tuple[float | None, float | None]) -
         "chatter": np.asarray(m["chatter"]).tolist(),
         "max_abs_u": float(np.max(np.abs(result.u[mask]))) if np.any(mask) else float("nan"),
         "window": list(m["window"]),
+    }
+
+
+def parameter_metrics(result: Result) -> dict[str, Any] | None:
+    """How far the adapted parameters ended from the truth, as JSON values (``None`` if unknown).
+
+    Needs a run of :meth:`Study.run` with an adaptive controller (its settings hold
+    ``theta_true``, the plant's URDF values of the adapted parameters) and the logged
+    ``theta_hat``. Per parameter: ``true``, ``final`` and ``relative_error`` = |final - true| /
+    |true|; ``max_relative_error`` and ``rms_relative_error`` over them; ``adaptation``: the law
+    and how often and how far the projection acted.
+    """
+    truth = result.settings.get("theta_true")
+    theta = result.signals.get("theta_hat")
+    if not truth or theta is None or len(result) == 0:
+        return None
+    true = np.array(list(truth.values()), dtype=float)
+    final = np.asarray(theta[-1], dtype=float)
+    if final.shape != true.shape:
+        return None
+    rel = np.abs(final - true) / np.maximum(np.abs(true), 1e-12)
+    return {
+        "parameters": {
+            name: {"true": float(t), "final": float(f), "relative_error": float(r)}
+            for name, t, f, r in zip(truth, true, final, rel, strict=True)
+        },
+        "max_relative_error": float(rel.max()),
+        "rms_relative_error": float(np.sqrt(np.mean(rel**2))),
+        "adaptation": result.settings.get("adaptation"),
     }
 
 

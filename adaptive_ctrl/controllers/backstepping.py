@@ -57,6 +57,7 @@ from ..exceptions import GainError, SensorError, ShapeError
 from ..friction import JointFriction
 from ..gains import BacksteppingGains, ResolvedGains
 from ..nonminimal import NonMinimalModel
+from ..physical import PhysicalSet, natural_rate, natural_step
 from ..sensors import Measurement
 from . import compiled
 from .base import Controller, Reference
@@ -136,6 +137,9 @@ class _BacksteppingBase(Controller):
         discretization: str = "semi-implicit",
         adapt_actuator: bool = False,
         kernel: str = "auto",
+        adaptation: str = "projected",
+        physical: PhysicalSet | None = None,
+        natural_gain: float | None = None,
     ) -> None:
         super().__init__()
         if actuator.n != model.n:
@@ -145,6 +149,7 @@ class _BacksteppingBase(Controller):
         _check_choice("rho_velocity", rho_velocity, ("observer", "measured"))
         _check_choice("discretization", discretization, ("semi-implicit", "euler"))
         _check_choice("kernel", kernel, ("auto", "numba", "numpy"))
+        _check_choice("adaptation", adaptation, _ADAPTATIONS)
         self.model = model
         self.actuator = actuator
         self.n = n = model.n
@@ -196,10 +201,60 @@ class _BacksteppingBase(Controller):
         self.discretization = discretization
         self._A = np.asarray(actuator.A, dtype=float)
         self._layout = self._state_layout()
+        self._setup_adaptation(adaptation, physical, natural_gain)
         self.kernel = self._resolve_kernel(kernel)
         self._compiled: CompiledStep | None = None
         self.signal_row: np.ndarray | None = None
         self.signal_layout: dict[str, slice] | None = None
+
+    def _setup_adaptation(
+        self, adaptation: str, physical: PhysicalSet | None, natural_gain: float | None
+    ) -> None:
+        """The adaptation law of theta_hat and the set that keeps it physical."""
+        self.adaptation = adaptation
+        idx = self.adapted_index
+        if physical is None:
+            physical = PhysicalSet(self.model, idx) if adaptation != "gradient" else None
+        elif not isinstance(physical, PhysicalSet):
+            raise GainError(f"physical must be a PhysicalSet or None; got {physical!r}.")
+        elif not np.array_equal(physical.adapted_index, idx):
+            raise GainError(
+                "physical was built for other adapted parameters; build it with "
+                "PhysicalSet(model, controller.adapted_index)."
+            )
+        self.physical = physical
+        self.natural_gain: float | None = None
+        if adaptation == "natural":
+            assert physical is not None
+            if natural_gain is None:
+                # The gain that matches Gamma1 at the nominal parameters (median over them):
+                # the natural law's metric inverse H^-1(theta) replaces diag(Gamma1) / gain.
+                nominal = self.theta_nominal[idx]
+                h_inv = np.array(
+                    [
+                        -natural_rate(physical, nominal, e, 1.0)[j]
+                        for j, e in enumerate(np.eye(len(idx)))
+                    ]
+                )
+                natural_gain = float(np.median(np.diag(self.g.Gamma1) / h_inv))
+            if not (np.isfinite(natural_gain) and natural_gain > 0.0):
+                raise GainError(f"natural_gain must be positive; got {natural_gain!r}.")
+            self.natural_gain = float(natural_gain)
+        self._theta_slice = self._layout["theta_hat"]
+        self._gradient: np.ndarray | None = None
+        self.projection_stats = _ProjectionStats()
+
+    def adaptation_summary(self) -> dict[str, Any]:
+        """The adaptation law, and how often and how far the projection acted (JSON values).
+
+        ``projections`` counts the control periods whose estimate the projection moved,
+        ``max_distance`` and ``total_distance`` are the largest and the summed Euclidean moves
+        of theta_hat, ``first_time`` the first period it acted [s] (``None`` if never).
+        """
+        out: dict[str, Any] = {"law": self.adaptation, **self.projection_stats.as_dict()}
+        if self.natural_gain is not None:
+            out["natural_gain"] = self.natural_gain
+        return out
 
     def _resolve_kernel(self, kernel: str) -> str:
         """``"numba"`` or ``"numpy"``: the one asked for; for ``"auto"``, numba where it applies."""
@@ -294,6 +349,13 @@ class _BacksteppingBase(Controller):
         parts["theta_hat"] = self._vector(
             init.theta_hat, nominal, len(self.adapted_index), "theta_hat"
         )
+        self.projection_stats = _ProjectionStats()
+        if self.adaptation != "gradient":
+            assert self.physical is not None
+            projected, distance = self.physical.project(parts["theta_hat"])
+            if distance > 0.0:  # a non-physical initial estimate starts on the set
+                parts["theta_hat"] = projected
+                self.projection_stats.add(t0, distance)
         if self.friction_mode == "adapt":
             parts["theta_f_hat"] = self.friction_nominal.parameters
         if self.adapt_actuator:
@@ -319,6 +381,10 @@ class _BacksteppingBase(Controller):
             kernel = self.compiled_step()
             u, x_dot = kernel.evaluate(x_c, t, meas, ref)
             self._signals_in_row = True
+            if self.adaptation == "projected":
+                assert self.physical is not None
+                sl = self._theta_slice
+                x_dot[sl] = self.physical.project_rate(x_c[sl], x_dot[sl], self.g.Gamma1)
             return u, x_dot
         return self._evaluate(t, x_c, meas, ref, None)
 
@@ -339,14 +405,17 @@ class _BacksteppingBase(Controller):
         M_hat v_hat + dt (...) (range form: (M_q + dt J^T K_o2 J) w_next = M_q w + dt (...)),
         whose increment is also the v_hat_dot used in (20) and in tau_d_dot.
         """
+        theta_before = self.state[self._theta_slice].copy()
         if self.kernel == "numba":
             self._check_inputs(meas, ref)
             kernel = self.compiled_step()
             u, self.state = kernel.step(self.state, t, meas, ref, dt)
             self._signals_in_row = True
+            self._keep_physical(t, theta_before, dt)
             return u
         u, x_dot = self._evaluate(t, self.state, meas, ref, dt)
         self.state = self.state + dt * x_dot
+        self._keep_physical(t, theta_before, dt)
         if self.friction_mode == "adapt":
             friction = self.state[self._layout["theta_f_hat"]]
             np.maximum(friction, 0.0, out=friction)  # the projection of the friction estimates
@@ -356,6 +425,44 @@ class _BacksteppingBase(Controller):
         self, t: float, x_c: np.ndarray, meas: Measurement, ref: Reference, dt: float | None
     ) -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError
+
+    # -- the adaptation law ---------------------------------------------------------------------
+    def _theta_rate(
+        self, theta_hat: np.ndarray, gradient: np.ndarray, dt: float | None
+    ) -> np.ndarray:
+        """theta_hat_dot from the gradient Y^T s (+ Y^T v_t) of (20), by the chosen law.
+
+        ``"gradient"`` and ``"projected"``: -Gamma1 gradient, the paper's (20); in continuous
+        time the projected law passes it through the smooth projection (its digital step
+        projects the estimate after the update instead). ``"natural"``: -gain H(theta_hat)^-1
+        gradient, H the Hessian of the log-det barrier of the pseudo-inertia.
+        """
+        self._gradient = gradient
+        if self.adaptation == "natural":
+            assert self.physical is not None and self.natural_gain is not None
+            return natural_rate(self.physical, theta_hat, gradient, self.natural_gain)
+        rate = -self.g.Gamma1 @ gradient
+        if self.adaptation == "projected" and dt is None:
+            assert self.physical is not None
+            return self.physical.project_rate(theta_hat, rate, self.g.Gamma1)
+        return rate
+
+    def _keep_physical(self, t: float, theta_before: np.ndarray, dt: float) -> None:
+        """After a digital step: the natural law's exact step, or the projection."""
+        if self.adaptation == "gradient":
+            return
+        assert self.physical is not None
+        theta = self.state[self._theta_slice]
+        if self.adaptation == "natural":
+            assert self._gradient is not None and self.natural_gain is not None
+            theta[:] = natural_step(
+                self.physical, theta_before, self._gradient, self.natural_gain, dt
+            )
+            return
+        projected, distance = self.physical.project(theta)
+        if distance > 0.0:
+            theta[:] = projected
+            self.projection_stats.add(t, distance)
 
     # -- the shared computation -----------------------------------------------------------------
     def _core(
@@ -476,7 +583,8 @@ class _BacksteppingBase(Controller):
             Y_s += Yc_fd
             Y_v += Yc_obs
             Y_rho += Yc_fd
-        theta_hat_dot = -g.Gamma1 @ (s @ Y_s + v_t @ Y_v)[idx]
+        gradient = (s @ Y_s + v_t @ Y_v)[idx]
+        theta_hat_dot = self._theta_rate(theta_hat, gradient, dt)
 
         # Desired force and torque (16); tau_d adds the friction believed at q_dot_r.
         f_d = M_hat.dot(rho) + g_hat - g.K_s @ (v_hat - v_r)
@@ -587,6 +695,34 @@ class _BacksteppingBase(Controller):
         }
 
 
+_ADAPTATIONS = ("gradient", "projected", "natural")
+
+
+class _ProjectionStats:
+    """How often and how far the projection moved theta_hat during a run."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.max_distance = 0.0
+        self.total_distance = 0.0
+        self.first_time: float | None = None
+
+    def add(self, t: float, distance: float) -> None:
+        self.count += 1
+        self.max_distance = max(self.max_distance, distance)
+        self.total_distance += distance
+        if self.first_time is None:
+            self.first_time = float(t)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "projections": self.count,
+            "max_distance": self.max_distance,
+            "total_distance": self.total_distance,
+            "first_time": self.first_time,
+        }
+
+
 def _check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
     if value not in allowed:
         raise GainError(f"{name} must be one of {', '.join(map(repr, allowed))}; got {value!r}.")
@@ -628,6 +764,20 @@ class ObserverBacksteppingController(_BacksteppingBase):
             numpy), ``"numba"`` (the compiled step, :mod:`~adaptive_ctrl.controllers.compiled`;
             compiled on first use, then cached) or ``"numpy"`` (this module's statement of the
             equations, the oracle of the compiled step). :attr:`kernel` holds the one in use.
+        adaptation: the law of theta_hat. ``"projected"`` (default): the paper's (20), kept
+            physically consistent (every mass >= a floor, every body's inertia positive
+            definite and obeying the triangle inequality, optional bounds): the digital step
+            projects the estimate after each update, continuous time uses the smooth projection
+            that keeps the Lyapunov inequality (:class:`~adaptive_ctrl.physical.PhysicalSet`).
+            It changes nothing while the estimates are physical. ``"gradient"``: (20) as the
+            paper states it, unconstrained. ``"natural"``: the natural law of Lee, Kwon and
+            Park (2018), -gain H(theta_hat)^-1 Y^T s with H the Hessian of the log-det barrier
+            of the pseudo-inertia, physical by construction (numpy step).
+            :meth:`adaptation_summary` says how often and how far the projection acted.
+        physical: the physical set (bounds, total mass); default ``PhysicalSet(model,
+            adapted_index)`` with its default floors.
+        natural_gain: the gain of the natural law; default the median of Gamma1_jj /
+            H^-1_jj at the nominal parameters, so that both laws start at the same rates.
 
     Raises:
         GainError: a gain violates the design's conditions, or an option is unknown.

@@ -103,6 +103,8 @@ def _compile_notice(dispatcher: Any, call: Any, quiet: bool) -> Any:
 def unsupported(controller: _BacksteppingBase) -> str | None:
     """Why the compiled step cannot run this controller, or ``None`` if it can."""
     act = controller.actuator
+    if controller.adaptation == "natural":
+        return "adaptation='natural' (the natural adaptation law)"
     if controller.adapt_actuator:
         return "adapt_actuator=True (the adaptation (21) of the actuator parameters)"
     if act.D is None:

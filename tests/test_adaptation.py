@@ -1,0 +1,158 @@
+"""The adaptation laws in the closed loop: projected (default), gradient and natural.
+
+The physical set and the two laws are tested on their own in ``test_physical.py``; here they run
+inside controllers (a) and (b) on the plant.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import adaptive_ctrl as ac
+from adaptive_ctrl.studies import parameter_metrics
+
+
+@pytest.fixture(scope="module")
+def panda() -> tuple[ac.Arm, ac.NonMinimalModel]:
+    arm = ac.load_arm("panda")
+    return arm, ac.NonMinimalModel(arm)
+
+
+def _panda_run(panda, law: str, duration: float, kernel: str = "auto") -> tuple[ac.Result, object]:
+    """Controller (a) on the Panda, all 49 parameters from a 20 % overestimate, Gamma1 = 1e-3.
+
+    The uniform Gamma1 is aggressive for the light wrist bodies: the paper's law (20) drives
+    some of their inertias out of the physical set within 10 ms.
+    """
+    arm, model = panda
+    actuator = ac.Actuator.torque_source(7, 20 * np.pi)
+    theta = model.true_parameters() * 1.2
+    base = ac.BacksteppingGains.for_arm(model, actuator, theta_nominal=theta, adapted="all")
+    controller = ac.ObserverBacksteppingController(
+        model,
+        actuator,
+        dataclasses.replace(base, Gamma1=1e-3),
+        adapted="all",
+        theta_nominal=theta,
+        gyroscopic=True,
+        adaptation=law,
+        kernel=kernel,
+    )
+    trajectory = ac.random_spline(
+        7,
+        arm.model.lowerPositionLimit,
+        arm.model.upperPositionLimit,
+        duration=5.0,
+        n_waypoints=6,
+        rng=0,
+        boundary="rest",
+    )
+    plant = ac.Plant(arm, actuator, damping=0.0, friction=0.0)
+    result = ac.simulate(
+        arm, actuator, controller, trajectory, duration=duration, plant=plant, progress=False
+    )
+    return result, controller
+
+
+def _outside(controller, result: ac.Result) -> int:
+    return sum(not controller.physical.contains(theta) for theta in result.signals["theta_hat"])
+
+
+def test_the_paper_law_leaves_the_physical_set_and_the_projection_keeps_it(panda) -> None:
+    gradient, c_gradient = _panda_run(panda, "gradient", 0.2)
+    checker = ac.PhysicalSet(c_gradient.model, c_gradient.adapted_index)
+    outside = sum(not checker.contains(theta) for theta in gradient.signals["theta_hat"])
+    assert outside > 0  # the unconstrained law does leave it
+    assert gradient.settings["adaptation"]["projections"] == 0
+
+    projected, c_projected = _panda_run(panda, "projected", 0.2)
+    assert _outside(c_projected, projected) == 0
+    report = projected.settings["adaptation"]
+    assert report["law"] == "projected"
+    assert report["projections"] > 0
+    assert 0.0 < report["max_distance"] <= report["total_distance"]
+    assert report["first_time"] is not None and report["first_time"] < 0.2
+
+
+def test_the_projection_is_the_same_on_both_kernels(panda) -> None:
+    pytest.importorskip("numba")
+    fast, _ = _panda_run(panda, "projected", 0.05, kernel="numba")
+    slow, _ = _panda_run(panda, "projected", 0.05, kernel="numpy")
+    np.testing.assert_allclose(
+        fast.signals["theta_hat"], slow.signals["theta_hat"], rtol=1e-9, atol=1e-12
+    )
+    assert fast.settings["adaptation"]["projections"] == slow.settings["adaptation"]["projections"]
+
+
+def test_the_natural_law_stays_physical_by_construction(panda) -> None:
+    result, controller = _panda_run(panda, "natural", 0.1)
+    assert controller.kernel == "numpy"  # the compiled step does not cover it
+    assert _outside(controller, result) == 0
+    assert result.settings["adaptation"]["natural_gain"] > 0.0
+
+
+def test_the_projection_changes_nothing_while_the_estimates_are_physical() -> None:
+    study = ac.paper_study("a").with_values({"duration": 1.0})
+    projected = study.run()
+    gradient = study.with_values({"controller.options.adaptation": "gradient"}).run()
+    assert projected.settings["adaptation"]["projections"] == 0
+    np.testing.assert_array_equal(projected.q, gradient.q)
+    np.testing.assert_array_equal(projected.signals["theta_hat"], gradient.signals["theta_hat"])
+
+
+def test_a_non_physical_initial_estimate_starts_on_the_set() -> None:
+    arm = ac.load_arm("paper_2dof")
+    model = ac.NonMinimalModel(arm)
+    controller = ac.ObserverBacksteppingController(
+        model,
+        ac.Actuator.paper(),
+        ac.BacksteppingGains.paper(),
+        initial=ac.ObserverInitialState(theta_hat=[-1.0, 1.0]),
+        observer="paper",
+    )
+    result = ac.simulate(
+        arm, ac.Actuator.paper(), controller, ac.PaperTrajectory(), duration=0.01, progress=False
+    )
+    assert result.signals["theta_hat"][0, 0] > 0.0
+    assert result.settings["adaptation"]["first_time"] == 0.0
+
+
+def test_study_options_choose_the_law_and_the_bounds() -> None:
+    study = ac.paper_study("a").with_values(
+        {
+            "duration": 0.05,
+            "controller.options.adaptation": "projected",
+            "controller.options.bounds": 0.1,
+            "controller.initial.theta_hat": [1.5, 1.3],
+        }
+    )
+    result = study.run()
+    theta = result.signals["theta_hat"]
+    # +-10 % of the nominal masses (1 kg): the 1.5 and 1.3 kg start is projected to 1.1 kg.
+    assert np.all(theta <= 1.1 + 1e-12)
+    metrics = parameter_metrics(result)
+    assert metrics is not None
+    assert set(metrics["parameters"]) == {"link1.mass", "link2.mass"}
+    assert metrics["adaptation"]["projections"] > 0
+    with pytest.raises(ac.StudyError, match="controller.options.adaptation"):
+        study.with_values({"controller.options.adaptation": "fast"})
+
+
+def test_a_fourier_study_builds_an_exciting_trajectory() -> None:
+    study = ac.paper_study("a").with_values(
+        {
+            "duration": 0.05,
+            "trajectory": {
+                "kind": "fourier",
+                "parameters": {"base_frequency": 0.2, "harmonics": 3, "candidates": 5},
+            },
+        }
+    )
+    arm, _, _, trajectory, _, _ = study.build()
+    assert isinstance(trajectory, ac.FourierTrajectory)
+    q_min, q_max = trajectory.position_range()
+    assert np.all(q_min >= arm.lower) and np.all(q_max <= arm.upper)
+    np.testing.assert_allclose(trajectory.evaluate(0.0, 1)[1], 0.0, atol=1e-12)  # at rest
