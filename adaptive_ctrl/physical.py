@@ -41,7 +41,6 @@ from typing import Any
 
 import numpy as np
 
-from ._numba import jit
 from .exceptions import GainError, ParameterError, ShapeError
 from .nonminimal import NonMinimalModel
 
@@ -85,7 +84,6 @@ def _symmetric_gradient(g: np.ndarray) -> np.ndarray:
     return G
 
 
-@jit
 def _inside_kernel(
     x: np.ndarray,
     lo: np.ndarray,
@@ -128,6 +126,14 @@ def _inside_kernel(
         if not abs(acc - total) <= total_tol:
             return False
     return True
+
+
+try:  # the fast path compiled when numba is there; the same loops in Python otherwise
+    from ._numba import jit
+except ImportError:  # pragma: no cover - exercised by the no-numba test in a subprocess
+    pass
+else:
+    _inside_kernel = jit(_inside_kernel)
 
 
 def _as_gamma(gamma: Any, size: int) -> np.ndarray:

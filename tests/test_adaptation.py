@@ -156,3 +156,68 @@ def test_a_fourier_study_builds_an_exciting_trajectory() -> None:
     q_min, q_max = trajectory.position_range()
     assert np.all(q_min >= arm.lower) and np.all(q_max <= arm.upper)
     np.testing.assert_allclose(trajectory.evaluate(0.0, 1)[1], 0.0, atol=1e-12)  # at rest
+
+
+def test_the_lyapunov_function_still_decreases_with_the_projection_acting() -> None:
+    """The paper's continuous loop with the masses held in [0.95, 1.05] kg by the projection.
+
+    From 0.96 kg both estimates reach a bound within 0.1 s (link 1 the lower, link 2 the lower
+    and then the upper one) and the projection holds them there. The true masses (1 kg) lie in
+    the set, so the projection only adds a non-positive term to V_dot (Krstic et al. 1995,
+    Lemma E.1): V falls as in ``test_paper_loop``, never rising by more than 1 % after the
+    transient (measured: it never rises). RK4 steps of 0.5 ms cross a bound by at most 1e-4 kg
+    (measured 1.6e-5).
+    """
+    from adaptive_ctrl.lyapunov import lyapunov_terms
+
+    arm = ac.load_arm("paper_2dof")
+    model = ac.NonMinimalModel(arm)
+    actuator = ac.Actuator.paper()
+    bounds = ac.PhysicalSet.relative(model, model.select("masses"), 0.05)
+    initial = dataclasses.replace(ac.ObserverInitialState.paper(), theta_hat=[0.96, 0.96])
+    controller = ac.ObserverBacksteppingController(
+        model,
+        actuator,
+        ac.BacksteppingGains.paper(),
+        initial=initial,
+        observer="paper",
+        physical=bounds,
+        kernel="numpy",
+    )
+    result = ac.simulate(
+        arm,
+        actuator,
+        controller,
+        ac.PaperTrajectory(),
+        duration=2.0,
+        mode="continuous",
+        substeps=2,
+        initial_state={"q": [1.6 - np.pi / 4, 1 - np.pi / 6]},
+        progress=False,
+    )
+    theta = result.signals["theta_hat"]
+    assert np.all(theta >= 0.95 - 1e-4) and np.all(theta <= 1.05 + 1e-4)
+    assert theta[:, 0].min() < 0.951 and theta[-1, 1] > 1.049  # the bounds were reached
+    terms = lyapunov_terms(result, controller)
+    V, t = terms["V"], result.t
+    after = t >= 0.05
+    assert V[-1] < 0.05 * V[0]
+    rises = np.diff(V[after]) / V[after][:-1]
+    assert rises.max() < 1e-2
+
+
+@pytest.mark.slow
+def test_controller_a_identifies_the_masses_on_an_exciting_trajectory() -> None:
+    """studies/identify_paper.toml: both masses within 3 % of the URDF's after 10 s.
+
+    From 50 % and 30 % too large; measured 1.1 % and 0.8 %, so the bound leaves a factor of 3
+    for the machine's rounding and is still 10 times below the start. Along the paper's own
+    reference, with the same gains, link 1's mass is still 4.6 % off after 10 s (measured).
+    """
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "studies" / "identify_paper.toml"
+    result = ac.Study.from_toml(path).run()
+    metrics = parameter_metrics(result)
+    assert metrics is not None
+    assert metrics["max_relative_error"] < 0.03

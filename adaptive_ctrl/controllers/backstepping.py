@@ -384,7 +384,11 @@ class _BacksteppingBase(Controller):
             if self.adaptation == "projected":
                 assert self.physical is not None
                 sl = self._theta_slice
-                x_dot[sl] = self.physical.project_rate(x_c[sl], x_dot[sl], self.g.Gamma1)
+                rate = self.physical.project_rate(x_c[sl], x_dot[sl], self.g.Gamma1)
+                if not np.array_equal(rate, x_dot[sl]):
+                    # The projection acts: tau_d_dot must carry the projected rate, which the
+                    # numpy form computes in place (the kernel has only the paper's (20)).
+                    return self._evaluate(t, x_c, meas, ref, None)
             return u, x_dot
         return self._evaluate(t, x_c, meas, ref, None)
 
