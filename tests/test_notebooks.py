@@ -13,13 +13,14 @@ nbclient = pytest.importorskip("nbclient")
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 
 
-def test_the_four_notebooks_are_there():
-    """The paper reproduction, Panda, noise and any-arm studies ship as notebooks."""
+def test_the_five_notebooks_are_there():
+    """The paper reproduction, Panda, noise, any-arm and identification studies ship."""
     assert [p.name for p in NOTEBOOKS] == [
         "01_paper_reproduction.ipynb",
         "02_panda_tracking.ipynb",
         "03_noise_sensitivity.ipynb",
         "04_any_arm.ipynb",
+        "05_identification.ipynb",
     ]
 
 
