@@ -105,7 +105,7 @@ def test_duration_override_on_the_command_line_runs_with_rescaled_windows(
     captured = capsys.readouterr()
     assert code == 0, captured.err
     metrics = json.loads((out / "metrics.json").read_text())
-    assert list(metrics) == ["[0, 0.04] s", "[0.02, 0.04] s"]
+    assert list(metrics) == ["[0, 0.04] s", "[0.02, 0.04] s", "parameters"]
 
 
 # -- 2. a robot given as a URDF path ------------------------------------------------------------

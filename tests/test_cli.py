@@ -98,7 +98,11 @@ def _study_file(tmp_path: Path, **changes) -> Path:
 
 
 def test_run_writes_the_study_outputs(tmp_path, capsys):
-    """`run STUDY.toml` writes the study, the Result, metrics, the overview figure and a replay."""
+    """`run STUDY.toml` writes the study, the Result, metrics, the figures and a replay.
+
+    The controller adapts parameters, so the metrics hold their final errors and a figure shows
+    them over time.
+    """
     path = _study_file(tmp_path, name="tiny")
     out = tmp_path / "out"
     assert main(["run", str(path), "--out", str(out), "--seed", "3"]) == 0
@@ -110,13 +114,16 @@ def test_run_writes_the_study_outputs(tmp_path, capsys):
         "metrics.md",
         "overview.png",
         "overview.svg",
+        "parameters.png",
+        "parameters.svg",
         "replay.html",
     }
     assert Study.from_toml(out / "study.toml").seed == 3
     result = Result.load(out / "result.npz")
     assert result.settings["study"]["name"] == "tiny" and len(result) == 201
     metrics = json.loads((out / "metrics.json").read_text())
-    assert list(metrics) == ["[0, 0.2] s", "[0.1, 0.2] s"]
+    assert list(metrics) == ["[0, 0.2] s", "[0.1, 0.2] s", "parameters"]
+    assert set(metrics["parameters"]["parameters"]) == {"link1.mass", "link2.mass"}
     assert "RMS tracking error" in capsys.readouterr().out
 
 
