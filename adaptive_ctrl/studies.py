@@ -484,7 +484,7 @@ _TRAJECTORY_PARAMETERS: dict[str, dict[str, _Key]] = {
     "fourier": {
         "harmonics": _Key(_integer(minimum=2)),
         "base_frequency": _Key(_number(positive=True)),
-        "indices": _Key(_choice(("masses", "all", "identifiable"))),
+        "indices": _Key(_strings_or_keyword(("masses", "all", "identifiable"))),
         "candidates": _Key(_integer(minimum=1)),
         "seed": _Key(_integer(minimum=0)),
         "margin": _Key(_number(nonnegative=True, below=0.5)),

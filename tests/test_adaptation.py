@@ -221,3 +221,14 @@ def test_controller_a_identifies_the_masses_on_an_exciting_trajectory() -> None:
     metrics = parameter_metrics(result)
     assert metrics is not None
     assert metrics["max_relative_error"] < 0.03
+
+
+def test_a_fourier_study_takes_parameter_names_and_refuses_unknown_ones() -> None:
+    base = ac.paper_study("a").with_values({"duration": 0.05})
+    fourier = {"kind": "fourier", "parameters": {"harmonics": 3, "candidates": 3}}
+    fourier["parameters"]["indices"] = ["link2.mass"]
+    _, _, _, trajectory, _, _ = base.with_values({"trajectory": fourier}).build()
+    assert isinstance(trajectory, ac.FourierTrajectory)
+    fourier["parameters"]["indices"] = ["link9.mass"]
+    with pytest.raises(ac.StudyError, match="trajectory"):
+        base.with_values({"trajectory": fourier}).build()
