@@ -368,6 +368,10 @@ class PhysicalSet:
         self._where = np.full((bodies.size, 6), -1, dtype=np.int64)
         self._where[self._in_row, self._in_col] = inertia_pos
         self._total_or_nan = math.nan if self.total_mass is None else self.total_mass
+        # The inner edges of the boundary layers: inside them project_rate changes nothing.
+        self._layer_lo = self._lo_all + self._eps_lo
+        self._layer_hi = self.upper - self._eps
+        self._layer_moment = self.min_moment + self._eps_moment
         self._mass_pos = self._mass_pos.astype(np.int64)
 
     # -- construction helpers -------------------------------------------------------------------
@@ -688,6 +692,8 @@ class PhysicalSet:
         x = self._check(theta_a)
         r = self._check(rate, "rate").copy()
         gamma = _as_gamma(Gamma, self.size)
+        if self.total_mass is None and self._beyond_layers(x):
+            return r  # the common case: no constraint is active
         constraints = self._active(x)
         if constraints:
             for sweep in range(50):
@@ -708,6 +714,22 @@ class PhysicalSet:
         elif self.total_mass is not None:
             r = self._tangent(r, gamma)
         return r
+
+    def _beyond_layers(self, x: np.ndarray) -> bool:
+        """Whether x lies inside every boundary layer's inner edge (:meth:`_active` is empty)."""
+        return bool(
+            _inside_kernel(
+                x,
+                self._layer_lo,
+                self._layer_hi,
+                self._where,
+                self._template,
+                self._layer_moment,
+                self._mass_pos,
+                math.nan,
+                0.0,
+            )
+        )
 
     def _tangent(self, r: np.ndarray, gamma: np.ndarray) -> np.ndarray:
         a = np.zeros(self.size)

@@ -409,7 +409,10 @@ class _BacksteppingBase(Controller):
         M_hat v_hat + dt (...) (range form: (M_q + dt J^T K_o2 J) w_next = M_q w + dt (...)),
         whose increment is also the v_hat_dot used in (20) and in tau_d_dot.
         """
-        theta_before = self.state[self._theta_slice].copy()
+        # The natural law steps from the estimate before the update; the others need no copy.
+        theta_before = (
+            self.state[self._theta_slice].copy() if self.adaptation == "natural" else None
+        )
         if self.kernel == "numba":
             self._check_inputs(meas, ref)
             kernel = self.compiled_step()
@@ -451,14 +454,15 @@ class _BacksteppingBase(Controller):
             return self.physical.project_rate(theta_hat, rate, self.g.Gamma1)
         return rate
 
-    def _keep_physical(self, t: float, theta_before: np.ndarray, dt: float) -> None:
+    def _keep_physical(self, t: float, theta_before: np.ndarray | None, dt: float) -> None:
         """After a digital step: the natural law's exact step, or the projection."""
         if self.adaptation == "gradient":
             return
         assert self.physical is not None
         theta = self.state[self._theta_slice]
         if self.adaptation == "natural":
-            assert self._gradient is not None and self.natural_gain is not None
+            assert theta_before is not None and self._gradient is not None
+            assert self.natural_gain is not None
             theta[:] = natural_step(
                 self.physical, theta_before, self._gradient, self.natural_gain, dt
             )
