@@ -487,6 +487,36 @@ class PhysicalSet:
                 return False
         return self._total_ok(x)
 
+    def first_outside(self, thetas: Any) -> int | None:
+        """The index of the first row of ``thetas`` (N, size) outside the set, or ``None``.
+
+        The batched :meth:`contains`, with the same slack, for a logged history of estimates.
+
+        Raises:
+            ShapeError: ``thetas`` is not (N, size).
+        """
+        X = np.asarray(thetas, dtype=float)
+        if X.ndim != 2 or X.shape[1] != self.size:
+            raise ShapeError(
+                f"thetas has shape {X.shape}; it needs one row of {self.size} adapted "
+                f"parameters per sample, (N, {self.size})."
+            )
+        with np.errstate(invalid="ignore"):
+            outside = ~np.all(np.isfinite(X), axis=1)
+            if self._has_box:
+                outside |= ~np.all((X >= self._lo_slack) & (X <= self._hi_slack), axis=1)
+            if self._in_body.size:
+                entries = np.broadcast_to(self._template, (len(X), *self._template.shape)).copy()
+                entries[:, self._in_row, self._in_col] = np.nan_to_num(X[:, self._in_pos])
+                eigs = np.linalg.eigvalsh(_sigma_of(entries))
+                floor = self.min_moment * (1.0 - _MOMENT_TOL)
+                outside |= np.any(eigs[..., 0] < floor, axis=1)
+            if self.total_mass is not None:
+                total = X[:, self._mass_pos].sum(axis=1)
+                outside |= np.abs(total - self.total_mass) > _BOUND_TOL * self.total_mass
+        hits = np.flatnonzero(outside)
+        return int(hits[0]) if hits.size else None
+
     def _box_ok(self, x: np.ndarray) -> bool:
         if not self._has_box:
             return True

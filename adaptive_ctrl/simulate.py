@@ -189,20 +189,36 @@ def simulate(
                 )  # fmt: skip
     except SimulationDiverged as err:
         if err.result is not None:
-            _add_adaptation(err.result.settings, controller)
+            _add_adaptation(err.result, controller)
         raise
     finally:
         if bar is not None:
             bar.close()
-    _add_adaptation(settings, controller)
-    return log.result(K + 1)
+    result = log.result(K + 1)
+    _add_adaptation(result, controller)
+    return result
 
 
-def _add_adaptation(settings: dict[str, Any], controller: Controller) -> None:
-    """How the controller kept its estimates physical, if it says (``settings["adaptation"]``)."""
+def _add_adaptation(result: Result, controller: Controller) -> None:
+    """How the controller kept its estimates physical, if it says (``settings["adaptation"]``).
+
+    Adds ``first_nonphysical_time``: the first logged time [s] at which theta_hat left the
+    physically consistent set (positive masses, Sigma positive definite; no user bounds), or
+    ``None``. Only the paper's law as printed (``adaptation="gradient"``) can leave it.
+    """
     summary = getattr(controller, "adaptation_summary", None)
-    if callable(summary):
-        settings["adaptation"] = summary()
+    if not callable(summary):
+        return
+    out = summary()
+    theta = result.signals.get("theta_hat")
+    model = getattr(controller, "model", None)
+    index = getattr(controller, "adapted_index", None)
+    if theta is not None and len(theta) and model is not None and index is not None:
+        from .physical import PhysicalSet
+
+        k = PhysicalSet(model, index).first_outside(theta)
+        out["first_nonphysical_time"] = None if k is None else float(result.t[k])
+    result.settings["adaptation"] = out
 
 
 # -- the two loops ------------------------------------------------------------------------------

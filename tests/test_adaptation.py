@@ -64,9 +64,12 @@ def _outside(controller, result: ac.Result) -> int:
 def test_the_paper_law_leaves_the_physical_set_and_the_projection_keeps_it(panda) -> None:
     gradient, c_gradient = _panda_run(panda, "gradient", 0.2)
     checker = ac.PhysicalSet(c_gradient.model, c_gradient.adapted_index)
-    outside = sum(not checker.contains(theta) for theta in gradient.signals["theta_hat"])
-    assert outside > 0  # the unconstrained law does leave it
+    inside = [checker.contains(theta) for theta in gradient.signals["theta_hat"]]
+    assert not all(inside)  # the unconstrained law does leave it
     assert gradient.settings["adaptation"]["projections"] == 0
+    # The run reports when: the batched check agrees with contains() sample by sample.
+    first = inside.index(False)
+    assert gradient.settings["adaptation"]["first_nonphysical_time"] == gradient.t[first]
 
     projected, c_projected = _panda_run(panda, "projected", 0.2)
     assert _outside(c_projected, projected) == 0
@@ -75,6 +78,7 @@ def test_the_paper_law_leaves_the_physical_set_and_the_projection_keeps_it(panda
     assert report["projections"] > 0
     assert 0.0 < report["max_distance"] <= report["total_distance"]
     assert report["first_time"] is not None and report["first_time"] < 0.2
+    assert report["first_nonphysical_time"] is None
 
 
 def test_the_projection_is_the_same_on_both_kernels(panda) -> None:

@@ -430,3 +430,20 @@ def test_public_names_are_exported():
     for name in ("PhysicalSet", "natural_rate", "natural_step"):
         assert name in adaptive_ctrl.__all__
         assert getattr(adaptive_ctrl, name) is not None
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(case=all_case_index, seed=seeds, rows=st.integers(1, 12), inside=st.integers(0, 12))
+def test_first_outside_agrees_with_contains_row_by_row(case, seed, rows, inside) -> None:
+    """The batched membership of a history is contains() on each row, in every kind of set."""
+    phys = _set(*ALL_CASES[case])
+    model = _model(ALL_CASES[case][0])
+    nominal = model.true_parameters()[phys.adapted_index]
+    rng = np.random.default_rng(seed)
+    thetas = nominal * (1.0 + 0.5 * rng.standard_normal((rows, phys.size)))
+    for k in range(min(inside, rows)):  # the first rows projected onto the set
+        thetas[k] = phys.project(thetas[k])[0]
+    expected = next((k for k, x in enumerate(thetas) if not phys.contains(x)), None)
+    assert phys.first_outside(thetas) == expected
+    with pytest.raises(ShapeError, match="one row of"):
+        phys.first_outside(thetas[0])
