@@ -397,6 +397,13 @@ def _parameters_markdown(parameters: dict[str, Any] | None) -> str:
             f"Adaptation law: {law.get('law')}; the projection acted in "
             f"{law.get('projections', 0)} periods (largest move {_fmt(law.get('max_distance'))}).",
         ]
+        left = law.get("first_nonphysical_time")
+        if "first_nonphysical_time" in law:
+            lines.append(
+                "The estimates stayed physically consistent throughout."
+                if left is None
+                else f"The estimates left the physically consistent set at t = {left:g} s."
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -649,6 +656,8 @@ def _sweep_study(args: argparse.Namespace) -> int:
     df, written, _ = _run_sweep_command(sweep, out, args)
     columns = [c for c in df.columns if c.endswith("rms_e_q_norm") or c.endswith("chatter_total")]
     show = ["seed", *sweep.grid, "status", *columns]
+    if "nonphysical_at" in df.columns and df["nonphysical_at"].notna().any():
+        show.insert(show.index("status") + 1, "nonphysical_at")
     with_pandas = df[[c for c in dict.fromkeys(show) if c in df.columns]]
     print(with_pandas.to_string(index=False))
     print("windows: " + ", ".join(f"{k} = [{v[0]:g}, {v[1]:g}] s" for k, v in windows.items()))

@@ -194,11 +194,13 @@ def _execute(
     if status == "ok":  # a diverged run has NaN metrics (its partial run would mislead a table)
         for label, window in windows.items():
             metrics.update(iter_flat_metrics(summary_metrics(result, window), prefix=f"{label}."))
+    adaptation = (result.settings.get("adaptation") or {}) if result is not None else {}
     record = {
         "format": _RECORD_FORMAT,
         "status": status,
         "error": error,
         "diverged_at": diverged_at,
+        "nonphysical_at": adaptation.get("first_nonphysical_time"),
         "elapsed_s": elapsed,
         "metrics": metrics,
         "study": study.to_dict(),
@@ -559,7 +561,9 @@ def run_sweep(
 
     Returns:
         A DataFrame, one row per run in sweep order: ``index``, ``key``, one column per grid
-        path, ``seed``, ``status``, ``diverged_at`` [s], ``cached`` (read from the store),
+        path, ``seed``, ``status``, ``diverged_at`` [s], ``nonphysical_at`` (when an adaptive
+        controller's estimate first left the physical set [s], else ``None``), ``cached`` (read
+        from the store),
         ``elapsed_s``, and the
         metrics as ``"<window>.<name>"`` (e.g. ``"late.rms_e_q_norm"``, ``"late.chatter[0]"``).
 
@@ -660,6 +664,7 @@ def _run_sweep(
         row.update(run.values)
         row["status"] = record["status"]
         row["diverged_at"] = record.get("diverged_at")
+        row["nonphysical_at"] = record.get("nonphysical_at")
         row["cached"] = record["cached"]
         row["elapsed_s"] = record.get("elapsed_s", math.nan)
         row.update(record.get("metrics", {}))

@@ -264,3 +264,26 @@ def test_a_fourier_study_takes_parameter_names_and_refuses_unknown_ones() -> Non
     fourier["parameters"]["indices"] = ["link9.mass"]
     with pytest.raises(ac.StudyError, match="trajectory"):
         base.with_values({"trajectory": fourier}).build()
+
+
+def test_a_sweep_reports_when_the_estimates_left_the_physical_set(tmp_path) -> None:
+    """studies/panda_fast_adaptation.toml: the paper's law leaves the set, the projected law not.
+
+    The sweep row's ``nonphysical_at`` is the run's ``first_nonphysical_time`` (about 12 ms here:
+    some wrist inertias of the Panda go non-physical under the fast adaptation).
+    """
+    from pathlib import Path
+
+    from adaptive_ctrl.sweeps import Sweep, run_sweep
+
+    path = Path(__file__).resolve().parents[1] / "studies" / "panda_fast_adaptation.toml"
+    base = ac.Study.from_toml(path).with_values({"duration": 0.05})
+    sweep = Sweep(base, {"controller.options.adaptation": ["gradient", "projected"]})
+    df = run_sweep(sweep, tmp_path, executor="serial")
+    rows = df.set_index("controller.options.adaptation")
+    assert (rows["status"] == "ok").all()
+    left = rows.loc["gradient", "nonphysical_at"]
+    assert left is not None and 0.0 < float(left) < 0.05
+    assert rows.loc["projected", "nonphysical_at"] is None or np.isnan(
+        rows.loc["projected", "nonphysical_at"]
+    )
