@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import adaptive_ctrl as ac
 from adaptive_ctrl.actuators import Actuator
 from adaptive_ctrl.arm import load_arm
 from adaptive_ctrl.controllers.backstepping import (
@@ -359,3 +360,29 @@ def test_actuator_adaptation_is_eq_21():
     expected_z1 = -z1 - np.linalg.pinv(model.jacobian(X[:2])) @ s
     got = loop.directional(0.5, X, lambda tt, XX: loop.signal(tt, XX, "z1"))
     assert np.abs(got - expected_z1).max() <= 1e-6 * np.abs(expected_z1).max()
+
+
+def test_the_gyroscopic_term_is_on_by_default_wherever_it_can_act() -> None:
+    """gyroscopic=None: off only where w x (I w) vanishes for the nominal and adapted inertias."""
+    from adaptive_ctrl.controllers.backstepping import gyroscopic_acts
+
+    paper = ac.NonMinimalModel(ac.load_arm("paper_2dof"))
+    actuator = ac.Actuator.paper(2)
+    masses = ac.ObserverBacksteppingController(paper, actuator, ac.BacksteppingGains.paper())
+    assert masses.gyroscopic is False  # planar, principal axes along z: the paper study as it was
+    rng = np.random.default_rng(3)
+    for _ in range(3):  # the oracle: the term itself is zero there, at any state
+        J = paper.jacobian(rng.uniform(-3, 3, 2))
+        c = paper.gyroscopic(paper.true_parameters(), J @ rng.standard_normal(2))
+        assert np.abs(c).max() == 0.0
+    # Adapting the products of inertia lets the estimate tilt the principal axes: then it acts.
+    assert gyroscopic_acts(paper, paper.true_parameters(), paper.select("all"))
+    panda = ac.NonMinimalModel(ac.load_arm("panda"))
+    controller = ac.ObserverBacksteppingController(panda, ac.Actuator.paper(7))
+    assert controller.gyroscopic is True
+    assert (
+        ac.ObserverBacksteppingController(panda, ac.Actuator.paper(7), gyroscopic=False).gyroscopic
+        is False
+    )
+    with pytest.raises(ac.GainError, match="gyroscopic must be True, False or None"):
+        ac.ObserverBacksteppingController(panda, ac.Actuator.paper(7), gyroscopic="yes")

@@ -84,6 +84,35 @@ def _cholesky(gram: np.ndarray) -> tuple[np.ndarray, bool]:  # (factor, lower), 
         ) from None
 
 
+def gyroscopic_acts(
+    model: NonMinimalModel, theta_nominal: np.ndarray, adapted_index: np.ndarray
+) -> bool:
+    """Whether the gyroscopic term can be non-zero on this arm (design note, section 7).
+
+    It is C(v) v_r = col[0, w_r,i x (I_i w_i), 0] with I_i the nominal inertia plus any adapted
+    entries: checked at a few seeded random configurations and velocities, the nominal term and
+    the regressor columns of the adapted parameters, against 1e-12 of their scale.
+    """
+    rng = np.random.default_rng(0)
+    n = model.n
+    adapted = np.asarray(adapted_index, dtype=int)
+    for _ in range(4):
+        J = model.jacobian(rng.uniform(-np.pi, np.pi, n))
+        v, v_r = J @ rng.standard_normal(n), J @ rng.standard_normal(n)
+        term = model.gyroscopic(theta_nominal, v, v_r)
+        Y = model.gyroscopic_regressor(v, v_r)
+        scale = float(np.linalg.norm(v) * np.linalg.norm(v_r)) * max(
+            float(np.abs(theta_nominal).max()), 1e-300
+        )
+        if np.abs(term).max() > 1e-12 * scale:
+            return True
+        if adapted.size and np.abs(Y[:, adapted]).max() > 1e-12 * float(
+            np.linalg.norm(v) * np.linalg.norm(v_r)
+        ):
+            return True
+    return False
+
+
 @dataclass(frozen=True)
 class ObserverInitialState:
     """Initial values of the controller states; ``None`` picks a default from the measurements.
@@ -133,7 +162,7 @@ class _BacksteppingBase(Controller):
         friction: str = "nominal",
         friction_nominal: JointFriction | None = None,
         rho_velocity: str = "observer",
-        gyroscopic: bool = False,
+        gyroscopic: bool | None = None,
         discretization: str = "semi-implicit",
         adapt_actuator: bool = False,
         kernel: str = "auto",
@@ -197,7 +226,11 @@ class _BacksteppingBase(Controller):
         self.initial = initial if initial is not None else ObserverInitialState()
         self.observer = observer
         self.rho_velocity = rho_velocity
-        self.gyroscopic = gyroscopic
+        if gyroscopic is None:
+            gyroscopic = gyroscopic_acts(model, self.theta_nominal, self.adapted_index)
+        elif not isinstance(gyroscopic, bool | np.bool_):
+            raise GainError(f"gyroscopic must be True, False or None (auto); got {gyroscopic!r}.")
+        self.gyroscopic = bool(gyroscopic)
         self.discretization = discretization
         self._A = np.asarray(actuator.A, dtype=float)
         self._layout = self._state_layout()
@@ -761,7 +794,12 @@ class ObserverBacksteppingController(_BacksteppingBase):
             and Coulomb friction (:meth:`JointFriction.of_arm`).
         rho_velocity: ``"observer"`` (the design: q_hat_dot in rho, exact tau_d_dot) or
             ``"measured"`` (q_dot in rho; tau_d_dot then uses an estimated q_ddot).
-        gyroscopic: include the gyroscopic term (design note, section 7) for 3-D arms.
+        gyroscopic: include the gyroscopic term w x (I w) (design note, section 7). ``None``
+            (the default) includes it wherever it can act: on every arm except one on which it
+            vanishes identically for the nominal and every adapted inertia (a planar arm whose
+            bodies have the joint axis as a principal axis, such as the paper's), where
+            leaving it out changes nothing. The paper's model omits it; without it the model of
+            a 3-D arm is wrong, and adapted parameters absorb the missing torque.
         discretization: ``"semi-implicit"`` (stable at 1 kHz) or ``"euler"`` (forward Euler, for
             comparison: it diverges at 1 kHz on the paper's example).
         adapt_actuator: adapt the actuator parameters theta_a (D_hat, h_hat) by (21). The
