@@ -58,6 +58,7 @@ if TYPE_CHECKING:  # what the lazy imports below provide, for type checkers and 
     )
     from .friction import JointFriction
     from .gains import BacksteppingGains
+    from .loop import ControlLoop, LoopTiming
     from .lyapunov import gain_condition, lyapunov_terms
     from .nonminimal import BlockDiagonal, NonMinimalModel
     from .physical import PhysicalSet, natural_rate, natural_step
@@ -111,6 +112,10 @@ _LAZY: dict[str, tuple[str, ...]] = {
     ),
     "friction": ("JointFriction",),
     "gains": ("BacksteppingGains",),
+    "loop": (
+        "ControlLoop",
+        "LoopTiming",
+    ),
     "lyapunov": (
         "gain_condition",
         "lyapunov_terms",
@@ -169,6 +174,7 @@ __all__ = [
     "Channel",
     "CheckError",
     "ComputedTorque",
+    "ControlLoop",
     "Controller",
     "FourierTrajectory",
     "FunctionTrajectory",
@@ -176,6 +182,7 @@ __all__ = [
     "Hold",
     "InertiaError",
     "JointFriction",
+    "LoopTiming",
     "Measurement",
     "MissingExtraError",
     "NonMinimalModel",

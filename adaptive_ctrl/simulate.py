@@ -519,6 +519,37 @@ class _Log:
         self.arm_name = arm_name
         self.settings = settings
 
+    def grow(self, N: int) -> None:
+        """Enlarge the log to N rows, keeping the rows written so far (a run of unknown length).
+
+        The new rows are zeros (NaN for the controller signals, as in a fresh log).
+        """
+        if N <= self.N:
+            return
+        n = self.u.shape[1]
+
+        def bigger(old: np.ndarray, fill: float = 0.0) -> np.ndarray:
+            new = np.full((N, *old.shape[1:]), fill) if fill else np.zeros((N, *old.shape[1:]))
+            new[: self.N] = old
+            return new
+
+        self.t = bigger(self.t)
+        self.x = bigger(self.x)
+        self.q, self.q_dot, self.tau = self.x[:, :n], self.x[:, n : 2 * n], self.x[:, 2 * n :]
+        self.u = bigger(self.u)
+        self.ref = bigger(self.ref)
+        self.q_d = self.ref[:, :n]
+        self.q_d_dot = self.ref[:, n : 2 * n]
+        self.q_d_ddot = self.ref[:, 2 * n :]
+        with_torque = self.meas_tau is not None
+        self.meas = bigger(self.meas)
+        self.meas_q, self.meas_q_dot = self.meas[:, :n], self.meas[:, n : 2 * n]
+        self.meas_tau = self.meas[:, 2 * n :] if with_torque else None
+        self._signals = {key: bigger(value, np.nan) for key, value in self._signals.items()}
+        if self._rows is not None:
+            self._rows = bigger(self._rows, np.nan)
+        self.N = N
+
     def columns(self) -> tuple[Any, ...]:
         return (
             self.t,

@@ -60,7 +60,7 @@ from ..nonminimal import NonMinimalModel
 from ..physical import PhysicalSet, natural_rate, natural_step
 from ..sensors import Measurement
 from . import compiled
-from .base import Controller, Reference
+from .base import Controller, Reference, check_state
 from .compiled import CompiledStep
 
 __all__ = [
@@ -390,6 +390,7 @@ class _BacksteppingBase(Controller):
                     # numpy form computes in place (the kernel has only the paper's (20)).
                     return self._evaluate(t, x_c, meas, ref, None)
             return u, x_dot
+        check_state(x_c, self._layout, "x_c")
         return self._evaluate(t, x_c, meas, ref, None)
 
     def _check_inputs(self, meas: Measurement, ref: Reference) -> None:
@@ -420,6 +421,7 @@ class _BacksteppingBase(Controller):
             self._signals_in_row = True
             self._keep_physical(t, theta_before, dt)
             return u
+        check_state(self.state, self._layout)
         u, x_dot = self._evaluate(t, self.state, meas, ref, dt)
         self.state = self.state + dt * x_dot
         self._keep_physical(t, theta_before, dt)

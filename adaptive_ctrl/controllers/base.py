@@ -21,10 +21,34 @@ from typing import Any
 
 import numpy as np
 
-from ..exceptions import TrajectoryError
+from ..exceptions import ShapeError, TrajectoryError
 from ..sensors import Measurement
 
-__all__ = ["Controller", "Measurement", "Reference"]
+__all__ = ["Controller", "Measurement", "Reference", "check_state"]
+
+
+def check_state(
+    x_c: np.ndarray, parts: dict[str, slice], what: str = "the controller state"
+) -> None:
+    """Refuse a controller state whose size is not the sum of its parts.
+
+    Args:
+        x_c: the state vector.
+        parts: name -> slice of each part of the state, in order.
+        what: how the message names the vector.
+
+    Raises:
+        ShapeError: x_c is not (size,); with a hint to call ``reset()`` when it is empty (a
+            controller that was never reset).
+    """
+    size = max((sl.stop for sl in parts.values()), default=0)
+    shape = np.shape(x_c)
+    if shape != (size,):
+        hint = " (call reset() before the first step)" if np.size(x_c) == 0 else ""
+        raise ShapeError(
+            f"{what} has shape {shape}; this controller's state ({', '.join(parts)}) has shape "
+            f"({size},){hint}."
+        )
 
 
 @dataclass(frozen=True, slots=True)

@@ -47,7 +47,7 @@ from ..exceptions import GainError, ShapeError
 from ..friction import JointFriction
 from ..nonminimal import NonMinimalModel
 from ..sensors import Measurement
-from .base import Controller, Reference
+from .base import Controller, Reference, check_state
 
 __all__ = ["ComputedTorque", "PDGravity", "SlotineLi"]
 
@@ -339,6 +339,7 @@ class SlotineLi(_RigidBodyBaseline):
         self.Lambda = _gain(Lambda, self.n, "Lambda")
         self.Gamma = _gain(Gamma, p, "Gamma")
         self._Gamma_inv = np.linalg.inv(self.Gamma)
+        self._state_parts = {"theta_hat": slice(0, p)}
         names = model.parameter_names
         self._adapts_inertia = any(
             not names[i].endswith((".mass", ".armature")) for i in self.adapted_index
@@ -364,6 +365,11 @@ class SlotineLi(_RigidBodyBaseline):
 
     def _gains(self) -> dict[str, np.ndarray]:
         return {"K_D": self.K_D, "Lambda": self.Lambda, "Gamma": self.Gamma}
+
+    def step(self, t: float, meas: Measurement, ref: Reference, dt: float) -> np.ndarray:
+        """Return u at the sample, then step theta_hat by forward Euler (after a reset only)."""
+        check_state(self.state, self._state_parts)
+        return super().step(t, meas, ref, dt)
 
     def initial_state(self, t0: float, meas: Measurement, ref: Reference) -> np.ndarray:
         """The initial estimate theta_hat[adapted]."""
@@ -393,6 +399,7 @@ class SlotineLi(_RigidBodyBaseline):
         self, t: float, x_c: np.ndarray, meas: Measurement, ref: Reference
     ) -> tuple[np.ndarray, np.ndarray]:
         """Return u = -D^-1 A (Y_SL theta_hat - K_D s) and theta_hat_dot = -Gamma Y_SL^T s."""
+        check_state(x_c, self._state_parts, "x_c")
         q, q_dot = meas.q, meas.q_dot
         e = q - ref.q
         e_dot = q_dot - ref.q_dot
