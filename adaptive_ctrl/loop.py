@@ -53,14 +53,19 @@ _FIRST_CAPACITY = 4096  # rows allocated at the first call; doubled as the run g
 class LoopTiming:
     """Step-time statistics of a :class:`ControlLoop`: the time its ``step()`` calls took.
 
+    The first call resets the controller, allocates the log and, for a compiled controller,
+    loads its kernel (up to a second): it is reported alone, as ``first``, and the other
+    figures are those of the later calls.
+
     Attributes:
-        steps: calls of ``step()`` that returned an input.
+        steps: calls of ``step()`` that returned an input (the first included).
         period: the control period T = 1 / rate [s].
         budget: the step time above which a step is an overrun, ``max_overrun`` x T [s].
+        first: the time the first call took [s].
         median: median step time [s] (over the kept samples, the last ``max_samples``).
         p99: 99th percentile of the step time [s] (same samples).
-        max: longest step time [s] (over every step).
-        overruns: steps that took longer than ``budget`` (over every step).
+        max: longest step time [s] (over every step after the first).
+        overruns: steps that took longer than ``budget`` (every step after the first).
         worst_overrun: the longest step time in periods, max / T, when there was an overrun;
             0.0 otherwise.
         max_interval: the longest interval between the t of two consecutive samples [s] (a late
@@ -70,6 +75,7 @@ class LoopTiming:
     steps: int
     period: float
     budget: float
+    first: float
     median: float
     p99: float
     max: float
@@ -84,7 +90,8 @@ class LoopTiming:
     def __str__(self) -> str:
         us = 1e6
         return (
-            f"{self.steps} steps at {1.0 / self.period:g} Hz: median {self.median * us:.1f} us, "
+            f"{self.steps} steps at {1.0 / self.period:g} Hz (the first {self.first * 1e3:.1f} "
+            f"ms): median {self.median * us:.1f} us, "
             f"p99 {self.p99 * us:.1f} us, max {self.max * us:.1f} us; {self.overruns} overrun(s) "
             f"of {self.budget * us:.0f} us"
             + (f" (worst {self.worst_overrun:.2f} periods)" if self.overruns else "")
@@ -189,6 +196,7 @@ class ControlLoop:
         self._t_last = -math.inf
         self._times = np.zeros(0)  # step times [s], a ring like the log
         self._max_step = 0.0
+        self._first_step = math.nan
         self._overruns = 0
         self._max_interval = math.nan
         self._with_torque = False
@@ -289,9 +297,11 @@ class ControlLoop:
         self._k = k + 1
         elapsed = perf_counter() - start
         self._times[row] = elapsed
-        if elapsed > self._max_step:
+        if not k:
+            self._first_step = elapsed
+        elif elapsed > self._max_step:
             self._max_step = elapsed
-        if elapsed > self.budget:
+        if k and elapsed > self.budget:
             self._overruns += 1
         self.last_step_time = elapsed
         return u
@@ -305,7 +315,8 @@ class ControlLoop:
         missing: :class:`~adaptive_ctrl.exceptions.SensorError`,
         :class:`~adaptive_ctrl.exceptions.SimulationError`), a non-finite input
         (:class:`~adaptive_ctrl.exceptions.SimulationDiverged`) or an overrun (a step longer
-        than ``max_overrun`` periods). From then on every call returns the hold command
+        than ``max_overrun`` periods, the first call excepted: it resets the controller and
+        may load its compiled kernel). From then on every call returns the hold command
         without running the controller, and :attr:`fault` says what happened; the logged u of
         the sample that overran is the hold command, which is what was applied. A
         :class:`~adaptive_ctrl.exceptions.ShapeError` (a wrong array size: a bug of the caller,
@@ -323,7 +334,7 @@ class ControlLoop:
         except (SensorError, SimulationError, SimulationDiverged) as err:
             self._trip(f"t = {_time_text(t)}: {type(err).__name__}: {err}")
             return self.hold.copy()
-        if self.last_step_time > self.budget:
+        if self._k > 1 and self.last_step_time > self.budget:
             self._trip(
                 f"t = {_time_text(t)}: the step took {self.last_step_time * 1e6:.0f} us, more "
                 f"than its budget of {self.budget * 1e6:.0f} us ({self.max_overrun:g} periods)"
@@ -345,16 +356,19 @@ class ControlLoop:
 
     def timing(self) -> LoopTiming:
         """The step-time statistics so far (see :class:`LoopTiming`)."""
-        kept = self._times[: min(self._k, self._times.shape[0])]
+        N = self._times.shape[0]
+        # The kept step times, without the first call's while the ring still holds it.
+        kept = self._times[1 : self._k] if self._k <= N else self._times
         median = float(np.median(kept)) if kept.size else math.nan
         p99 = float(np.percentile(kept, 99)) if kept.size else math.nan
         return LoopTiming(
             steps=self._k,
             period=self.period,
             budget=self.budget,
+            first=self._first_step,
             median=median,
             p99=p99,
-            max=self._max_step if self._k else math.nan,
+            max=self._max_step if self._k > 1 else math.nan,
             overruns=self._overruns,
             worst_overrun=self._max_step / self.period if self._overruns else 0.0,
             max_interval=self._max_interval,
