@@ -45,6 +45,7 @@ from .trajectories import Trajectory
 
 __all__ = ["ControlLoop", "LoopTiming"]
 
+_concatenate = np.concatenate
 MAX_SAMPLES = 600_000  # samples the log keeps by default: 10 minutes at 1 kHz
 _FIRST_CAPACITY = 4096  # rows allocated at the first call; doubled as the run grows
 
@@ -267,9 +268,11 @@ class ControlLoop:
         assert log is not None
         row = self._row(k)
         x = log.x[row]
-        x[:n] = q
-        x[n : 2 * n] = q_dot
-        x[2 * n :] = tau if tau is not None else math.nan
+        if tau is None:
+            _concatenate((q, q_dot), out=x[: 2 * n])
+            x[2 * n :] = math.nan
+        else:
+            _concatenate((q, q_dot, tau), out=x)
         u = controller.step(t, meas, ref, self.period)
         if self.actuator is not None:
             u = self.actuator.saturate(u)
@@ -284,10 +287,7 @@ class ControlLoop:
             self._check_output(row, t, u, x)
         log.t[row] = t
         log.u[row] = u
-        ref_row = log.ref[row]
-        ref_row[:n] = values[0]
-        ref_row[n : 2 * n] = values[1]
-        ref_row[2 * n :] = values[2]
+        _concatenate(values[:3], out=log.ref[row])
         log.record(row, controller)
         if k:
             interval = t - self._t_last
@@ -397,9 +397,10 @@ class ControlLoop:
 
     # -- internals ------------------------------------------------------------------------------
     def _check_time(self, t: Any) -> float:
-        if isinstance(t, bool | np.bool_) or not isinstance(t, numbers.Real):
-            raise SimulationError(f"t must be a number [s]; got {t!r}.")
-        t = float(t)
+        if type(t) is not float:  # the common case skips the (slow) abstract-class checks
+            if isinstance(t, bool | np.bool_) or not isinstance(t, numbers.Real):
+                raise SimulationError(f"t must be a number [s]; got {t!r}.")
+            t = float(t)
         if not math.isfinite(t):
             raise SimulationError(f"t must be finite [s]; got {t}.")
         if not t > self._t_last:
