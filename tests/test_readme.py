@@ -5,6 +5,9 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import numpy as np
+import pytest
+
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
@@ -33,3 +36,65 @@ def test_the_quick_start_is_two_commands():
     makefile = (README.parent / "Makefile").read_text()
     assert "\ndemo:" in makefile and "\ntest:" in makefile
     assert "adaptive-ctrl reproduce" in makefile
+
+
+def _block_with(text: str) -> str:
+    (block,) = [code for code in _python_blocks() if text in code]
+    return block
+
+
+def test_the_mujoco_loop_example_runs():
+    """The MuJoCo block of 'Running on another simulator or a robot' runs (0.5 s) and tracks."""
+    pytest.importorskip("mujoco")
+    code = _block_with("mujoco.MjModel")
+    assert "range(5001)" in code and "window=(2.0, 5.0)" in code
+    code = code.replace("range(5001)", "range(501)").replace(
+        "window=(2.0, 5.0)", "window=(0.3, 0.5)"
+    )
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)
+    result = namespace["result"]
+    assert len(result) == 501 and result.settings["mode"] == "external"
+    assert result.metrics(window=(0.3, 0.5))["max_e_q_norm"] < result.metrics()["max_e_q_norm"]
+
+
+class _PlantRobot:
+    """A robot stand-in: the package's plant, advanced one control period per write."""
+
+    def __init__(self, arm, actuator, x0, period):
+        import adaptive_ctrl as ac
+
+        self.plant = ac.Plant(arm, actuator)
+        self.x = np.array(x0, dtype=float)
+        self.n = arm.n
+        self.period = period
+        self.writes: list[np.ndarray] = []
+
+    def read(self):
+        return self.x[: self.n].copy(), self.x[self.n : 2 * self.n].copy()
+
+    def write(self, u):
+        self.writes.append(np.array(u))
+        self.x = self.plant.rk4_applied(0.0, self.x, np.asarray(u, dtype=float), self.period, 1)
+
+
+def test_the_hardware_loop_sketch_runs_on_a_stand_in_robot():
+    """The clock-and-watchdog sketch runs 0.2 s on a plant stand-in and ends on the hold."""
+    import adaptive_ctrl as ac
+
+    namespace: dict = {}
+    exec(compile(_block_with("def run(robot, loop, duration)"), "README.md", "exec"), namespace)
+    arm = ac.load_arm("paper_2dof")
+    actuator = ac.Actuator.paper()
+    controller = ac.PDGravity(ac.NonMinimalModel(arm), actuator, 100.0, 20.0)
+    trajectory = ac.PaperTrajectory()
+    # A budget of 1000 periods: the watchdog must not trip on this machine's load.
+    loop = ac.ControlLoop(controller, trajectory, rate=1000.0, max_overrun=1000.0)
+    q0, q0_dot = trajectory.evaluate(0.0, 1)
+    robot = _PlantRobot(arm, actuator, np.concatenate((q0, q0_dot, np.zeros(2))), loop.period)
+    result = namespace["run"](robot, loop, 0.2)
+    assert loop.fault is None and len(result) >= 2
+    assert np.all(np.diff(result.t) > 0) and result.t[-1] <= 0.2
+    assert len(robot.writes) == len(result) + 1
+    np.testing.assert_array_equal(robot.writes[-1], loop.hold)
+    np.testing.assert_array_equal(np.array(robot.writes[:-1]), result.u)
