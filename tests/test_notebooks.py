@@ -13,14 +13,15 @@ nbclient = pytest.importorskip("nbclient")
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 
 
-def test_the_five_notebooks_are_there():
-    """The paper reproduction, Panda, noise, any-arm and identification studies ship."""
+def test_the_six_notebooks_are_there():
+    """The paper reproduction, Panda, noise, any-arm, identification and external-loop ones."""
     assert [p.name for p in NOTEBOOKS] == [
         "01_paper_reproduction.ipynb",
         "02_panda_tracking.ipynb",
         "03_noise_sensitivity.ipynb",
         "04_any_arm.ipynb",
         "05_identification.ipynb",
+        "06_external_loop.ipynb",
     ]
 
 
