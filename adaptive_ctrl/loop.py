@@ -264,15 +264,6 @@ class ControlLoop:
         controller = self.controller
         if k == 0:
             controller.reset(t, meas, ref)
-        log = self._log
-        assert log is not None
-        row = self._row(k)
-        x = log.x[row]
-        if tau is None:
-            _concatenate((q, q_dot), out=x[: 2 * n])
-            x[2 * n :] = math.nan
-        else:
-            _concatenate((q, q_dot, tau), out=x)
         u = controller.step(t, meas, ref, self.period)
         if self.actuator is not None:
             u = self.actuator.saturate(u)
@@ -283,8 +274,18 @@ class ControlLoop:
                 f"{controller.name} returned u of shape {u.shape} at t = {t:.6g} s; expected "
                 f"({n},)."
             )
+        log = self._log
+        assert log is not None
+        row = self._row(k)
         if not u.dot(u) < math.inf:
-            self._check_output(row, t, u, x)
+            self._check_output(row, t, u, q, q_dot, tau)
+        # The sample is logged once it is known good, so that a raise leaves the log as it was.
+        x = log.x[row]
+        if tau is None:
+            _concatenate((q, q_dot), out=x[: 2 * n])
+            x[2 * n :] = math.nan
+        else:
+            _concatenate((q, q_dot, tau), out=x)
         log.t[row] = t
         log.u[row] = u
         _concatenate(values[:3], out=log.ref[row])
@@ -441,9 +442,18 @@ class ControlLoop:
                 return k
         return k % log.N
 
-    def _check_output(self, row: int, t: float, u: np.ndarray, x: np.ndarray) -> None:
+    def _check_output(
+        self,
+        row: int,
+        t: float,
+        u: np.ndarray,
+        q: np.ndarray,
+        q_dot: np.ndarray,
+        tau: np.ndarray | None,
+    ) -> None:
         """Raise SimulationDiverged on a non-finite u, with the run so far as its result."""
         assert self._log is not None
+        x = np.concatenate((q, q_dot, np.full(self.n, math.nan) if tau is None else tau))
         try:
             _check_input(self._log, self.controller, row, t, u, x)
         except SimulationDiverged as err:

@@ -281,16 +281,22 @@ class _Blows(Controller):
         return u, np.zeros(0)
 
 
-def test_a_non_finite_input_raises_with_the_run_so_far():
-    """SimulationDiverged says when, and its result holds the samples before."""
-    loop = ac.ControlLoop(_Blows(), ac.Hold([0.0, 0.0]))
+@pytest.mark.parametrize("max_samples", [100, 2], ids=["log", "ring"])
+def test_a_non_finite_input_raises_with_the_run_so_far(max_samples):
+    """SimulationDiverged says when; its result holds the samples before, untouched by it."""
+    loop = ac.ControlLoop(_Blows(), ac.Hold([0.0, 0.0]), max_samples=max_samples)
     for k in range(3):
-        loop.step(k * T, [0.0, 0.0], [0.0, 0.0])
+        loop.step(k * T, [float(k), 0.0], [0.0, 0.0])
     with pytest.raises(SimulationDiverged, match=r"blows returned a non-finite input") as err:
-        loop.step(3 * T, [0.0, 0.0], [0.0, 0.0])
+        loop.step(3 * T, [3.0, 0.0], [0.0, 0.0])
     assert err.value.signal == "u" and err.value.time == pytest.approx(3 * T)
-    assert len(err.value.result) == 3
-    assert err.value.result.settings["diverged"]["signal"] == "u"
+    np.testing.assert_array_equal(err.value.last_state[:2], [3.0, 0.0])
+    partial = err.value.result
+    kept = range(3)[-max_samples:]
+    np.testing.assert_allclose(partial.t, [k * T for k in kept])
+    np.testing.assert_array_equal(partial.q[:, 0], list(kept))  # each row is its own sample
+    assert partial.settings["diverged"]["signal"] == "u"
+    np.testing.assert_array_equal(loop.result().q, partial.q)  # the log is as it was
 
 
 # -- step() before reset() ----------------------------------------------------------------------
