@@ -394,6 +394,7 @@ class ControlLoop:
         if self._k > log.N:  # the ring wrapped: oldest row first
             head = self._k % log.N
             result = result._take(np.roll(np.arange(log.N), -head))
+        _add_adaptation(result, self.controller)
         return result
 
     # -- internals ------------------------------------------------------------------------------
@@ -493,7 +494,6 @@ class ControlLoop:
                 "fault_sample": self._fault_sample,
             },
         }
-        _add_adaptation(settings, controller)
         return settings
 
     def __repr__(self) -> str:
