@@ -23,14 +23,19 @@ joint's coordinate is its angle, and Pinocchio sees (cos q, sin q) through
 
 A :class:`Payload` adds a mass to the last body from a given time on: the plant keeps two
 Pinocchio models, before and after, and picks one by t.
+
+:class:`PlantProtocol` is what :func:`~adaptive_ctrl.simulate.simulate` asks of any plant in its
+digital loop (the built-in :class:`Plant`, :class:`~adaptive_ctrl.mujoco_plant.MujocoPlant`, or
+a user's own simulator): its n, its actuator, ``advance`` over one control period, ``describe``.
 """
 
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import pinocchio as pin
@@ -44,7 +49,7 @@ from .arm import Arm
 from .exceptions import ShapeError, SimulationError
 from .friction import JointFriction
 
-__all__ = ["Payload", "Plant", "rk4"]
+__all__ = ["Payload", "Plant", "PlantProtocol", "rk4"]
 
 FloatArray = NDArray[np.floating[Any]]
 VectorField = Callable[[float, FloatArray], FloatArray]
@@ -173,6 +178,51 @@ class Payload:
             "inertia": np.asarray(self.inertia).tolist(),
             "time": self.time,
         }
+
+
+@runtime_checkable
+class PlantProtocol(Protocol):
+    """What the digital loop of :func:`~adaptive_ctrl.simulate.simulate` needs of a plant.
+
+    The plant state is x = [q, q_dot, tau] (3n,): the arm's n joint coordinates in its joint
+    order, their velocities and the actuator torques. Each control period the loop calls
+    ``advance(t_k, x_k, u_k, T, substeps)`` with the state it last got back and logs, measures
+    and checks what it returns; it never writes a plant's internals. :class:`Plant` and
+    :class:`~adaptive_ctrl.mujoco_plant.MujocoPlant` meet it; so can any external simulator
+    wrapped in a class with these members.
+
+    Attributes:
+        n: number of joints.
+        actuator: the true actuator (``simulate`` checks that it is the one it was given, and
+            saturates u with it).
+    """
+
+    n: int
+    actuator: Actuator
+
+    def advance(
+        self, t0: float, x0: FloatArray, u: FloatArray, dt: float, substeps: int | None = None
+    ) -> FloatArray:
+        """The state at t0 + dt from x0 at t0 with the input u (n,) held.
+
+        Args:
+            t0: initial time [s].
+            x0: state at t0 [q, q_dot, tau] (3n,).
+            u: the held input (n,) (``simulate`` passes it saturated).
+            dt: interval [s].
+            substeps: integration steps over dt as ``simulate(substeps=...)`` asks, or
+                ``None`` for the plant's own choice.
+
+        Returns:
+            The state at t0 + dt (3n,), a new array. A non-finite entry, or one past
+            ``simulate``'s ``max_state``, ends the run with ``SimulationDiverged``; the plant
+            may also raise ``SimulationDiverged`` itself (``simulate`` adds the partial run).
+        """
+        ...
+
+    def describe(self) -> dict[str, Any]:
+        """A JSON-serialisable description, stored in the Result's ``settings["plant"]``."""
+        ...
 
 
 def _per_joint(value: ArrayLike | None, default: np.ndarray, n: int, what: str) -> FloatArray:
@@ -517,6 +567,28 @@ class Plant:
                 q_ddot = aba(model, data, Sq, Sv, nets[k], conv)
             finish(X, Z, q_ddot, dt, n)
         return X.copy()
+
+    def advance(
+        self, t0: float, x0: FloatArray, u: FloatArray, dt: float, substeps: int | None = None
+    ) -> FloatArray:
+        """The state at t0 + dt with u held, by :meth:`rk4_applied` (the :class:`PlantProtocol`).
+
+        Args:
+            t0: initial time [s].
+            x0: initial state (3n,).
+            u: the held input (n,), saturated here by the actuator.
+            dt: interval [s].
+            substeps: RK4 steps over dt; ``None`` takes the fewest that keep RK4 stable on the
+                actuator, dt |lambda_max(A)| / substeps <= 2 (``simulate``'s default).
+
+        Returns:
+            The state at t0 + dt (3n,), a new array.
+        """
+        if substeps is None:
+            fastest = float(np.max(np.abs(self.actuator.eigenvalues)))
+            substeps = max(1, math.ceil(dt * fastest / 2.0))
+        x0 = np.asarray(x0, dtype=np.float64)
+        return self.rk4_applied(t0, x0, self.actuator.saturate(u), dt / substeps, substeps)
 
     def friction_is_stiff(self, dt: float) -> bool:
         """Whether the joint friction is too stiff for an explicit RK4 step of dt [s].

@@ -49,7 +49,7 @@ from .exceptions import (
     SimulationError,
     TrajectoryError,
 )
-from .plant import Plant, rk4, solve_ivp_step
+from .plant import Plant, PlantProtocol, rk4, solve_ivp_step
 from .results import Result
 from .sensors import Measurement, Sensors
 from .trajectories import Trajectory
@@ -77,7 +77,7 @@ def simulate(
     substeps: int | None = None,
     integrator: str = "rk4",
     mode: str = "digital",
-    plant: Plant | None = None,
+    plant: PlantProtocol | None = None,
     progress: bool | None = None,
     max_state: float = 1e6,
     ivp_options: Mapping[str, Any] | None = None,
@@ -109,7 +109,11 @@ def simulate(
         integrator: ``"rk4"`` (fixed steps) or ``"solve_ivp"`` (SciPy, adaptive).
         mode: ``"digital"`` or ``"continuous"``.
         plant: the true plant; default ``Plant(arm, actuator)`` (URDF damping and friction, no
-            payload). Its actuator must be ``actuator``.
+            payload). Any object that meets :class:`~adaptive_ctrl.plant.PlantProtocol`
+            (:class:`~adaptive_ctrl.mujoco_plant.MujocoPlant`, a user's simulator) runs in
+            digital mode; it is stepped by its ``advance`` with ``substeps`` as given (``None``:
+            its own choice), and ``integrator`` must stay ``"rk4"``. Its actuator must be
+            ``actuator``.
         progress: a tqdm progress bar: ``None`` shows one when stderr is a terminal, ``True``
             always, ``False`` never.
         max_state: divergence threshold on every entry of the plant state, > 0.
@@ -128,8 +132,9 @@ def simulate(
 
     Raises:
         SimulationError: bad duration, period, substeps, integrator, mode, seed or max_state,
-            more than ``max_periods`` periods, an unknown initial_state key, or a plant built
-            for another actuator.
+            more than ``max_periods`` periods, an unknown initial_state key, a plant built
+            for another actuator, or a plant other than :class:`~adaptive_ctrl.plant.Plant` in
+            continuous mode.
         ShapeError: the trajectory, controller or actuator has another n than the arm, an
             initial state part is not (n,), or the controller returns u of another shape.
         TrajectoryError: the trajectory lacks a derivative the controller (or the log) needs.
@@ -147,12 +152,30 @@ def simulate(
     order = _reference_order(controller, trajectory)
     if plant is None:
         plant = Plant(arm, actuator)
-    elif plant.actuator is not actuator or plant.n != n:
+    elif not isinstance(plant, PlantProtocol):
+        raise SimulationError(
+            f"plant must be a Plant, a MujocoPlant or another object with the members of "
+            f"adaptive_ctrl.plant.PlantProtocol (n, actuator, advance, describe); got "
+            f"{type(plant).__name__}."
+        )
+    if plant.actuator is not actuator or plant.n != n:
         raise SimulationError(
             "the plant was built for another actuator or arm: pass plant=Plant(arm, actuator, "
             "...) with the same actuator as simulate()'s."
         )
-    if substeps is None:
+    external = not isinstance(plant, Plant)
+    if external and mode == "continuous":
+        raise SimulationError(
+            f"mode='continuous' integrates the plant's vector field together with the "
+            f"controller, and {type(plant).__name__} has none: use mode='digital' with this "
+            "plant, or the built-in Plant for continuous time."
+        )
+    if external and integrator != "rk4":
+        raise SimulationError(
+            f"integrator={integrator!r} applies to the built-in Plant; "
+            f"{type(plant).__name__} integrates itself: leave integrator at 'rk4'."
+        )
+    if substeps is None and not external:
         substeps = _stable_substeps(actuator, T) if integrator == "rk4" else 1
     if mode == "digital":
         sensors = _digital_sensors(sensors, controller, n)
@@ -181,6 +204,7 @@ def simulate(
                     ivp_options=ivp_options, max_state=max_state, callback=callback,
                 )  # fmt: skip
             else:
+                assert isinstance(plant, Plant) and substeps is not None
                 _run_continuous(
                     plant, controller, trajectory, x0, log, bar,
                     T=T, K=K, order=order, substeps=substeps, integrator=integrator,
@@ -207,7 +231,7 @@ def _add_adaptation(settings: dict[str, Any], controller: Controller) -> None:
 
 # -- the two loops ------------------------------------------------------------------------------
 def _run_digital(
-    plant: Plant,
+    plant: PlantProtocol,
     controller: Controller,
     trajectory: Trajectory,
     sensors: Sensors,
@@ -218,7 +242,7 @@ def _run_digital(
     T: float,
     K: int,
     order: int,
-    substeps: int,
+    substeps: int | None,
     integrator: str,
     ivp_options: Mapping[str, Any] | None,
     max_state: float,
@@ -226,18 +250,25 @@ def _run_digital(
 ) -> None:
     n = plant.n
     n2 = 2 * n
-    h = T / substeps
     limit_sq = max_state * max_state
     # Locals for the hot loop.
     sample = trajectory.sample
     measure = sensors.measure
     step = controller.step
     saturate = plant.actuator.saturate
-    held_input = plant.held_input
+    # Any plant but the built-in one is stepped through the protocol's advance.
+    advance = None if isinstance(plant, Plant) else plant.advance
     use_rk4 = integrator == "rk4"
-    rk4_applied = plant.rk4_applied
-    # The written-out RK4 when the plant's vector field is the stock one.
-    inline_rk4 = use_rk4 and type(plant).held_input is Plant.held_input
+    inline_rk4 = False
+    steps = 1
+    if isinstance(plant, Plant):
+        assert substeps is not None
+        steps = substeps
+        h = T / steps
+        held_input = plant.held_input
+        rk4_applied = plant.rk4_applied
+        # The written-out RK4 when the plant's vector field is the stock one.
+        inline_rk4 = use_rk4 and type(plant).held_input is Plant.held_input
     shape_n = (n,)
     has_jerk = order >= 3
     L_t, L_x, L_u, L_ref, L_meas = log.t, log.x, log.u, log.ref, log.meas
@@ -302,10 +333,17 @@ def _run_digital(
             callback(t, x[:n].copy(), np.array(R0[j]))
         if k == K:
             break
-        if inline_rk4:
-            x_next = rk4_applied(t, x, u, h, substeps)  # u is saturated already
+        if advance is not None:
+            try:
+                x_next = advance(t, x, u, T, substeps)
+            except SimulationDiverged as err:
+                if err.result is not None:
+                    raise
+                log.fail(k + 1, err.time, err.signal, x, str(err), err)
+        elif inline_rk4:
+            x_next = rk4_applied(t, x, u, h, steps)  # u is saturated already
         elif use_rk4:
-            x_next = rk4(held_input(u), t, x, h, substeps)
+            x_next = rk4(held_input(u), t, x, h, steps)
         else:
             x_next = solve_ivp_step(held_input(u), t, x, T, ivp_options)
         if not x_next.dot(x_next) < limit_sq:
@@ -459,7 +497,7 @@ def _check_input(
 
 def _check_state(
     log: _Log,
-    plant: Plant,
+    plant: PlantProtocol,
     k: int,
     t_bad: float,
     x_bad: np.ndarray,
@@ -809,7 +847,7 @@ def _settings(
     actuator: Actuator,
     controller: Controller,
     trajectory: Trajectory,
-    plant: Plant,
+    plant: PlantProtocol,
     sensors: Sensors | None,
     **timing: Any,
 ) -> dict[str, Any]:
