@@ -2,7 +2,8 @@
 
 The public surface: load an arm, build its non-minimal model, pick an actuator, a controller and a
 trajectory, and :func:`simulate` the closed loop into a :class:`Result`. The meshcat viewer lives
-in :mod:`adaptive_ctrl.viewer` (optional extra ``viewer``) and is not imported here.
+in :mod:`adaptive_ctrl.viewer` (optional extra ``viewer``) and is not imported here;
+:class:`MujocoPlant` (optional extra ``mujoco``) imports MuJoCo only when one is built.
 
 The names below are imported when first used (PEP 562), so that ``import adaptive_ctrl`` and the
 ``adaptive-ctrl --help`` command do not load Pinocchio, SciPy and numba until they are needed.
@@ -59,9 +60,10 @@ if TYPE_CHECKING:  # what the lazy imports below provide, for type checkers and 
     from .friction import JointFriction
     from .gains import BacksteppingGains
     from .lyapunov import gain_condition, lyapunov_terms
+    from .mujoco_plant import MujocoPlant
     from .nonminimal import BlockDiagonal, NonMinimalModel
     from .physical import PhysicalSet, natural_rate, natural_step
-    from .plant import Payload, Plant
+    from .plant import Payload, Plant, PlantProtocol
     from .results import Result
     from .sensors import Channel, Measurement, Sensors
     from .simulate import simulate
@@ -115,6 +117,7 @@ _LAZY: dict[str, tuple[str, ...]] = {
         "gain_condition",
         "lyapunov_terms",
     ),
+    "mujoco_plant": ("MujocoPlant",),
     "nonminimal": (
         "BlockDiagonal",
         "NonMinimalModel",
@@ -127,6 +130,7 @@ _LAZY: dict[str, tuple[str, ...]] = {
     "plant": (
         "Payload",
         "Plant",
+        "PlantProtocol",
     ),
     "results": ("Result",),
     "sensors": (
@@ -178,6 +182,7 @@ __all__ = [
     "JointFriction",
     "Measurement",
     "MissingExtraError",
+    "MujocoPlant",
     "NonMinimalModel",
     "ObserverBacksteppingController",
     "ObserverInitialState",
@@ -187,6 +192,7 @@ __all__ = [
     "Payload",
     "PhysicalSet",
     "Plant",
+    "PlantProtocol",
     "Reference",
     "Result",
     "ResultFileError",

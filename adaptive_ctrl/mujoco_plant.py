@@ -58,7 +58,8 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -77,7 +78,7 @@ from .exceptions import (
 )
 from .plant import Payload, _per_joint
 
-__all__ = ["INSTALL_HINT", "MujocoPlant"]
+__all__ = ["INSTALL_HINT", "MujocoPlant", "Table"]
 
 FloatArray = NDArray[np.floating[Any]]
 
@@ -103,6 +104,79 @@ def _mujoco() -> Any:
             f"version {mujoco.__version__} is installed: {INSTALL_HINT} upgrades it."
         )
     return mujoco
+
+
+@dataclass(frozen=True)
+class Table:
+    """A horizontal table top, and a sphere at the arm's end frame that can press on it.
+
+    The top is a box whose upper face lies at z = ``height`` in the world frame; the sphere is
+    centred on ``arm.end_frame`` and carries no mass. They are the only geometry of a model
+    built with ``meshes=False``, so the only contact is the sphere's with the top (MuJoCo's
+    soft contact, default solver parameters).
+
+    Attributes:
+        height: z of the table's surface in the world frame [m].
+        center: (x, y) of the top's centre [m].
+        half_size: (x, y) half extents of the top [m], > 0.
+        radius: radius of the sphere at the end frame [m], > 0.
+        friction: sliding friction coefficient of the contact, >= 0.
+
+    Raises:
+        SimulationError: a value that is not finite, or a size that is not positive.
+    """
+
+    height: float
+    center: Sequence[float] = (0.5, 0.0)
+    half_size: Sequence[float] = (0.3, 0.3)
+    radius: float = 0.02
+    friction: float = 0.5
+
+    def __post_init__(self) -> None:
+        center = tuple(float(v) for v in self.center)
+        half = tuple(float(v) for v in self.half_size)
+        values = (float(self.height), *center, *half, float(self.radius), float(self.friction))
+        if len(center) != 2 or len(half) != 2 or not all(math.isfinite(v) for v in values):
+            raise SimulationError(
+                f"Table: height, center (x, y), half_size (x, y), radius and friction must be "
+                f"finite numbers; got {self!r}."
+            )
+        if min(half) <= 0.0 or self.radius <= 0.0 or self.friction < 0.0:
+            raise SimulationError(
+                f"Table: half_size and radius must be positive [m] and friction >= 0; got "
+                f"half_size={half}, radius={self.radius}, friction={self.friction}."
+            )
+        object.__setattr__(self, "center", center)
+        object.__setattr__(self, "half_size", half)
+
+    def add_to(self, spec: Any, arm: Arm) -> None:
+        """Add the top to the world and the sphere to the body that carries the end frame."""
+        mujoco = _mujoco()
+        thickness = 0.02
+        top = spec.worldbody.add_geom()
+        top.name = "table"
+        top.type = mujoco.mjtGeom.mjGEOM_BOX
+        top.size = [self.half_size[0], self.half_size[1], thickness]
+        top.pos = [self.center[0], self.center[1], self.height - thickness]
+        top.friction = [self.friction, 0.005, 0.0001]
+        frame = arm.model.frames[arm.model.getFrameId(arm.end_frame)]
+        body = spec.body(arm.body_names[frame.parentJoint - 1])
+        tip = body.add_geom()
+        tip.name = "end_sphere"
+        tip.type = mujoco.mjtGeom.mjGEOM_SPHERE
+        tip.size = [self.radius, 0.0, 0.0]
+        tip.pos = np.array(frame.placement.translation)
+        tip.friction = [self.friction, 0.005, 0.0001]
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-serialisable description."""
+        return {
+            "height": float(self.height),
+            "center": list(self.center),
+            "half_size": list(self.half_size),
+            "radius": float(self.radius),
+            "friction": float(self.friction),
+        }
 
 
 # -- the URDF that MuJoCo compiles --------------------------------------------------------------
@@ -229,11 +303,13 @@ class MujocoPlant:
         limits: keep the URDF's joint limits as MuJoCo limit constraints.
         actuation: ``"auto"`` (MuJoCo's own filter actuator where it is exact, else the ODE
             alongside), ``"filter"`` (refused where it would not be exact) or ``"ode"``.
+        table: a :class:`Table` for the end frame to press on, or ``None``.
         edit: a callable ``edit(spec)`` that changes the ``mujoco.MjSpec`` before it is
             compiled (world geometry, sites, contact options), or ``None``.
 
     Attributes:
-        arm, actuator, n, damping, friction, payload: as given (damping and friction (n,)).
+        arm, actuator, n, damping, friction, payload, table: as given (damping and friction
+            (n,)).
         actuation: ``"filter"`` or ``"ode"``, the actuator path that runs.
         timestep: the largest MuJoCo step [s].
         model: the compiled ``mujoco.MjModel``.
@@ -265,6 +341,7 @@ class MujocoPlant:
         integrator: str = "RK4",
         limits: bool = True,
         actuation: str = "auto",
+        table: Table | None = None,
         edit: Callable[[Any], Any] | None = None,
     ) -> None:
         mujoco = _mujoco()
@@ -311,7 +388,12 @@ class MujocoPlant:
         self.meshes = bool(meshes)
         self.limits = bool(limits)
 
+        if table is not None and not isinstance(table, Table):
+            raise SimulationError(f"table must be a Table or None; got {table!r}.")
+        self.table = table
         spec = self._spec(mujoco, filter_terms)
+        if table is not None:
+            table.add_to(spec, arm)
         if edit is not None:
             edit(spec)
         try:
@@ -592,13 +674,19 @@ class MujocoPlant:
             "friction": self.friction.tolist(),
             "friction_model": "frictionloss",
             "payload": None if self.payload is None else self.payload.to_dict(),
+            "table": None if self.table is None else self.table.to_dict(),
         }
 
     # -- checks ---------------------------------------------------------------------------------
-    def mass_matrix(self, q: ArrayLike) -> FloatArray:
-        """MuJoCo's joint-space mass matrix at q (n, n), armature included, the arm's order."""
+    def mass_matrix(self, q: ArrayLike, *, t: float = 0.0) -> FloatArray:
+        """MuJoCo's joint-space mass matrix at q (n, n), armature included, the arm's order.
+
+        Args:
+            q: joint coordinates (n,).
+            t: time [s], which selects the model with or without the payload.
+        """
         mujoco = _mujoco()
-        self._forward(mujoco, q, np.zeros(self.n))
+        self._forward(mujoco, q, np.zeros(self.n), t)
         full = np.zeros((self.model.nv, self.model.nv))
         if hasattr(self.data, "qM"):  # MuJoCo 3: mj_fullM(m, dst, qM)
             mujoco.mj_fullM(self.model, full, self.data.qM)
@@ -606,13 +694,21 @@ class MujocoPlant:
             mujoco.mj_fullM(self.model, self.data, full)
         return full[np.ix_(self.dof_index, self.dof_index)]
 
-    def bias_forces(self, q: ArrayLike, q_dot: ArrayLike) -> FloatArray:
-        """MuJoCo's bias forces c(q, q_dot) + g(q) (``qfrc_bias``) [N m], the arm's order."""
+    def bias_forces(self, q: ArrayLike, q_dot: ArrayLike, *, t: float = 0.0) -> FloatArray:
+        """MuJoCo's bias forces c(q, q_dot) + g(q) (``qfrc_bias``) [N m], the arm's order.
+
+        Args:
+            q: joint coordinates (n,).
+            q_dot: joint velocities (n,).
+            t: time [s], which selects the model with or without the payload.
+        """
         mujoco = _mujoco()
-        self._forward(mujoco, q, q_dot)
+        self._forward(mujoco, q, q_dot, t)
         return np.array(self.data.qfrc_bias[self.dof_index])
 
-    def _forward(self, mujoco: Any, q: ArrayLike, q_dot: ArrayLike) -> None:
+    def _forward(self, mujoco: Any, q: ArrayLike, q_dot: ArrayLike, t: float) -> None:
+        if self.payload is not None:
+            self._attach(t >= self.payload.time)
         d = self.data
         d.qpos[self.qpos_index] = self.arm.check_configuration(q)
         d.qvel[self.dof_index] = self.arm.check_configuration(q_dot, "q_dot")

@@ -810,36 +810,84 @@ class InitialSpec:
         return _section_dict(self)
 
 
+_PLANT_KINDS = ("pinocchio", "mujoco")
+_TABLE = {
+    "height": _Key(_number(), True),
+    "center": _Key(_vector),
+    "half_size": _Key(_vector),
+    "radius": _Key(_number(positive=True)),
+    "friction": _Key(_number(nonnegative=True)),
+}
+
+
+def _plant_schema(kind: str) -> dict[str, _Key]:
+    """The keys of a [plant] section of the given kind."""
+    schema = {
+        "kind": _Key(_choice(_PLANT_KINDS)),
+        "damping": _Key(_array(max_ndim=1, nonnegative=True)),
+        "friction": _Key(_array(max_ndim=1, nonnegative=True)),
+        "payload": _Key(lambda v, p: _freeze(_table(v, p, _PAYLOAD, what="a payload"))),
+    }
+    if kind == "pinocchio":
+        schema["coulomb_velocity"] = _Key(_number(positive=True))
+    else:
+        schema.update(
+            {
+                "timestep": _Key(_number(positive=True)),
+                "integrator": _Key(_choice(("RK4", "implicitfast", "implicit", "Euler"))),
+                "actuation": _Key(_choice(("auto", "filter", "ode"))),
+                "limits": _Key(_boolean),
+                "meshes": _Key(_boolean),
+                "table": _Key(lambda v, p: _freeze(_table(v, p, _TABLE, what="a table"))),
+            }
+        )
+    return schema
+
+
 @dataclass(frozen=True)
 class PlantSpec:
-    """What the true plant adds to the arm (see :class:`~adaptive_ctrl.plant.Plant`).
+    """The true plant: which simulator, and what it adds to the arm.
 
     Attributes:
+        kind: ``"pinocchio"`` (the default: :class:`~adaptive_ctrl.plant.Plant`, Pinocchio's
+            ABA) or ``"mujoco"`` (:class:`~adaptive_ctrl.mujoco_plant.MujocoPlant`, the
+            optional extra).
         damping: viscous joint damping [N m s/rad], scalar or (n,); ``None``: the URDF's.
         friction: Coulomb joint friction [N m], scalar or (n,); ``None``: the URDF's.
-        coulomb_velocity: velocity scale of the smooth Coulomb law [rad/s].
+        coulomb_velocity: velocity scale of the smooth Coulomb law [rad/s] (pinocchio).
         payload: a table mass, com, inertia, time: a mass added to the last body.
+        timestep, integrator, actuation, limits, meshes: MuJoCo's step [s], integrator,
+            actuator path, joint limits and collision meshes (mujoco; see ``MujocoPlant``).
+        table: a table height, center, half_size, radius, friction (mujoco; see
+            :class:`~adaptive_ctrl.mujoco_plant.Table`).
     """
 
+    kind: str = "pinocchio"
     damping: Any = None
     friction: Any = None
     coulomb_velocity: float | None = None
     payload: Mapping[str, Any] | None = None
+    timestep: float | None = None
+    integrator: str | None = None
+    actuation: str | None = None
+    limits: bool | None = None
+    meshes: bool | None = None
+    table: Mapping[str, Any] | None = None
 
     @classmethod
     def from_dict(cls, d: Any, path: str = "plant") -> PlantSpec:
-        """Check and build the section."""
-        schema = {
-            "damping": _Key(_array(max_ndim=1, nonnegative=True)),
-            "friction": _Key(_array(max_ndim=1, nonnegative=True)),
-            "coulomb_velocity": _Key(_number(positive=True)),
-            "payload": _Key(lambda v, p: _freeze(_table(v, p, _PAYLOAD, what="a payload"))),
-        }
-        return cls(**_table(d, path, schema))
+        """Check and build the section: the kind, then the keys of that kind."""
+        kind = "pinocchio"
+        if isinstance(d, Mapping) and "kind" in d:
+            kind = _choice(_PLANT_KINDS)(d["kind"], f"{path}.kind")
+        return cls(**_table(d, path, _plant_schema(kind), what=f"plant kind {kind!r}"))
 
     def to_dict(self) -> dict[str, Any]:
-        """The section as plain values."""
-        return _section_dict(self)
+        """The section as plain values (the default kind left out, as older files have it)."""
+        out = _section_dict(self)
+        if out.get("kind") == "pinocchio":
+            del out["kind"]
+        return out
 
 
 @dataclass(frozen=True)
@@ -1108,6 +1156,17 @@ class Study:
                 "sensors.tau: controller kind 'torque_sensing_backstepping' reads the joint "
                 "torque; add a [sensors.tau] table (an empty one is an exact sensor)."
             )
+        if self.plant.kind == "mujoco" and self.mode == "continuous":
+            raise StudyError(
+                "plant.kind: a 'mujoco' plant runs in mode 'digital' only (continuous time "
+                "integrates the plant's vector field with the controller's); set mode = "
+                "\"digital\" or use plant kind 'pinocchio'."
+            )
+        if self.plant.kind == "mujoco" and self.integrator != "rk4":
+            raise StudyError(
+                f"integrator: {self.integrator!r} applies to plant kind 'pinocchio'; a 'mujoco' "
+                "plant integrates itself (choose its method with plant.integrator)."
+            )
         if self.mode == "continuous":
             channels = {"q": self.sensors.q, "q_dot": self.sensors.q_dot, "tau": self.sensors.tau}
             for name, channel in channels.items():
@@ -1198,17 +1257,22 @@ class Study:
         with _at("sensors"):
             sensors = self._build_sensors(arm.n)
         p = self.plant
-        with _at("plant"):
-            payload = None if p.payload is None else Payload(**_thaw(p.payload))
-            extra = {} if p.coulomb_velocity is None else {"coulomb_velocity": p.coulomb_velocity}
-            plant = Plant(
-                arm,
-                actuator,
-                damping=_thaw(p.damping),
-                friction=_thaw(p.friction),
-                payload=payload,
-                **extra,
-            )
+        if p.kind == "mujoco":
+            plant: Any = self._build_mujoco_plant(arm, actuator)
+        else:
+            with _at("plant"):
+                payload = None if p.payload is None else Payload(**_thaw(p.payload))
+                extra = {}
+                if p.coulomb_velocity is not None:
+                    extra["coulomb_velocity"] = p.coulomb_velocity
+                plant = Plant(
+                    arm,
+                    actuator,
+                    damping=_thaw(p.damping),
+                    friction=_thaw(p.friction),
+                    payload=payload,
+                    **extra,
+                )
         initial = {k: list(v) for k, v in self.initial.to_dict().items()}
         for key, value in initial.items():
             if len(value) != arm.n:
@@ -1230,6 +1294,33 @@ class Study:
         if self.max_periods is not None:
             kwargs["max_periods"] = self.max_periods
         return BuiltStudy(arm, actuator, controller, trajectory, sensors, kwargs)
+
+    def _build_mujoco_plant(self, arm: Arm, actuator: Actuator) -> Any:
+        """The MuJoCo plant of ``[plant] kind = "mujoco"`` (MissingExtraError without MuJoCo)."""
+        from .mujoco_plant import MujocoPlant, Table, _mujoco
+        from .plant import Payload
+
+        _mujoco()  # a missing extra is an ImportError with the install line, not a StudyError
+        p = self.plant
+        options = {
+            key: getattr(p, key)
+            for key in ("timestep", "integrator", "actuation", "limits", "meshes")
+            if getattr(p, key) is not None
+        }
+        with _at("plant.payload"):
+            payload = None if p.payload is None else Payload(**_thaw(p.payload))
+        with _at("plant.table"):
+            table = None if p.table is None else Table(**_thaw(p.table))
+        with _at("plant"):
+            return MujocoPlant(
+                arm,
+                actuator,
+                damping=_thaw(p.damping),
+                friction=_thaw(p.friction),
+                payload=payload,
+                table=table,
+                **options,
+            )
 
     def run(self, *, progress: bool | None = False) -> Result:
         """Build and simulate the study; the Result's settings get ``study`` = :meth:`to_dict`.
