@@ -590,10 +590,10 @@ class MujocoPlant:
             The state at t0 + dt (3n,), a new array.
 
         Raises:
-            SimulationDiverged: MuJoCo raised a warning (an unstable simulation: a non-finite
-                or huge acceleration, velocity or position; a full contact buffer) or the
-                state went non-finite; ``.time`` is the start of the failed step, ``.signal``
-                the warning, ``.last_state`` the state at t0.
+            SimulationDiverged: MuJoCo raised a warning in one of the steps (an unstable
+                simulation: a non-finite or huge acceleration, velocity or position; a full
+                contact buffer) or the state went non-finite; ``.time`` is t0, ``.signal``
+                ``"mujoco"`` (or ``"q"``), ``.last_state`` the state at t0.
         """
         x0 = np.asarray(x0, dtype=float)
         if self._last is None or not np.array_equal(x0, self._last):
@@ -607,19 +607,24 @@ class MujocoPlant:
             d.ctrl[self._ctrl_index] = u
         payload_time = math.inf if self.payload is None else self.payload.time
         ode = self._tau_to_act is None
-        warnings = d.warning
-        for i in range(steps):
-            t = t0 + i * h
-            d.time = t
-            self._attach(t >= payload_time)
-            if ode:
-                tau_next = self._actuator_step(t, u, h)
-                d.qfrc_applied[self.dof_index] = 0.5 * (self._tau + tau_next)
-            self._mj_step(model, d)
-            if ode:
-                self._tau = tau_next
-            if any(w.number for w in warnings):
-                self._fail(t, x0)
+        if not ode and not t0 < payload_time < t0 + dt:
+            # MuJoCo's filter actuators and no payload switch inside: one call for the period.
+            d.time = t0
+            self._attach(t0 >= payload_time)
+            self._mj_step(model, d, steps)
+        else:
+            for i in range(steps):
+                t = t0 + i * h
+                d.time = t
+                self._attach(t >= payload_time)
+                if ode:
+                    tau_next = self._actuator_step(t, u, h)
+                    d.qfrc_applied[self.dof_index] = 0.5 * (self._tau + tau_next)
+                self._mj_step(model, d)
+                if ode:
+                    self._tau = tau_next
+        if np.any(d.warning.number):
+            self._fail(t0, x0)
         x = self.get_state()
         if not np.all(np.isfinite(x)):
             self._fail(t0, x0, "the state went non-finite")
@@ -651,8 +656,8 @@ class MujocoPlant:
         signal = "mujoco" if warned else "q"
         what = "MuJoCo warned " + ", ".join(warned) if warned else (reason or "")
         raise SimulationDiverged(
-            f"the MuJoCo plant diverged in the step from t = {t:.6g} s: {what}; the state at "
-            "the start of the control period is in .last_state.",
+            f"the MuJoCo plant diverged in the period from t = {t:.6g} s: {what}; the state at "
+            "its start is in .last_state.",
             time=float(t),
             signal=signal,
             last_state=np.array(x0),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -429,3 +430,46 @@ def test_a_bad_table_value_in_a_study_names_its_key():
     study = Study.from_dict(_study({"kind": "mujoco", "table": {"height": 0.1, "center": [1]}}))
     with pytest.raises(ac.StudyError, match=r"^plant\.table: Table: height, center \(x, y\)"):
         study.build()
+
+
+# -- the MuJoCo studies --------------------------------------------------------------------------
+STUDIES = Path(__file__).resolve().parents[1] / "studies"
+
+
+@pytest.mark.parametrize("controller", ["a", "b", "ct"])
+@pytest.mark.parametrize("scene", ["payload", "table"])
+def test_the_mujoco_studies_build_their_scene(scene, controller):
+    """Each of the six files builds a MujocoPlant with its payload or its table."""
+    study = Study.from_toml(STUDIES / f"panda_{scene}_mujoco_{controller}.toml")
+    plant = study.build().kwargs["plant"]
+    assert isinstance(plant, MujocoPlant)
+    if scene == "payload":
+        expected = ac.Payload(1.0, (0.0, 0.0, 0.21), (6e-4, 6e-4, 6e-4), 2.0)
+        assert plant.payload is not None and plant.payload.to_dict() == expected.to_dict()
+        assert plant.table is None
+    else:
+        assert plant.payload is None and plant.table is not None
+        assert plant.model.geom("table").id >= 0 and plant.model.geom("end_sphere").id >= 0
+
+
+def test_the_table_study_holds_the_hand_on_the_surface():
+    """Computed torque on the table: the reference goes 2 cm into the top, the hand stays on it."""
+    study = Study.from_toml(STUDIES / "panda_table_mujoco_ct.toml")
+    result = study.run()
+    table = study.plant.table
+    arm = ac.load_arm("panda")
+    data = arm.model.createData()
+    frame = arm.model.getFrameId(arm.end_frame)
+
+    def tcp_height(q: np.ndarray) -> float:
+        pin.framesForwardKinematics(arm.model, data, q)
+        return float(data.oMf[frame].translation[2])
+
+    touching = table["height"] + table["radius"]
+    reference = min(tcp_height(q) for q in result.q_d[::20])
+    reached = min(tcp_height(q) for q in result.q[::20])
+    assert reference < touching - 0.015
+    assert touching - 5e-3 < reached < touching
+    # Pressing shows as a tracking error the free run does not have.
+    free = Study.from_dict({**study.to_dict(), "plant": {}}).run()
+    assert np.max(np.abs(result.q - result.q_d)) > 5 * np.max(np.abs(free.q - free.q_d))
