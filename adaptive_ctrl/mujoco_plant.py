@@ -28,7 +28,9 @@ Where it differs from :class:`~adaptive_ctrl.plant.Plant`:
 - Coulomb friction f_c is MuJoCo's ``frictionloss``, a dry-friction constraint (the joint
   sticks below f_c), where the built-in plant has the smooth law f_c tanh(q_dot / v_c). The two
   agree only where |q_dot| >> v_c; runs that must agree use arms without Coulomb friction.
-- Joint limits act (the built-in plant has none), and ``edit`` may add contacts.
+- Joint limits act (the built-in plant has none), and ``edit`` may add contacts. The URDF's
+  effort limits, which MuJoCo's compiler turns into a clamp of the joint's actuator force, are
+  removed: as in the built-in plant, the only input limit is the actuator's ``u_max``.
 - The payload (:class:`~adaptive_ctrl.plant.Payload`) is added to the last body's mass and
   inertia from its time on, as in the built-in plant (a rigid, welded mass).
 
@@ -42,9 +44,11 @@ the exponential of a one-step average, an error of order 1e-5 rad over the paper
 under the Euler and implicit integrators it is ``dyntype="filterexact"``, which MuJoCo then
 integrates exactly. Otherwise (a DC motor's back-EMF, a coupled A, a state-dependent
 D or h) the plant integrates the actuator ODE alongside: over each MuJoCo step of length h it
-takes one RK4 step of tau_dot with (q, q_dot) held at the step's start and applies the mean
-torque (tau_k + tau_k+1) / 2 as ``qfrc_applied`` (first order in h in the coupling through
-q_dot; choose a small ``timestep``). :attr:`MujocoPlant.actuation` says which path runs.
+takes one RK4 step of tau_dot with (q, q_dot) held at the step's start, from tau_k to
+tau_k+1, and drives an integrator actuator (act = tau) at the secant rate
+(tau_k+1 - tau_k) / h, so that MuJoCo applies a torque that moves linearly from tau_k to
+tau_k+1 through its own RK4 stages. The coupling through q_dot (a DC motor's back-EMF) is first
+order in h; choose a small ``timestep``. :attr:`MujocoPlant.actuation` says which path runs.
 
 MuJoCo meets a blow-up with a warning (``mjWARN_BADQACC``, ...) and, by default, a reset of its
 state; the plant disables the reset, checks MuJoCo's warning counters after every step, and
@@ -406,18 +410,13 @@ class MujocoPlant:
         self._mj_step = mujoco.mj_step
         self._warning_names = [mujoco.mjtWarning(i).name for i in range(len(self.data.warning))]
         self.qpos_index, self.dof_index = self._joint_map(mujoco)
-        self._tau_to_act: FloatArray | None = None
+        self._tau_to_act, self._act_to_tau = np.ones(n), np.ones(n)
         if filter_terms is not None:
             a, d = filter_terms
-            self._tau_to_act = a / d
-            self._act_to_tau = d / a
-            self._act_index = np.array(
-                [self.model.actuator(f"tau_{j}").actadr[0] for j in arm.joint_names]
-            )
-            self._ctrl_index = np.array(
-                [self.model.actuator(f"tau_{j}").id for j in arm.joint_names]
-            )
-        self._tau: FloatArray = np.zeros(n)
+            self._tau_to_act, self._act_to_tau = a / d, d / a
+        actuators = [self.model.actuator(f"tau_{j}") for j in arm.joint_names]
+        self._act_index = np.array([act.actadr[0] for act in actuators], dtype=np.intp)
+        self._ctrl_index = np.array([act.id for act in actuators], dtype=np.intp)
         self._last: FloatArray | None = None
         self._payload_state = self._payload_inertias(mujoco)
         self._attached = False
@@ -449,29 +448,36 @@ class MujocoPlant:
             joint.frictionloss = float(self.friction[i])
             if not self.limits:
                 joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
-        if filter_terms is not None:
-            a, d = filter_terms
-            # Under RK4 the activation is one more state of the RK4 step (as tau is in the
-            # built-in plant); MuJoCo's exact filter update would break that step's order.
-            exact = self.integrator != "RK4"
-            dyntype = mujoco.mjtDyn.mjDYN_FILTEREXACT if exact else mujoco.mjtDyn.mjDYN_FILTER
-            for i, name in enumerate(arm.joint_names):
-                act = spec.add_actuator()
-                act.name = f"tau_{name}"
-                act.target = name
-                act.trntype = mujoco.mjtTrn.mjTRN_JOINT
-                act.dyntype = dyntype
-                act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
-                act.biastype = mujoco.mjtBias.mjBIAS_NONE
-                dynprm = np.zeros(len(act.dynprm))
+            # MuJoCo reads a URDF <limit effort> as a clamp of the actuator force at the joint;
+            # the built-in plant has none (an input limit is the actuator's u_max).
+            joint.actfrclimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        # Under RK4 the activation is one more state of the RK4 step (as tau is in the built-in
+        # plant); MuJoCo's exact filter update would break that step's order.
+        exact = self.integrator != "RK4"
+        for i, name in enumerate(arm.joint_names):
+            act = spec.add_actuator()
+            act.name = f"tau_{name}"
+            act.target = name
+            act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+            act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+            act.biastype = mujoco.mjtBias.mjBIAS_NONE
+            dynprm = np.zeros(len(act.dynprm))
+            gainprm = np.zeros(len(act.gainprm))
+            if filter_terms is not None:
+                a, d = filter_terms
+                act.dyntype = (
+                    mujoco.mjtDyn.mjDYN_FILTEREXACT if exact else mujoco.mjtDyn.mjDYN_FILTER
+                )
                 dynprm[0] = 1.0 / a[i]  # time constant [s]
-                act.dynprm = dynprm
-                gainprm = np.zeros(len(act.gainprm))
                 gainprm[0] = d[i] / a[i]  # force = (d / a) act = tau
-                act.gainprm = gainprm
-                act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
-                act.actlimited = mujoco.mjtLimited.mjLIMITED_FALSE
-                act.forcelimited = mujoco.mjtLimited.mjLIMITED_FALSE
+            else:  # act = tau, its rate set by the plant each step
+                act.dyntype = mujoco.mjtDyn.mjDYN_INTEGRATOR
+                gainprm[0] = 1.0
+            act.dynprm = dynprm
+            act.gainprm = gainprm
+            act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+            act.actlimited = mujoco.mjtLimited.mjLIMITED_FALSE
+            act.forcelimited = mujoco.mjtLimited.mjLIMITED_FALSE
         return spec
 
     def _joint_map(self, mujoco: Any) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
@@ -554,20 +560,14 @@ class MujocoPlant:
         d = self.data
         d.qpos[self.qpos_index] = x[:n]
         d.qvel[self.dof_index] = x[n : 2 * n]
-        if self._tau_to_act is not None:
-            d.act[self._act_index] = x[2 * n :] * self._tau_to_act
-        else:
-            self._tau = np.array(x[2 * n :])
+        d.act[self._act_index] = x[2 * n :] * self._tau_to_act
         d.time = float(t)
         self._last = x.copy()
 
     def get_state(self) -> FloatArray:
         """The plant state x = [q, q_dot, tau] (3n,) held in MuJoCo's data (a new array)."""
         d = self.data
-        if self._tau_to_act is not None:
-            tau = d.act[self._act_index] * self._act_to_tau
-        else:
-            tau = self._tau.copy()
+        tau = d.act[self._act_index] * self._act_to_tau
         return np.concatenate((d.qpos[self.qpos_index], d.qvel[self.dof_index], tau))
 
     def advance(
@@ -603,10 +603,10 @@ class MujocoPlant:
         model, d = self.model, self.data
         model.opt.timestep = h
         u = self.actuator.saturate(u)
-        if self._tau_to_act is not None:
+        ode = self.actuation == "ode"
+        if not ode:
             d.ctrl[self._ctrl_index] = u
         payload_time = math.inf if self.payload is None else self.payload.time
-        ode = self._tau_to_act is None
         if not ode and not t0 < payload_time < t0 + dt:
             # MuJoCo's filter actuators and no payload switch inside: one call for the period.
             d.time = t0
@@ -617,12 +617,10 @@ class MujocoPlant:
                 t = t0 + i * h
                 d.time = t
                 self._attach(t >= payload_time)
-                if ode:
-                    tau_next = self._actuator_step(t, u, h)
-                    d.qfrc_applied[self.dof_index] = 0.5 * (self._tau + tau_next)
+                if ode:  # the activation (= tau) moves along the secant of this step
+                    tau = d.act[self._act_index]
+                    d.ctrl[self._ctrl_index] = (self._actuator_step(t, tau, u, h) - tau) / h
                 self._mj_step(model, d)
-                if ode:
-                    self._tau = tau_next
         if np.any(d.warning.number):
             self._fail(t0, x0)
         x = self.get_state()
@@ -631,13 +629,12 @@ class MujocoPlant:
         self._last = x.copy()
         return x
 
-    def _actuator_step(self, t: float, u: FloatArray, h: float) -> FloatArray:
-        """One RK4 step of tau_dot = A tau + D u + h(q, q_dot, t), (q, q_dot) held."""
+    def _actuator_step(self, t: float, tau: FloatArray, u: FloatArray, h: float) -> FloatArray:
+        """One RK4 step of tau_dot = A tau + D u + h(q, q_dot, t) from tau, (q, q_dot) held."""
         d = self.data
         q = np.array(d.qpos[self.qpos_index])
         q_dot = np.array(d.qvel[self.dof_index])
         f = self.actuator.tau_dot
-        tau = self._tau
         k1 = f(tau, u, q, q_dot, t)
         k2 = f(tau + 0.5 * h * k1, u, q, q_dot, t + 0.5 * h)
         k3 = f(tau + 0.5 * h * k2, u, q, q_dot, t + 0.5 * h)

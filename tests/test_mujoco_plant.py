@@ -93,6 +93,7 @@ def test_mujoco_plant_takes_gravity_damping_and_friction_from_the_arm():
     other = MujocoPlant(arm, _actuator(arm), damping=0.5, friction=0.0, limits=False)
     assert np.all(other.model.dof_damping == 0.5) and not np.any(other.model.dof_frictionloss)
     assert not np.any(other.model.jnt_limited)
+    assert not np.any(plant.model.jnt_actfrclimited)  # the URDF's effort limits clamp nothing
     paper = ac.load_arm("paper_2dof")
     assert np.array_equal(MujocoPlant(paper, _actuator(paper)).model.opt.gravity, [0, -9.81, 0])
 
