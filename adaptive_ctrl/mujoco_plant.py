@@ -40,7 +40,7 @@ of its own, a first-order filter: its activation obeys act_dot = (u - act) / (1 
 force is (d / a) act, which is tau. Under MuJoCo's RK4 integrator it is ``dyntype="filter"``, so
 that RK4 advances the activation with the rest of the state, stage by stage, exactly as the
 built-in plant advances tau (``"filterexact"`` would replace the activation's RK4 update by
-the exponential of a one-step average, an error of order 1e-5 rad over the paper's study);
+the exponential of a one-step average: 2.8e-4 rad off on the paper's study at 1 ms steps);
 under the Euler and implicit integrators it is ``dyntype="filterexact"``, which MuJoCo then
 integrates exactly. Otherwise (a DC motor's back-EMF, a coupled A, a state-dependent
 D or h) the plant integrates the actuator ODE alongside: over each MuJoCo step of length h it

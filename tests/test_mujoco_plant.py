@@ -110,7 +110,7 @@ def test_the_same_run_agrees_on_mujoco_and_on_the_builtin_plant(name, controller
     very RK4 step the built-in plant takes (the activation is one more RK4 state), so the runs
     differ by round-off (measured 1e-16 to 2e-15 rad). With the actuator ODE integrated
     alongside, at 4 MuJoCo steps per period, the mean-torque coupling is second order in the
-    step (measured 5e-8 to 1e-7 rad against the built-in plant at 4 RK4 steps).
+    step (measured 7e-8 to 4e-7 rad against the built-in plant at 4 RK4 steps).
     """
     arm = ac.load_arm(name)
     model = ac.NonMinimalModel(arm)

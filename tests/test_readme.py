@@ -33,3 +33,20 @@ def test_the_quick_start_is_two_commands():
     makefile = (README.parent / "Makefile").read_text()
     assert "\ndemo:" in makefile and "\ntest:" in makefile
     assert "adaptive-ctrl reproduce" in makefile
+
+
+def test_the_mujoco_example_runs():
+    """The MuJoCo block builds a MujocoPlant, runs (shortened) and names its actuator path."""
+    import pytest
+
+    pytest.importorskip("mujoco")
+    (code,) = [block for block in _python_blocks() if "MujocoPlant" in block]
+    assert "duration=2.0, plant=plant" in code
+    code = code.replace("duration=2.0, plant=plant", "duration=0.2, plant=plant").replace(
+        "window=(1.0, 2.0)", "window=(0.1, 0.2)"
+    )
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)
+    assert namespace["result"].settings["plant"]["kind"] == "mujoco"
+    assert namespace["result"].settings["plant"]["actuation"] == "filter"
+    assert namespace["table"].model.geom("table").id >= 0
