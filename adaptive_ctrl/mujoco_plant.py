@@ -590,11 +590,18 @@ class MujocoPlant:
             The state at t0 + dt (3n,), a new array.
 
         Raises:
+            SimulationError: dt is not positive, or substeps is not an integer >= 1.
             SimulationDiverged: MuJoCo raised a warning in one of the steps (an unstable
                 simulation: a non-finite or huge acceleration, velocity or position; a full
                 contact buffer) or the state went non-finite; ``.time`` is t0, ``.signal``
                 ``"mujoco"`` (or ``"q"``), ``.last_state`` the state at t0.
         """
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise SimulationError(f"dt must be positive and finite [s]; got {dt!r}.")
+        if substeps is not None and (
+            isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1
+        ):
+            raise SimulationError(f"substeps must be an integer >= 1 or None; got {substeps!r}.")
         x0 = np.asarray(x0, dtype=float)
         if self._last is None or not np.array_equal(x0, self._last):
             self.set_state(t0, x0)

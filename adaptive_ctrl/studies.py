@@ -40,6 +40,9 @@ turned into objects by :meth:`Study.build`. A study file looks like::
     [initial]                # the plant's initial state (default q_d(0), q_d_dot(0), 0)
     q = [0.8146, 0.4764]
 
+    [plant]                  # optional: the true plant
+    kind = "pinocchio"       # or "mujoco" (the optional extra; digital mode only)
+
 Every key is checked: an unknown key or a bad value raises
 :class:`~adaptive_ctrl.exceptions.StudyError` naming its dotted path (``controller.gains.K_s``)
 and what is allowed. :func:`paper_study` is the paper's Section V as a study.

@@ -98,6 +98,17 @@ def test_mujoco_plant_takes_gravity_damping_and_friction_from_the_arm():
     assert np.array_equal(MujocoPlant(paper, _actuator(paper)).model.opt.gravity, [0, -9.81, 0])
 
 
+def test_collision_meshes_are_optional_and_carry_no_mass():
+    """meshes=True keeps the URDF's collision meshes (package:// resolved), M is unchanged."""
+    arm = ac.load_arm("panda")
+    bare = MujocoPlant(arm, _actuator(arm))
+    meshed = MujocoPlant(arm, _actuator(arm), meshes=True)
+    assert bare.model.ngeom == 0 and bare.model.nmesh == 0
+    assert meshed.model.nmesh > 0 and meshed.model.ngeom >= meshed.model.nmesh
+    q = arm.random_configuration(np.random.default_rng(5))
+    assert np.array_equal(meshed.mass_matrix(q), bare.mass_matrix(q))
+
+
 # -- the same closed loop on both plants ---------------------------------------------------------
 @pytest.mark.parametrize("actuation", ["filter", "ode"])
 @pytest.mark.parametrize("controller", ["computed_torque", "observer_backstepping"])
@@ -331,6 +342,17 @@ def test_bad_mujoco_plant_arguments_are_refused(kwargs, match):
     arm = ac.load_arm("paper_2dof")
     with pytest.raises(SimulationError, match=match):
         MujocoPlant(arm, _actuator(arm), **kwargs)
+
+
+def test_bad_advance_arguments_are_refused():
+    arm = ac.load_arm("paper_2dof")
+    plant = MujocoPlant(arm, _actuator(arm))
+    with pytest.raises(SimulationError, match=r"dt must be positive and finite \[s\]; got 0.0"):
+        plant.advance(0.0, np.zeros(6), np.zeros(2), 0.0)
+    with pytest.raises(SimulationError, match=r"substeps must be an integer >= 1 or None; got 0"):
+        plant.advance(0.0, np.zeros(6), np.zeros(2), 1e-3, 0)
+    with pytest.raises(ac.ShapeError, match=r"the plant state has shape \(4,\); expected \(6,\)"):
+        plant.advance(0.0, np.zeros(4), np.zeros(2), 1e-3)
 
 
 def test_a_bad_table_is_refused():
