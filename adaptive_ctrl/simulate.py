@@ -696,6 +696,7 @@ def _check_timing(
     if substeps is not None and (
         isinstance(substeps, bool)
         or not isinstance(substeps, numbers.Real)
+        or not math.isfinite(substeps)
         or int(substeps) != substeps
         or substeps < 1
     ):

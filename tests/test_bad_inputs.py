@@ -6,6 +6,7 @@ Each is refused at the point of entry with the package's error, or gets the righ
 from __future__ import annotations
 
 import json
+import math
 import re
 from pathlib import Path
 
@@ -192,6 +193,12 @@ def test_max_periods_lets_a_longer_run_through(paper_arm):
 def test_simulate_refuses_timing_that_is_not_a_number(paper_arm, kwargs, message):
     with pytest.raises(SimulationError, match=message):
         _simulate(paper_arm, **kwargs)
+
+
+@pytest.mark.parametrize("substeps", [math.inf, math.nan, 0, 2.5])
+def test_simulate_refuses_substeps_that_are_not_a_positive_integer(paper_arm, substeps):
+    with pytest.raises(SimulationError, match=r"substeps must be an integer >= 1 \(or None\)"):
+        _simulate(paper_arm, substeps=substeps)
 
 
 @pytest.mark.parametrize("seed", [-1, 1.5, True])
