@@ -496,3 +496,19 @@ def test_the_table_study_holds_the_hand_on_the_surface():
     # Pressing shows as a tracking error the free run does not have.
     free = Study.from_dict({**study.to_dict(), "plant": {}}).run()
     assert np.max(np.abs(result.q - result.q_d)) > 5 * np.max(np.abs(free.q - free.q_d))
+
+
+def test_a_mujoco_study_runs_through_the_command(tmp_path):
+    """adaptive-ctrl run on a MuJoCo study writes the result, metrics, figures and the replay."""
+    from adaptive_ctrl.cli import main
+
+    pytest.importorskip("meshcat")
+    out = tmp_path / "out"
+    argv = ["run", str(STUDIES / "panda_payload_mujoco_ct.toml"), "--out", str(out),
+            "--duration", "0.2"]  # fmt: skip
+    assert main(argv) == 0
+    for name in ("study.toml", "result.npz", "metrics.json", "overview.png", "replay.html"):
+        assert (out / name).is_file(), name
+    result = ac.Result.load(out / "result.npz")
+    assert result.settings["plant"]["kind"] == "mujoco"
+    assert result.settings["plant"]["payload"]["time"] == 2.0
