@@ -90,6 +90,7 @@ INSTALL_HINT = 'pip install -e ".[mujoco]"'
 """How to install the optional MuJoCo extra (from a checkout of the package)."""
 
 _MIN_VERSION = (3, 2)  # MjSpec, the model editing API
+_MAX_STEPS = 1000  # MuJoCo steps per call of advance (as simulate's substeps)
 
 
 def _mujoco() -> Any:
@@ -590,7 +591,8 @@ class MujocoPlant:
             The state at t0 + dt (3n,), a new array.
 
         Raises:
-            SimulationError: dt is not positive, or substeps is not an integer >= 1.
+            SimulationError: dt is not positive, substeps is not an integer >= 1, or the
+                period needs more than 1000 MuJoCo steps.
             SimulationDiverged: MuJoCo raised a warning in one of the steps (an unstable
                 simulation: a non-finite or huge acceleration, velocity or position; a full
                 contact buffer) or the state went non-finite; ``.time`` is t0, ``.signal``
@@ -606,6 +608,11 @@ class MujocoPlant:
         if self._last is None or not np.array_equal(x0, self._last):
             self.set_state(t0, x0)
         steps = substeps if substeps is not None else max(1, math.ceil(dt / self.timestep - 1e-9))
+        if steps > _MAX_STEPS:
+            raise SimulationError(
+                f"a period of {dt:g} s at MuJoCo steps of at most {self.timestep:g} s is {steps:g} "
+                f"steps, more than {_MAX_STEPS}: choose a larger timestep."
+            )
         h = dt / steps
         model, d = self.model, self.data
         model.opt.timestep = h

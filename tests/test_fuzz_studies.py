@@ -86,6 +86,10 @@ PATHS: dict[str, Any] = {
     "initial.q": VEC, "initial.q_dot": VEC, "initial.tau": VEC, "plant.damping": VEC,
     "plant.friction": VEC, "plant.payload.mass": NUM, "plant.payload.time": NUM,
     "plant.payload.com": VEC, "plant.coulomb_velocity": NUM, "outputs.windows": MAT,
+    "plant.kind": ["pinocchio", "mujoco", "x"], "plant.timestep": NUM,
+    "plant.integrator": ["RK4", "Euler", "implicitfast", "rk4"],
+    "plant.actuation": ["auto", "filter", "ode", "x"], "plant.limits": [True, False],
+    "plant.table.height": NUM, "plant.table.center": VEC, "plant.table.radius": NUM,
 }  # fmt: skip
 plausible = st.one_of(
     st.floats(min_value=-10.0, max_value=10.0),
@@ -151,6 +155,11 @@ VARIANTS: dict[str, list[dict[str, Any]]] = {
     "sensors": [
         BASE["sensors"],
         {"q": {"noise_std": 1e-4, "delay": 2}, "q_dot": {"resolution": 1e-3}, "tau": {}},
+    ],
+    "plant": [
+        {},
+        {"kind": "mujoco", "timestep": 5e-4},
+        {"kind": "mujoco", "table": {"height": -0.5, "center": [0.0, -0.5]}, "actuation": "ode"},
     ],
 }  # fmt: skip
 

@@ -351,6 +351,8 @@ def test_bad_advance_arguments_are_refused():
         plant.advance(0.0, np.zeros(6), np.zeros(2), 0.0)
     with pytest.raises(SimulationError, match=r"substeps must be an integer >= 1 or None; got 0"):
         plant.advance(0.0, np.zeros(6), np.zeros(2), 1e-3, 0)
+    with pytest.raises(SimulationError, match=r"is 1e\+06 steps, more than 1000: choose a larger"):
+        MujocoPlant(arm, _actuator(arm), timestep=1e-9).advance(0, np.zeros(6), np.zeros(2), 1e-3)
     with pytest.raises(ac.ShapeError, match=r"the plant state has shape \(4,\); expected \(6,\)"):
         plant.advance(0.0, np.zeros(4), np.zeros(2), 1e-3)
 
