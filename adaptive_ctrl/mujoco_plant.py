@@ -53,7 +53,8 @@ order in h; choose a small ``timestep``. :attr:`MujocoPlant.actuation` says whic
 MuJoCo meets a blow-up with a warning (``mjWARN_BADQACC``, ...) and, by default, a reset of its
 state; the plant disables the reset, checks MuJoCo's warning counters after every step, and
 raises :class:`~adaptive_ctrl.exceptions.SimulationDiverged` (in :func:`simulate`, with the
-partial run) on a warning or a non-finite state.
+partial run) on a warning or a non-finite state. (MuJoCo itself also prints the warning and
+appends it to ``MUJOCO_LOG.TXT`` in the working folder.)
 
 MuJoCo is an optional extra: ``pip install -e ".[mujoco]"`` (``adaptive-ctrl[mujoco]``).
 """

@@ -241,8 +241,9 @@ def test_advance_carries_mujoco_state_and_restarts_from_any_state():
 
 
 # -- divergence ----------------------------------------------------------------------------------
-def test_a_mujoco_warning_raises_simulation_diverged_with_the_partial_run():
+def test_a_mujoco_warning_raises_simulation_diverged_with_the_partial_run(tmp_path, monkeypatch):
     """A blow-up that MuJoCo meets with a warning ends the run, with the run up to it."""
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warnings to MUJOCO_LOG.TXT here
     arm = ac.load_arm("paper_2dof")
     model = ac.NonMinimalModel(arm)
     actuator = _actuator(arm)
@@ -263,8 +264,9 @@ def test_a_mujoco_warning_raises_simulation_diverged_with_the_partial_run():
     assert np.array_equal(err.last_state[:2], partial.q[-1])
 
 
-def test_advance_refuses_a_state_mujoco_calls_unstable():
+def test_advance_refuses_a_state_mujoco_calls_unstable(tmp_path, monkeypatch):
     """A velocity MuJoCo refuses (|q_dot| > 1e10) raises SimulationDiverged, no silent reset."""
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warnings to MUJOCO_LOG.TXT here
     arm = ac.load_arm("paper_2dof")
     plant = MujocoPlant(arm, _actuator(arm))
     with pytest.raises(SimulationDiverged, match=r"mjWARN_BADQVEL") as info:
