@@ -98,3 +98,20 @@ def test_the_hardware_loop_sketch_runs_on_a_stand_in_robot():
     assert len(robot.writes) == len(result) + 1
     np.testing.assert_array_equal(robot.writes[-1], loop.hold)
     np.testing.assert_array_equal(np.array(robot.writes[:-1]), result.u)
+
+
+def test_the_mujoco_example_runs():
+    """The MuJoCo block builds a MujocoPlant, runs (shortened) and names its actuator path."""
+    import pytest
+
+    pytest.importorskip("mujoco")
+    (code,) = [block for block in _python_blocks() if "MujocoPlant" in block]
+    assert "duration=2.0, plant=plant" in code
+    code = code.replace("duration=2.0, plant=plant", "duration=0.2, plant=plant").replace(
+        "window=(1.0, 2.0)", "window=(0.1, 0.2)"
+    )
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)
+    assert namespace["result"].settings["plant"]["kind"] == "mujoco"
+    assert namespace["result"].settings["plant"]["actuation"] == "filter"
+    assert namespace["table"].model.geom("table").id >= 0
