@@ -81,7 +81,7 @@ from .exceptions import (
     SimulationDiverged,
     SimulationError,
 )
-from .plant import Payload, _per_joint
+from .plant import Payload, joint_terms
 
 __all__ = ["INSTALL_HINT", "MujocoPlant", "Table"]
 
@@ -351,16 +351,10 @@ class MujocoPlant:
         edit: Callable[[Any], Any] | None = None,
     ) -> None:
         mujoco = _mujoco()
-        n = arm.n
-        if actuator.n != n:
-            raise ShapeError(
-                f"the actuator has n = {actuator.n} joints but arm '{arm.name}' has n = {n}."
-            )
+        n, self.damping, self.friction = joint_terms(arm, actuator, damping, friction)
         self.arm = arm
         self.actuator = actuator
         self.n = n
-        self.damping = _per_joint(damping, arm.damping, n, "damping")
-        self.friction = _per_joint(friction, arm.friction, n, "friction")
         if payload is not None and not isinstance(payload, Payload):
             raise SimulationError(f"payload must be a Payload or None; got {payload!r}.")
         self.payload = payload

@@ -237,6 +237,27 @@ def _per_joint(value: ArrayLike | None, default: np.ndarray, n: int, what: str) 
     return arr
 
 
+def joint_terms(
+    arm: Arm, actuator: Actuator, damping: ArrayLike | None, friction: ArrayLike | None
+) -> tuple[int, FloatArray, FloatArray]:
+    """A plant's n and its per-joint damping and Coulomb friction (default the URDF's).
+
+    Raises:
+        ShapeError: the actuator drives another number of joints than the arm has, or a
+            damping or friction is not a scalar or (n,).
+    """
+    n = arm.n
+    if actuator.n != n:
+        raise ShapeError(
+            f"the actuator has n = {actuator.n} joints but arm '{arm.name}' has n = {n}."
+        )
+    return (
+        n,
+        _per_joint(damping, arm.damping, n, "damping"),
+        _per_joint(friction, arm.friction, n, "friction"),
+    )
+
+
 class Plant:
     """The true arm (Pinocchio ABA) with its actuator states; see the module docstring.
 
@@ -278,16 +299,10 @@ class Plant:
         coulomb_velocity: float = 1e-2,
         payload: Payload | None = None,
     ) -> None:
-        n = arm.n
-        if actuator.n != n:
-            raise ShapeError(
-                f"the actuator has n = {actuator.n} joints but arm '{arm.name}' has n = {n}."
-            )
+        n, self.damping, self.friction = joint_terms(arm, actuator, damping, friction)
         self.arm = arm
         self.actuator = actuator
         self.n = n
-        self.damping = _per_joint(damping, arm.damping, n, "damping")
-        self.friction = _per_joint(friction, arm.friction, n, "friction")
         v_c = float(coulomb_velocity)
         if not (np.isfinite(v_c) and v_c > 0.0):
             raise SimulationError(f"coulomb_velocity must be positive [rad/s]; got {v_c}.")

@@ -18,6 +18,7 @@ import os
 import platform
 import sys
 import time
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -157,16 +158,21 @@ def retained_blocks(controller, samples, steps: int = 2000) -> float:
     return (after - before) / steps
 
 
+def ready() -> Any:
+    """Load (or compile) the kernel, print it and the machine; return the aba(panda) timer."""
+    start = time.perf_counter()
+    compiled.warmup(quiet=True)
+    print(f"kernel ready in {time.perf_counter() - start:.1f} s ({compiled.cache_folder()})")
+    print(f"machine: {machine()}")
+    return aba_panda()
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--blocks", type=int, default=15)
     parser.add_argument("--calls", type=int, default=200)
     args = parser.parse_args()
-    start = time.perf_counter()
-    compiled.warmup(quiet=True)
-    print(f"kernel ready in {time.perf_counter() - start:.1f} s ({compiled.cache_folder()})")
-    print(f"machine: {machine()}")
-    aba = aba_panda()
+    aba = ready()
     start = time.perf_counter()
     for _ in range(20000):
         aba()

@@ -25,11 +25,10 @@ from pathlib import Path
 import numpy as np
 
 import adaptive_ctrl as ac
-from adaptive_ctrl.controllers import compiled
 from adaptive_ctrl.simulate import _stable_substeps
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_controller import _case, aba_panda, machine  # noqa: E402
+from bench_controller import _case, ready  # noqa: E402
 
 T = 1e-3
 
@@ -138,11 +137,7 @@ def main() -> int:
     parser.add_argument("--calls", type=int, default=200)
     parser.add_argument("--steps", type=int, default=2000)
     args = parser.parse_args()
-    start = time.perf_counter()
-    compiled.warmup(quiet=True)
-    print(f"kernel ready in {time.perf_counter() - start:.1f} s ({compiled.cache_folder()})")
-    print(f"machine: {machine()}")
-    aba = aba_panda()
+    aba = ready()
     print(f"one pin.aba(panda): {unit_us(aba):.2f} us")
     print(f"closed loop on the package's plant, {args.steps} samples at 1 kHz, controller (a):")
     print(
