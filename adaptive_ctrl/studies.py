@@ -40,9 +40,11 @@ turned into objects by :meth:`Study.build`. A study file looks like::
     [initial]                # the plant's initial state (default q_d(0), q_d_dot(0), 0)
     q = [0.8146, 0.4764]
 
-Every key is checked: an unknown key or a bad value raises
-:class:`~adaptive_ctrl.exceptions.StudyError` naming its dotted path (``controller.gains.K_s``)
-and what is allowed. :func:`paper_study` is the paper's Section V as a study.
+Every key is checked (the sections are the pydantic models of :mod:`adaptive_ctrl._study_schema`):
+an unknown key or a bad value raises :class:`~adaptive_ctrl.exceptions.StudyError` naming its
+dotted path (``controller.gains.K_s``) and what is allowed. :func:`study_json_schema` is the JSON
+Schema of a study file (``adaptive-ctrl schema``). :func:`paper_study` is the paper's Section V
+as a study.
 """
 
 from __future__ import annotations
@@ -51,17 +53,31 @@ import dataclasses
 import hashlib
 import json
 import math
-import numbers
 import os
 import re
 import tomllib
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal, NamedTuple, NoReturn
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 import numpy as np
+import tomli_w
 
+from ._study_schema import (
+    FORMAT,
+    ActuatorSpec,
+    BuiltinPlantSpec,
+    ControllerSpec,
+    InitialSpec,
+    OutputsSpec,
+    PlantSpec,
+    RobotSpec,
+    SensorsSpec,
+    StudyModel,
+    TrajectorySpec,
+    plain,
+    study_json_schema,
+)
 from .exceptions import AdaptiveCtrlError, StudyError
 from .results import write_atomically
 
@@ -74,810 +90,27 @@ if TYPE_CHECKING:  # pragma: no cover
     from .trajectories import Trajectory
 
 __all__ = [
+    "ActuatorSpec",
     "BuiltStudy",
+    "BuiltinPlantSpec",
+    "ControllerSpec",
+    "InitialSpec",
+    "OutputsSpec",
+    "PlantSpec",
+    "RobotSpec",
+    "SensorsSpec",
     "Study",
+    "TrajectorySpec",
     "compare_paper",
     "paper_study",
     "identical_runs",
     "iter_flat_metrics",
     "paper_table_markdown",
     "parameter_metrics",
+    "study_json_schema",
     "summary_metrics",
     "write_atomic",
 ]
-
-_FORMAT = "adaptive_ctrl.Study/1"
-
-# ---------------------------------------------------------------------------------------------
-# Frozen containers
-# ---------------------------------------------------------------------------------------------
-
-
-class FrozenDict(dict[str, Any]):
-    """A read-only dict (picklable, comparable, hashable), for the free-form tables of a study."""
-
-    def _refuse(self, *args: Any, **kwargs: Any) -> NoReturn:
-        raise TypeError("a study's tables are read-only: use Study.with_values(...) instead.")
-
-    def __setitem__(self, key: str, value: Any) -> None:
-        self._refuse()
-
-    def __delitem__(self, key: str) -> None:
-        self._refuse()
-
-    def __ior__(self, other: Any) -> Any:  # type: ignore[misc]
-        self._refuse()
-
-    def clear(self) -> None:
-        self._refuse()
-
-    def pop(self, *args: Any) -> Any:
-        self._refuse()
-
-    def popitem(self) -> tuple[str, Any]:
-        self._refuse()
-
-    def setdefault(self, *args: Any) -> Any:
-        self._refuse()
-
-    def update(self, *args: Any, **kwargs: Any) -> None:
-        self._refuse()
-
-    def __reduce__(self) -> tuple[Any, ...]:
-        return (FrozenDict, (dict(self),))
-
-    def __hash__(self) -> int:  # type: ignore[override]
-        return hash(_canonical(self))
-
-
-def _freeze(value: Any) -> Any:
-    """Tuples for lists, FrozenDict for dicts, recursively."""
-    if isinstance(value, Mapping):
-        return FrozenDict({k: _freeze(v) for k, v in value.items()})
-    if isinstance(value, list | tuple):
-        return tuple(_freeze(v) for v in value)
-    return value
-
-
-def _thaw(value: Any) -> Any:
-    """Lists for tuples, dicts for mappings, recursively (for TOML and JSON)."""
-    if isinstance(value, Mapping):
-        return {k: _thaw(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_thaw(v) for v in value]
-    return value
-
-
-def _canonical(value: Any) -> str:
-    return json.dumps(_thaw(value), sort_keys=True, separators=(",", ":"))
-
-
-# ---------------------------------------------------------------------------------------------
-# Value checks: each takes (value, path) and returns the normalised value
-# ---------------------------------------------------------------------------------------------
-
-Check = Callable[[Any, str], Any]
-
-
-def _error(path: str, message: str) -> StudyError:
-    return StudyError(f"{path}: {message}")
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, bool | np.bool_)
-
-
-def _number(
-    *,
-    positive: bool = False,
-    nonnegative: bool = False,
-    allow_inf: bool = False,
-    below: float | None = None,
-) -> Check:
-    def check(value: Any, path: str) -> float:
-        if not _is_number(value):
-            raise _error(path, f"expected a number, got {value!r}.")
-        x = float(value)
-        if math.isnan(x) or (math.isinf(x) and not allow_inf):
-            raise _error(path, f"expected a finite number, got {x}.")
-        if positive and not x > 0.0:
-            raise _error(path, f"must be positive, got {x}.")
-        if nonnegative and not x >= 0.0:
-            raise _error(path, f"must be non-negative, got {x}.")
-        if below is not None and not x < below:
-            raise _error(path, f"must be below {below}, got {x}.")
-        return x
-
-    return check
-
-
-def _integer(*, minimum: int | None = None) -> Check:
-    def check(value: Any, path: str) -> int:
-        if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Integral):
-            if _is_number(value) and float(value).is_integer():
-                value = int(value)
-            else:
-                raise _error(path, f"expected an integer, got {value!r}.")
-        x = int(value)
-        if minimum is not None and x < minimum:
-            raise _error(path, f"must be at least {minimum}, got {x}.")
-        return x
-
-    return check
-
-
-def _raw(value: Any, path: str) -> Any:
-    """A sub-table checked later by its own schema."""
-    return value
-
-
-def _boolean(value: Any, path: str) -> bool:
-    if not isinstance(value, bool | np.bool_):
-        raise _error(path, f"expected true or false, got {value!r}.")
-    return bool(value)
-
-
-def _string(value: Any, path: str) -> str:
-    if not isinstance(value, str):
-        raise _error(path, f"expected a string, got {value!r}.")
-    return value
-
-
-def _choice(options: Sequence[str]) -> Check:
-    def check(value: Any, path: str) -> str:
-        if value not in options:
-            raise _error(path, f"unknown value {value!r}; allowed values: {', '.join(options)}.")
-        return str(value)
-
-    return check
-
-
-def _array(*, max_ndim: int = 2, positive: bool = False, nonnegative: bool = False) -> Check:
-    """A scalar, a vector or (max_ndim 2) a matrix of finite numbers.
-
-    ``positive`` / ``nonnegative`` apply to scalars and vectors (a gain's diagonal); a matrix is
-    checked when the study is built (positive definiteness needs the arm's sizes).
-    """
-
-    def check(value: Any, path: str) -> Any:
-        if isinstance(value, np.ndarray):
-            value = value.tolist()
-        if _is_number(value):
-            return _number(positive=positive, nonnegative=nonnegative)(value, path)
-        if not isinstance(value, list | tuple) or not value:
-            raise _error(
-                path,
-                f"expected a number or a non-empty list{' (or a matrix)' if max_ndim > 1 else ''}"
-                f", got {value!r}.",
-            )
-        if all(_is_number(v) for v in value):
-            return tuple(
-                _number(positive=positive, nonnegative=nonnegative)(v, f"{path}[{i}]")
-                for i, v in enumerate(value)
-            )
-        if max_ndim < 2:
-            raise _error(path, f"expected a number or a list of numbers, got {value!r}.")
-        rows = []
-        for i, row in enumerate(value):
-            if isinstance(row, np.ndarray):
-                row = row.tolist()
-            if not isinstance(row, list | tuple) or not all(_is_number(v) for v in row):
-                raise _error(
-                    path, f"a matrix must be a list of rows of numbers; row {i} is {row!r}."
-                )
-            rows.append(tuple(_number()(v, f"{path}[{i}][{j}]") for j, v in enumerate(row)))
-        if len({len(r) for r in rows}) != 1:
-            raise _error(path, "the rows of a matrix must all have the same length.")
-        return tuple(rows)
-
-    return check
-
-
-def _vector(value: Any, path: str) -> tuple[float, ...]:
-    out = _array(max_ndim=1)(value, path)
-    if not isinstance(out, tuple):
-        raise _error(path, f"expected a list of numbers, got {value!r}.")
-    return out
-
-
-def _rescale_windows(d: dict[str, Any], old_duration: float) -> None:
-    """Scale ``d``'s explicit metric windows to its duration, from ``old_duration``."""
-    windows = (d.get("outputs") or {}).get("windows")
-    duration = d.get("duration", old_duration)
-    if not windows or not _is_number(duration) or duration == old_duration:
-        return
-    pairs = all(
-        isinstance(w, list | tuple) and len(w) == 2 and all(_is_number(t) for t in w)
-        for w in windows
-    )
-    if pairs:  # anything else is left for from_dict to refuse, with its key path
-        scale = float(duration) / old_duration
-        d["outputs"]["windows"] = [[float(t0) * scale, float(t1) * scale] for t0, t1 in windows]
-
-
-def _strings_or_keyword(keywords: Sequence[str]) -> Check:
-    def check(value: Any, path: str) -> Any:
-        if isinstance(value, str):
-            if value not in keywords:
-                raise _error(
-                    path,
-                    f"unknown value {value!r}; allowed values: {', '.join(keywords)}, or a list "
-                    "of parameter names such as ['link1.mass'].",
-                )
-            return value
-        if isinstance(value, list | tuple) and value and all(isinstance(v, str) for v in value):
-            return tuple(value)
-        raise _error(
-            path, f"expected one of {', '.join(keywords)} or a list of names, got {value!r}."
-        )
-
-    return check
-
-
-def _windows(value: Any, path: str) -> tuple[tuple[float, float], ...]:
-    if not isinstance(value, list | tuple):
-        raise _error(path, f"expected a list of [t0, t1] pairs, got {value!r}.")
-    out = []
-    for i, pair in enumerate(value):
-        if not isinstance(pair, list | tuple) or len(pair) != 2:
-            raise _error(f"{path}[{i}]", f"expected a pair [t0, t1], got {pair!r}.")
-        t0 = _number(nonnegative=True)(pair[0], f"{path}[{i}][0]")
-        t1 = _number(nonnegative=True)(pair[1], f"{path}[{i}][1]")
-        if not t0 < t1:
-            raise _error(f"{path}[{i}]", f"needs t0 < t1, got [{t0}, {t1}].")
-        out.append((t0, t1))
-    return tuple(out)
-
-
-class _Key(NamedTuple):
-    check: Check
-    required: bool = False
-
-
-def _table(value: Any, path: str, schema: Mapping[str, _Key], *, what: str = "") -> dict[str, Any]:
-    """Check a table against its schema: unknown keys, missing keys, each value."""
-    if isinstance(value, Mapping):
-        table = dict(value)
-    else:
-        raise _error(path, f"expected a table, got {value!r}.")
-    unknown = sorted(set(table) - set(schema))
-    label = f"{path} ({what})" if what else path
-    if unknown:
-        allowed = ", ".join(sorted(schema)) or "none"
-        raise _error(
-            f"{path}.{unknown[0]}", f"unknown key; the keys allowed in {label} are: {allowed}."
-        )
-    missing = [k for k, spec in schema.items() if spec.required and k not in table]
-    if missing:
-        raise _error(f"{path}.{missing[0]}", f"missing; {label} needs: {', '.join(missing)}.")
-    return {k: schema[k].check(v, f"{path}.{k}") for k, v in table.items()}
-
-
-# ---------------------------------------------------------------------------------------------
-# Schemas
-# ---------------------------------------------------------------------------------------------
-
-_ACTUATOR_PARAMETERS: dict[str, dict[str, _Key]] = {
-    "paper": {},
-    "dc_motor": {
-        "gear_ratio": _Key(_array(max_ndim=1, positive=True), True),
-        "torque_constant": _Key(_array(max_ndim=1, positive=True), True),
-        "back_emf_constant": _Key(_array(max_ndim=1, positive=True), True),
-        "resistance": _Key(_array(max_ndim=1, positive=True), True),
-        "inductance": _Key(_array(max_ndim=1, positive=True), True),
-        "voltage_limit": _Key(_array(max_ndim=1, positive=True)),
-    },
-    "torque_source": {
-        "bandwidth": _Key(_number(positive=True), True),
-        "u_max": _Key(_array(max_ndim=1, positive=True)),
-    },
-    "matrix": {
-        "A": _Key(_array(), True),
-        "D": _Key(_array(), True),
-        "h": _Key(_array(max_ndim=1)),
-        "h_velocity": _Key(_array()),
-        "u_max": _Key(_array(max_ndim=1, positive=True)),
-    },
-}
-
-_GAIN = _Key(_array(positive=True))
-_BACKSTEPPING = ("observer_backstepping", "torque_sensing_backstepping")
-_CONTROLLER_GAINS: dict[str, dict[str, _Key]] = {
-    **{
-        kind: {
-            name: _GAIN
-            for name in (
-                "K_L",
-                "K_s",
-                "c1",
-                "K_o1",
-                "K_o2",
-                "K_q",
-                "P",
-                "Gamma1",
-                "Gamma2",
-                "Gamma_f",
-            )  # fmt: skip
-        }
-        for kind in _BACKSTEPPING
-    },
-    "computed_torque": {"Kp": _Key(_GAIN.check, True), "Kd": _Key(_GAIN.check, True)},
-    "pd_gravity": {"Kp": _Key(_GAIN.check, True), "Kd": _Key(_GAIN.check, True)},
-    "slotine_li": {
-        "K_D": _Key(_GAIN.check, True),
-        "Lambda": _Key(_GAIN.check, True),
-        "Gamma": _Key(_GAIN.check, True),
-    },
-}
-_OBSERVER_INITIAL = {
-    "q_hat": _Key(_vector),
-    "v_hat": _Key(_array(max_ndim=1)),
-    "tau_hat": _Key(_vector),
-    "theta_hat": _Key(_vector),
-}
-_CONTROLLER_INITIAL: dict[str, dict[str, _Key]] = {
-    "observer_backstepping": _OBSERVER_INITIAL,
-    "torque_sensing_backstepping": _OBSERVER_INITIAL,
-    "computed_torque": {},
-    "pd_gravity": {},
-    "slotine_li": {},
-}
-_GAIN_RULE = {
-    name: _Key(_number(positive=True))
-    for name in (
-        "tracking",
-        "velocity",
-        "torque",
-        "observer",
-        "position_observer",
-        "torque_observer",
-        "observer_coupling",
-        "adaptation",
-        "friction_adaptation",
-    )  # fmt: skip
-}
-"""The bandwidths of BacksteppingGains.for_arm, the rule used when a study gives no gains."""
-_BACKSTEPPING_OPTIONS = {
-    "observer": _Key(_choice(("range", "paper"))),
-    "friction": _Key(_choice(("nominal", "adapt", "none"))),
-    "rho_velocity": _Key(_choice(("observer", "measured"))),
-    "gyroscopic": _Key(_boolean),
-    "discretization": _Key(_choice(("semi-implicit", "euler"))),
-    "adaptation": _Key(_choice(("projected", "gradient", "natural"))),
-    "natural_gain": _Key(_number(positive=True)),
-    "bounds": _Key(_number(positive=True, below=1.0)),
-    "total_mass": _Key(_number(positive=True)),
-}
-_CONTROLLER_OPTIONS: dict[str, dict[str, _Key]] = {
-    "observer_backstepping": _BACKSTEPPING_OPTIONS,
-    "torque_sensing_backstepping": _BACKSTEPPING_OPTIONS,
-    "computed_torque": {},
-    "pd_gravity": {},
-    "slotine_li": {},
-}
-_ADAPTS = ("observer_backstepping", "torque_sensing_backstepping", "slotine_li")
-_PARAMETER_SUBSETS = ("all", "masses", "inertias", "armature")
-
-_TRAJECTORY_PARAMETERS: dict[str, dict[str, _Key]] = {
-    "paper": {},
-    "sinusoids": {
-        "offset": _Key(_array(max_ndim=1), True),
-        "amplitude": _Key(_array(), True),
-        "frequency": _Key(_array(), True),
-        "phase": _Key(_array()),
-    },
-    "spline": {
-        "times": _Key(_vector, True),
-        "waypoints": _Key(_array(), True),
-        "boundary": _Key(_choice(("zero", "rest"))),
-    },
-    "random_spline": {
-        "duration": _Key(_number(positive=True)),
-        "n_waypoints": _Key(_integer(minimum=2)),
-        "margin": _Key(_number(nonnegative=True, below=0.5)),
-        "boundary": _Key(_choice(("zero", "rest"))),
-        "seed": _Key(_integer(minimum=0)),
-        "lower": _Key(_array(max_ndim=1)),
-        "upper": _Key(_array(max_ndim=1)),
-    },
-    "hold": {"q": _Key(_array(max_ndim=1), True)},
-    "fourier": {
-        "harmonics": _Key(_integer(minimum=2)),
-        "base_frequency": _Key(_number(positive=True)),
-        "indices": _Key(_strings_or_keyword(("masses", "all", "identifiable"))),
-        "candidates": _Key(_integer(minimum=1)),
-        "seed": _Key(_integer(minimum=0)),
-        "margin": _Key(_number(nonnegative=True, below=0.5)),
-        "start_at_rest": _Key(_boolean),
-        "velocity_limit": _Key(_array(max_ndim=1, positive=True)),
-        "acceleration_limit": _Key(_array(max_ndim=1, positive=True)),
-        "refine": _Key(_integer(minimum=0)),
-    },
-}
-
-_CHANNEL = {
-    "noise_std": _Key(_array(max_ndim=1, nonnegative=True)),
-    "variance": _Key(_array(max_ndim=1, nonnegative=True)),
-    "bias": _Key(_array(max_ndim=1)),
-    "bias_step": _Key(_array(max_ndim=1)),
-    "bias_time": _Key(_number(allow_inf=True)),
-    "resolution": _Key(_array(max_ndim=1, positive=True)),
-    "delay": _Key(_integer(minimum=0)),
-}
-
-#: The two spellings of a channel's noise level.
-_SPELLINGS = {"noise_std": "variance", "variance": "noise_std"}
-
-_PAYLOAD = {
-    "mass": _Key(_number(positive=True), True),
-    "com": _Key(_vector),
-    "inertia": _Key(_array()),
-    "time": _Key(_number(nonnegative=True)),
-}
-
-
-# ---------------------------------------------------------------------------------------------
-# The sections of a study
-# ---------------------------------------------------------------------------------------------
-
-
-def _section_dict(obj: Any) -> dict[str, Any]:
-    """The non-None fields of a section, thawed (for TOML and JSON)."""
-    out = {}
-    for f in dataclasses.fields(obj):
-        value = getattr(obj, f.name)
-        if value is None:
-            continue
-        out[f.name] = _thaw(value)
-    return out
-
-
-@dataclass(frozen=True)
-class RobotSpec:
-    """Which arm: the arguments of :func:`~adaptive_ctrl.arm.load_arm`.
-
-    Attributes:
-        source: a bundled name (``"paper_2dof"``), an example-robot-data name (``"panda"``) or
-            a URDF path.
-        locked_joints: joint names to lock (at 0 or the nearest limit), or a table name ->
-            value [rad or m]; ``None`` for the robot's default.
-        gravity: gravity in the world frame (3,) [m/s^2]; ``None`` for the robot's own.
-        armature: rotor inertia per joint [kg m^2], a scalar or (n,); ``None`` keeps the
-            model's.
-    """
-
-    source: str = "paper_2dof"
-    locked_joints: Any = None
-    gravity: tuple[float, ...] | None = None
-    armature: Any = None
-
-    @classmethod
-    def from_dict(cls, d: Any, path: str = "robot") -> RobotSpec:
-        """Check and build the section (see :meth:`Study.from_dict`)."""
-
-        def locked(value: Any, p: str) -> Any:
-            if isinstance(value, Mapping):
-                return FrozenDict({str(k): _number()(v, f"{p}.{k}") for k, v in value.items()})
-            if isinstance(value, list | tuple) and all(isinstance(v, str) for v in value):
-                return tuple(value)
-            raise _error(
-                p, f"expected a list of joint names or a table name = value, got {value!r}."
-            )
-
-        def gravity(value: Any, p: str) -> tuple[float, ...]:
-            g = _vector(value, p)
-            if len(g) != 3:
-                raise _error(p, f"expected 3 numbers [m/s^2], got {len(g)}.")
-            return g
-
-        schema = {
-            "source": _Key(_string),
-            "locked_joints": _Key(locked),
-            "gravity": _Key(gravity),
-            "armature": _Key(_array(max_ndim=1, nonnegative=True)),
-        }
-        return cls(**_table(d, path, schema))
-
-    def to_dict(self) -> dict[str, Any]:
-        """The section as plain values."""
-        return _section_dict(self)
-
-
-def _kind_section(
-    d: Any, path: str, parameters: Mapping[str, Mapping[str, Any]], label: str
-) -> tuple[str, FrozenDict]:
-    """Check a section of the form {kind = ..., parameters = {...}}: the kind, then its keys."""
-    table = _table(d, path, {"kind": _Key(_choice(tuple(parameters))), "parameters": _Key(_raw)})
-    kind = table.get("kind", "paper")
-    params = _table(
-        table.get("parameters", {}),
-        f"{path}.parameters",
-        parameters[kind],
-        what=f"{label} kind {kind!r}",
-    )
-    return kind, _freeze(params)
-
-
-def _kind_dict(kind: str, parameters: Mapping[str, Any]) -> dict[str, Any]:
-    """A {kind, parameters} section as plain values."""
-    out: dict[str, Any] = {"kind": kind}
-    if parameters:
-        out["parameters"] = _thaw(parameters)
-    return out
-
-
-@dataclass(frozen=True)
-class ActuatorSpec:
-    """The true actuator (the controller believes the same one).
-
-    Attributes:
-        kind: ``"paper"`` (A = -20 pi I, D = 100 I), ``"dc_motor"`` (parameters gear_ratio,
-            torque_constant, back_emf_constant, resistance, inductance, voltage_limit),
-            ``"torque_source"`` (bandwidth, u_max) or ``"matrix"`` (A, D, h, h_velocity, u_max).
-        parameters: the parameters of that kind.
-    """
-
-    kind: str = "paper"
-    parameters: Mapping[str, Any] = field(default_factory=FrozenDict)
-
-    @classmethod
-    def from_dict(cls, d: Any, path: str = "actuator") -> ActuatorSpec:
-        """Check and build the section."""
-        return cls(*_kind_section(d, path, _ACTUATOR_PARAMETERS, "actuator"))
-
-    def to_dict(self) -> dict[str, Any]:
-        """The section as plain values."""
-        return _kind_dict(self.kind, self.parameters)
-
-
-@dataclass(frozen=True)
-class ControllerSpec:
-    """The controller, its gains, believed parameters and initial estimates.
-
-    Attributes:
-        kind: ``"observer_backstepping"`` (controller (a)), ``"torque_sensing_backstepping"``
-            (controller (b)), ``"computed_torque"``, ``"pd_gravity"`` or ``"slotine_li"``.
-        gains: the gains of that kind (backstepping: K_L, K_s, c1, K_o1, K_o2, K_q, P, Gamma1,
-            Gamma2, Gamma_f, each a scalar, a diagonal or a matrix, defaults as
-            :class:`~adaptive_ctrl.gains.BacksteppingGains`; computed torque and PD + gravity:
-            Kp, Kd; Slotine-Li: K_D, Lambda, Gamma). A backstepping controller without gains
-            takes them from the arm: :meth:`~adaptive_ctrl.gains.BacksteppingGains.for_arm` at
-            the study's rate, with the bandwidths of ``gain_rule``.
-        gain_rule: the bandwidths of ``for_arm`` (tracking, velocity, torque, observer,
-            position_observer, torque_observer, observer_coupling, adaptation,
-            friction_adaptation); only without ``gains``.
-        adapted: the adapted parameters (backstepping, Slotine-Li): ``"masses"``, ``"all"``,
-            ``"inertias"``, ``"armature"`` or a list of names.
-        theta_nominal: the believed parameters (n_parameters,); default the true ones.
-        theta_nominal_scale: a factor on the believed parameters (1.2 for a 20 % mismatch).
-        initial: initial estimates (backstepping: q_hat, v_hat, tau_hat, theta_hat; see
-            :class:`~adaptive_ctrl.controllers.backstepping.ObserverInitialState`).
-        options: backstepping options observer, friction, rho_velocity, gyroscopic,
-            discretization.
-    """
-
-    kind: str = "observer_backstepping"
-    gains: Mapping[str, Any] = field(default_factory=FrozenDict)
-    gain_rule: Mapping[str, Any] = field(default_factory=FrozenDict)
-    adapted: Any = None
-    theta_nominal: tuple[float, ...] | None = None
-    theta_nominal_scale: float = 1.0
-    initial: Mapping[str, Any] = field(default_factory=FrozenDict)
-    options: Mapping[str, Any] = field(default_factory=FrozenDict)
-
-    @classmethod
-    def from_dict(cls, d: Any, path: str = "controller") -> ControllerSpec:
-        """Check and build the section."""
-        schema = {
-            "kind": _Key(_choice(tuple(_CONTROLLER_GAINS))),
-            "gains": _Key(_raw),
-            "gain_rule": _Key(_raw),
-            "adapted": _Key(_strings_or_keyword(_PARAMETER_SUBSETS)),
-            "theta_nominal": _Key(_vector),
-            "theta_nominal_scale": _Key(_number(positive=True)),
-            "initial": _Key(_raw),
-            "options": _Key(_raw),
-        }
-        table = _table(d, path, schema)
-        kind = table.get("kind", "observer_backstepping")
-        what = f"controller kind {kind!r}"
-        if "adapted" in table and kind not in _ADAPTS:
-            raise _error(
-                f"{path}.adapted", f"{what} adapts no parameter; only {', '.join(_ADAPTS)} do."
-            )
-        gains = _table(table.get("gains", {}), f"{path}.gains", _CONTROLLER_GAINS[kind], what=what)
-        rule: dict[str, Any] = {}
-        if "gain_rule" in table:
-            if kind not in _BACKSTEPPING:
-                raise _error(
-                    f"{path}.gain_rule",
-                    f"{what} has no gain rule; only {', '.join(_BACKSTEPPING)} do.",
-                )
-            if gains:
-                raise _error(
-                    f"{path}.gain_rule",
-                    "give either gains (the matrices) or gain_rule (the bandwidths of "
-                    "BacksteppingGains.for_arm), not both.",
-                )
-            rule = _table(table["gain_rule"], f"{path}.gain_rule", _GAIN_RULE, what=what)
-        initial = _table(
-            table.get("initial", {}), f"{path}.initial", _CONTROLLER_INITIAL[kind], what=what
-        )
-        options = _table(
-            table.get("options", {}), f"{path}.options", _CONTROLLER_OPTIONS[kind], what=what
-        )
-        return cls(
-            kind=kind,
-            gains=_freeze(gains),
-            gain_rule=_freeze(rule),
-            adapted=_freeze(table.get("adapted")),
-            theta_nominal=table.get("theta_nominal"),
-            theta_nominal_scale=table.get("theta_nominal_scale", 1.0),
-            initial=_freeze(initial),
-            options=_freeze(options),
-        )
-
-    def to_dict(self) -> dict[str, Any]:
-        """The section as plain values."""
-        out = _section_dict(self)
-        for key in ("gains", "gain_rule", "initial", "options"):
-            if not out[key]:
-                del out[key]
-        if self.theta_nominal_scale == 1.0:
-            del out["theta_nominal_scale"]
-        return out
-
-
-@dataclass(frozen=True)
-class TrajectorySpec:
-    """The reference q_d(t).
-
-    Attributes:
-        kind: ``"paper"`` (eq. (51)), ``"sinusoids"`` (offset, amplitude, frequency, phase),
-            ``"spline"`` (times, waypoints, boundary), ``"random_spline"`` (duration,
-            n_waypoints, margin, boundary, seed, lower, upper; the limits default to the arm's,
-            the duration to the study's and the seed to the study's), ``"hold"`` (q) or
-            ``"fourier"``, an exciting trajectory for identification
-            (:func:`~adaptive_ctrl.excitation.exciting_trajectory`: harmonics, base_frequency,
-            indices, candidates, seed, margin, start_at_rest, velocity_limit,
-            acceleration_limit, refine; the seed defaults to the study's).
-        parameters: the parameters of that kind.
-    """
-
-    kind: str = "paper"
-    parameters: Mapping[str, Any] = field(default_factory=FrozenDict)
-
-    @classmethod
-    def from_dict(cls, d: Any, path: str = "trajectory") -> TrajectorySpec:
-        """Check and build the section."""
-        return cls(*_kind_section(d, path, _TRAJECTORY_PARAMETERS, "trajectory"))
-
-    def to_dict(self) -> dict[str, Any]:
-        """The section as plain values."""
-        return _kind_dict(self.kind, self.parameters)
-
-
-@dataclass(frozen=True)
-class SensorsSpec:
-    """The measurement channels (see :class:`~adaptive_ctrl.sensors.Channel`).
-
-    Each is a table of noise_std (or variance), bias, bias_step, bias_time, resolution, delay;
-    an empty table is an exact channel. ``q`` and ``q_dot`` default to exact; ``tau`` absent
-    means no torque sensor (controller (b) needs one).
-    """
-
-    q: Mapping[str, Any] = field(default_factory=FrozenDict)
-    q_dot: Mapping[str, Any] = field(default_factory=FrozenDict)
-    tau: Mapping[str, Any] | None = None
-
-    @classmethod
-    def from_dict(cls, d: Any, path: str = "sensors") -> SensorsSpec:
-        """Check and build the section."""
-
-        def channel(value: Any, p: str) -> FrozenDict:
-            table = _table(value, p, _CHANNEL, what="a sensor channel")
-            if "noise_std" in table and "variance" in table:
-                raise _error(f"{p}.variance", "give noise_std or variance, not both.")
-            return _freeze(table)
-
-        table = _table(d, path, {k: _Key(channel) for k in ("q", "q_dot", "tau")})
-        return cls(
-            q=table.get("q", FrozenDict()),
-            q_dot=table.get("q_dot", FrozenDict()),
-            tau=table.get("tau"),
-        )
-
-    def to_dict(self) -> dict[str, Any]:
-        """The section as plain values."""
-        return _section_dict(self)
-
-
-@dataclass(frozen=True)
-class InitialSpec:
-    """The plant's initial state; a missing part defaults to q_d(0), q_d_dot(0) or tau = 0."""
-
-    q: tuple[float, ...] | None = None
-    q_dot: tuple[float, ...] | None = None
-    tau: tuple[float, ...] | None = None
-
-    @classmethod
-    def from_dict(cls, d: Any, path: str = "initial") -> InitialSpec:
-        """Check and build the section."""
-        return cls(**_table(d, path, {k: _Key(_vector) for k in ("q", "q_dot", "tau")}))
-
-    def to_dict(self) -> dict[str, Any]:
-        """The section as plain values."""
-        return _section_dict(self)
-
-
-@dataclass(frozen=True)
-class PlantSpec:
-    """What the true plant adds to the arm (see :class:`~adaptive_ctrl.plant.Plant`).
-
-    Attributes:
-        damping: viscous joint damping [N m s/rad], scalar or (n,); ``None``: the URDF's.
-        friction: Coulomb joint friction [N m], scalar or (n,); ``None``: the URDF's.
-        coulomb_velocity: velocity scale of the smooth Coulomb law [rad/s].
-        payload: a table mass, com, inertia, time: a mass added to the last body.
-    """
-
-    damping: Any = None
-    friction: Any = None
-    coulomb_velocity: float | None = None
-    payload: Mapping[str, Any] | None = None
-
-    @classmethod
-    def from_dict(cls, d: Any, path: str = "plant") -> PlantSpec:
-        """Check and build the section."""
-        schema = {
-            "damping": _Key(_array(max_ndim=1, nonnegative=True)),
-            "friction": _Key(_array(max_ndim=1, nonnegative=True)),
-            "coulomb_velocity": _Key(_number(positive=True)),
-            "payload": _Key(lambda v, p: _freeze(_table(v, p, _PAYLOAD, what="a payload"))),
-        }
-        return cls(**_table(d, path, schema))
-
-    def to_dict(self) -> dict[str, Any]:
-        """The section as plain values."""
-        return _section_dict(self)
-
-
-@dataclass(frozen=True)
-class OutputsSpec:
-    """What ``adaptive-ctrl run`` writes, and the metric windows.
-
-    Attributes:
-        dir: the output folder (``None``: ``results/<study name>``).
-        figures: write the result's figure (PNG and SVG).
-        result: write the Result (``result.npz``).
-        metrics: write the metrics (``metrics.json``, ``metrics.md``).
-        replay: write the meshcat HTML replay (needs the viewer extra).
-        windows: metric windows [[t0, t1], ...] [s]; default the whole run and its second half.
-    """
-
-    dir: str | None = None
-    figures: bool = True
-    result: bool = True
-    metrics: bool = True
-    replay: bool = True
-    windows: tuple[tuple[float, float], ...] | None = None
-
-    @classmethod
-    def from_dict(cls, d: Any, path: str = "outputs") -> OutputsSpec:
-        """Check and build the section."""
-        schema = {
-            "dir": _Key(_string),
-            "figures": _Key(_boolean),
-            "result": _Key(_boolean),
-            "metrics": _Key(_boolean),
-            "replay": _Key(_boolean),
-            "windows": _Key(_windows),
-        }
-        return cls(**_table(d, path, schema))
-
-    def to_dict(self) -> dict[str, Any]:
-        """The section as plain values."""
-        return _section_dict(self)
 
 
 class BuiltStudy(NamedTuple):
@@ -896,31 +129,46 @@ class BuiltStudy(NamedTuple):
     kwargs: dict[str, Any]
 
 
-_SECTIONS: dict[str, Any] = {
-    "robot": RobotSpec,
-    "actuator": ActuatorSpec,
-    "controller": ControllerSpec,
-    "trajectory": TrajectorySpec,
-    "sensors": SensorsSpec,
-    "initial": InitialSpec,
-    "plant": PlantSpec,
-    "outputs": OutputsSpec,
-}
-_SCALARS: dict[str, _Key] = {
-    "name": _Key(_string),
-    "description": _Key(_string),
-    "duration": _Key(_number(positive=True)),
-    "rate": _Key(_number(positive=True)),
-    "seed": _Key(_integer(minimum=0)),
-    "mode": _Key(_choice(("digital", "continuous"))),
-    "substeps": _Key(_integer(minimum=1)),
-    "integrator": _Key(_choice(("rk4", "solve_ivp"))),
-    "max_periods": _Key(_integer(minimum=1)),
-}
+_SECTIONS = (
+    "robot",
+    "actuator",
+    "controller",
+    "trajectory",
+    "sensors",
+    "initial",
+    "plant",
+    "outputs",
+)
+_SCALARS = (
+    "name", "description", "duration", "rate", "seed", "mode", "substeps", "integrator",
+    "max_periods",
+)  # fmt: skip
+_BACKSTEPPING = ("observer_backstepping", "torque_sensing_backstepping")
+
+#: The two spellings of a channel's noise level.
+_SPELLINGS = {"noise_std": "variance", "variance": "noise_std"}
 
 
-@dataclass(frozen=True)
-class Study:
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _rescale_windows(d: dict[str, Any], old_duration: float) -> None:
+    """Scale ``d``'s explicit metric windows to its duration, from ``old_duration``."""
+    windows = (d.get("outputs") or {}).get("windows")
+    duration = d.get("duration", old_duration)
+    if not windows or not _is_number(duration) or duration == old_duration:
+        return
+    pairs = all(
+        isinstance(w, list | tuple) and len(w) == 2 and all(_is_number(t) for t in w)
+        for w in windows
+    )
+    if pairs:  # anything else is left for from_dict to refuse, with its key path
+        scale = float(duration) / old_duration
+        d["outputs"]["windows"] = [[float(t0) * scale, float(t1) * scale] for t0, t1 in windows]
+
+
+class Study(StudyModel):
     """One run, described by values: robot, actuator, controller, trajectory, sensors, timing.
 
     Build one with :meth:`from_toml`, :meth:`from_dict`, :func:`paper_study` or the constructor
@@ -943,24 +191,6 @@ class Study:
             (500 000). A larger study is refused unless it raises this.
     """
 
-    name: str = "study"
-    description: str = ""
-    robot: RobotSpec = field(default_factory=RobotSpec)
-    actuator: ActuatorSpec = field(default_factory=ActuatorSpec)
-    controller: ControllerSpec = field(default_factory=ControllerSpec)
-    trajectory: TrajectorySpec = field(default_factory=TrajectorySpec)
-    sensors: SensorsSpec = field(default_factory=SensorsSpec)
-    initial: InitialSpec = field(default_factory=InitialSpec)
-    plant: PlantSpec = field(default_factory=PlantSpec)
-    duration: float = 10.0
-    rate: float = 1000.0
-    seed: int = 0
-    mode: str = "digital"
-    substeps: int | None = None
-    integrator: str = "rk4"
-    outputs: OutputsSpec = field(default_factory=OutputsSpec)
-    max_periods: int | None = None
-
     # -- reading and writing --------------------------------------------------------------------
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Study:
@@ -975,24 +205,9 @@ class Study:
         """
         if not isinstance(d, Mapping):
             raise StudyError(f"a study must be a table (a dict), got {type(d).__name__}.")
-        schema = {**_SCALARS, **{k: _Key(_raw) for k in _SECTIONS}}
-        unknown = sorted(set(d) - set(schema) - {"format"})
-        if unknown:
-            raise StudyError(
-                f"{unknown[0]}: unknown key; the keys of a study are: {', '.join(sorted(schema))}."
-            )
-        if "format" in d and d["format"] != _FORMAT:
-            raise StudyError(f"format: expected {_FORMAT!r}, got {d['format']!r}.")
-        values: dict[str, Any] = {}
-        for key, spec in _SCALARS.items():
-            if key in d:
-                values[key] = spec.check(d[key], key)
-        for key, section in _SECTIONS.items():
-            if key in d:
-                values[key] = section.from_dict(d[key], key)
-        study = cls(**values)
-        study._check_consistency()
-        return study
+        if "format" in d and d["format"] != FORMAT:
+            raise StudyError(f"format: expected {FORMAT!r}, got {d['format']!r}.")
+        return cls(**{str(k): v for k, v in d.items() if k != "format"})
 
     @classmethod
     def from_toml(cls, path: str | os.PathLike[str]) -> Study:
@@ -1038,7 +253,7 @@ class Study:
 
     def to_dict(self) -> dict[str, Any]:
         """The study as plain values (lists, dicts, numbers, strings); ``from_dict`` inverts it."""
-        out: dict[str, Any] = {"format": _FORMAT}
+        out: dict[str, Any] = {"format": FORMAT}
         for key in _SCALARS:
             if getattr(self, key) is not None:  # None: the simulator's choice
                 out[key] = getattr(self, key)
@@ -1048,11 +263,12 @@ class Study:
 
     def to_toml(self) -> str:
         """The study as the text of a TOML file; ``from_toml`` reads it back unchanged."""
-        return _toml(self.to_dict())
+        return tomli_w.dumps(self.to_dict())
 
     def key(self) -> str:
         """A stable hash of the study's settings (16 hex digits), for file names and caches."""
-        return hashlib.sha256(_canonical(self.to_dict()).encode()).hexdigest()[:16]
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def with_values(self, values: Mapping[str, Any]) -> Study:
         """A copy with values set at dotted key paths, e.g. ``{"sensors.tau.noise_std": 0.1}``.
@@ -1078,7 +294,7 @@ class Study:
                     where = ".".join(parts[: i + 1])
                     raise StudyError(f"{dotted}: '{where}' is a value, not a table.")
                 node = child
-            node[parts[-1]] = _thaw(value.tolist() if isinstance(value, np.ndarray) else value)
+            node[parts[-1]] = plain(value.tolist() if isinstance(value, np.ndarray) else value)
             if parts[0] == "sensors" and parts[-1] in _SPELLINGS:
                 node.pop(_SPELLINGS[parts[-1]], None)  # one setting, two spellings
         if not explicit_windows:
@@ -1094,62 +310,6 @@ class Study:
         if "outputs" not in changes:
             _rescale_windows(d, self.duration)
         return Study.from_dict(d)
-
-    # -- checks across sections -----------------------------------------------------------------
-    def _check_consistency(self) -> None:
-        c = self.controller
-        if c.theta_nominal is not None and c.theta_nominal_scale != 1.0:
-            raise StudyError(
-                "controller.theta_nominal_scale: give theta_nominal or theta_nominal_scale, not "
-                "both (scale theta_nominal yourself)."
-            )
-        if c.kind == "torque_sensing_backstepping" and self.sensors.tau is None:
-            raise StudyError(
-                "sensors.tau: controller kind 'torque_sensing_backstepping' reads the joint "
-                "torque; add a [sensors.tau] table (an empty one is an exact sensor)."
-            )
-        if self.mode == "continuous":
-            channels = {"q": self.sensors.q, "q_dot": self.sensors.q_dot, "tau": self.sensors.tau}
-            for name, channel in channels.items():
-                if channel and _channel_is_modelled(channel):
-                    raise StudyError(
-                        f"sensors.{name}: mode 'continuous' uses exact measurements; use mode "
-                        "'digital' to simulate noise, bias, quantisation or delay."
-                    )
-        if 1.0 / self.rate > self.duration:
-            raise StudyError(
-                f"rate: one control period (1 / {self.rate} s) is longer than the duration "
-                f"({self.duration} s)."
-            )
-        self._check_size()
-        for i, (t0, t1) in enumerate(self.outputs.windows or ()):
-            if t1 > self.duration * (1.0 + 1e-12):
-                raise StudyError(
-                    f"outputs.windows[{i}]: [{t0:g}, {t1:g}] s ends after the run (duration "
-                    f"{self.duration:g} s); a metric window lies within [0, duration]."
-                )
-        periods = self.duration * self.rate
-        for name in ("q", "q_dot", "tau"):
-            channel = getattr(self.sensors, name)
-            delay = channel.get("delay", 0) if channel else 0
-            if delay > periods:
-                raise StudyError(
-                    f"sensors.{name}.delay: {float(delay):.6g} samples is longer than the run "
-                    f"({periods:.0f} control periods), so the controller would only ever see "
-                    f"the first measurement; delays count control periods (2 = 2 ms at 1 kHz)."
-                )
-
-    def _check_size(self) -> None:
-        from .simulate import MAX_PERIODS
-
-        limit = MAX_PERIODS if self.max_periods is None else self.max_periods
-        periods = self.duration * self.rate
-        if periods > limit * (1.0 + 1e-12):
-            raise StudyError(
-                f"rate: {self.duration:g} s at {self.rate:g} Hz is {periods:.3g} control "
-                f"periods, more than max_periods = {limit}; check the rate and the duration, "
-                f"or set max_periods = {math.ceil(periods)} at the top of the study to run it."
-            )
 
     @property
     def control_period(self) -> float:
@@ -1179,9 +339,9 @@ class Study:
         with _at("robot"):
             arm = load_arm(
                 r.source,
-                locked_joints=_thaw(r.locked_joints),
+                locked_joints=plain(r.locked_joints),
                 gravity=r.gravity,
-                armature=_thaw(r.armature),
+                armature=plain(r.armature),
             )
         with _at("actuator"):
             actuator = self._build_actuator(arm.n)
@@ -1199,13 +359,13 @@ class Study:
             sensors = self._build_sensors(arm.n)
         p = self.plant
         with _at("plant"):
-            payload = None if p.payload is None else Payload(**_thaw(p.payload))
+            payload = None if p.payload is None else Payload(**plain(p.payload))
             extra = {} if p.coulomb_velocity is None else {"coulomb_velocity": p.coulomb_velocity}
             plant = Plant(
                 arm,
                 actuator,
-                damping=_thaw(p.damping),
-                friction=_thaw(p.friction),
+                damping=plain(p.damping),
+                friction=plain(p.friction),
                 payload=payload,
                 **extra,
             )
@@ -1273,7 +433,7 @@ class Study:
         from .actuators import Actuator
 
         spec = self.actuator
-        p = _thaw(spec.parameters)
+        p = plain(spec.parameters)
         if spec.kind == "paper":
             return Actuator.paper(n)
         if spec.kind == "dc_motor":
@@ -1311,15 +471,15 @@ class Study:
             theta = model.true_parameters() * c.theta_nominal_scale
             if c.theta_nominal is not None:
                 theta = model.check_parameters(np.array(c.theta_nominal), "theta_nominal")
-        gains = _thaw(c.gains)
-        adapted = "masses" if c.adapted is None else _thaw(c.adapted)
+        gains = plain(c.gains)
+        adapted = "masses" if c.adapted is None else plain(c.adapted)
         if c.kind in _BACKSTEPPING:
             cls = (
                 ObserverBacksteppingController
                 if c.kind == "observer_backstepping"
                 else TorqueSensingBacksteppingController
             )
-            initial = ObserverInitialState(**_thaw(c.initial))
+            initial = ObserverInitialState(**plain(c.initial))
             p = len(model.select(adapted)) if isinstance(adapted, str) else len(set(adapted))
             arm_name = model.arm.name
             sizes = {
@@ -1345,9 +505,9 @@ class Study:
                         theta_nominal=theta,
                         adapted=adapted,
                         control_period=1.0 / self.rate,
-                        **_thaw(c.gain_rule),
+                        **plain(c.gain_rule),
                     )
-            options = _thaw(c.options)
+            options = plain(c.options)
             bounds, total_mass = options.pop("bounds", None), options.pop("total_mass", None)
             if bounds is not None or total_mass is not None:
                 from .physical import PhysicalSet
@@ -1390,7 +550,7 @@ class Study:
         from .trajectories import Hold, PaperTrajectory, Sinusoids, SplineTrajectory, random_spline
 
         spec = self.trajectory
-        p = _thaw(spec.parameters)
+        p = plain(spec.parameters)
         if spec.kind == "fourier":
             from .excitation import exciting_trajectory
 
@@ -1433,7 +593,7 @@ class Study:
         def channel(spec: Mapping[str, Any] | None) -> Channel | None:
             if spec is None:
                 return None
-            kw = _thaw(spec)
+            kw = plain(spec)
             if "variance" in kw:
                 return Channel.from_variance(kw.pop("variance"), **kw)
             return Channel(**kw)
@@ -1454,16 +614,6 @@ def _thaw_sections(changes: Mapping[str, Any]) -> dict[str, Any]:
     for key, value in changes.items():
         out[key] = value.to_dict() if hasattr(value, "to_dict") else value
     return out
-
-
-def _channel_is_modelled(channel: Mapping[str, Any]) -> bool:
-    """Whether a channel table changes the signal (noise, bias, quantisation or delay)."""
-    for key, value in channel.items():
-        if key == "bias_time":
-            continue
-        if key == "resolution" or np.any(np.asarray(value, dtype=float) != 0.0):
-            return True
-    return False
 
 
 class _at:  # noqa: N801  (a context manager used like a function)
@@ -1495,52 +645,6 @@ class _at:  # noqa: N801  (a context manager used like a function)
         else:
             path = self.path
         raise StudyError(f"{path}: {exc}") from exc
-
-
-# ---------------------------------------------------------------------------------------------
-# TOML writing (the subset a study uses)
-# ---------------------------------------------------------------------------------------------
-
-
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value)
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    if isinstance(value, Mapping):
-        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in value.items()) + "}"
-    raise StudyError(f"cannot write {value!r} to TOML.")
-
-
-def _toml_key(key: str) -> str:
-    return key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else json.dumps(key)
-
-
-def _toml(d: Mapping[str, Any], prefix: str = "") -> str:
-    lines = []
-    tables = []
-    for key, value in d.items():
-        if isinstance(value, Mapping):
-            tables.append((key, value))
-        else:
-            lines.append(f"{_toml_key(key)} = {_toml_value(value)}")
-    out = ""
-    if prefix and (lines or not tables):
-        out += f"[{prefix}]\n"
-    if lines:
-        out += "\n".join(lines) + "\n"
-    for key, value in tables:
-        name = f"{prefix}.{_toml_key(key)}" if prefix else _toml_key(key)
-        out += ("\n" if out else "") + _toml(value, name)
-    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1803,9 +907,9 @@ def _theta_true(result: Result) -> list[float] | None:
         from .nonminimal import NonMinimalModel
 
         s = Study.from_dict(study)
-        arm = load_arm(s.robot.source, locked_joints=_thaw(s.robot.locked_joints))
+        arm = load_arm(s.robot.source, locked_joints=plain(s.robot.locked_joints))
         model = NonMinimalModel(arm)
-        adapted = "masses" if s.controller.adapted is None else _thaw(s.controller.adapted)
+        adapted = "masses" if s.controller.adapted is None else plain(s.controller.adapted)
         return model.true_parameters()[model.select(adapted)].tolist()
     except AdaptiveCtrlError:
         return None
