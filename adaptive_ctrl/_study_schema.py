@@ -104,8 +104,9 @@ class _Place:
                 if chosen:  # a discriminated union puts the kind in the loc
                     current = chosen[0]
                     self.context = f"{self.path} kind {items.pop(0)!r}"
-            if current is not None and getattr(current, "what", ""):
-                self.context = current.what
+            what = getattr(current, "what", "") if current is not None else ""
+            if what:
+                self.context = str(what)
         if current is not None and not items:
             self.last: type[BaseModel] | None = current
         else:
@@ -633,7 +634,7 @@ class LockedJoints(Table):
     """Joints locked at given values: joint name = value [rad or m]."""
 
     model_config = ConfigDict(extra="allow")
-    __pydantic_extra__: dict[str, Float] = Field(init=False)  # type: ignore[assignment]
+    __pydantic_extra__: dict[str, Float] = Field(init=False)
 
 
 def _locked(value: Any) -> Any:
@@ -762,21 +763,21 @@ class DCMotorSpec(ActuatorSpec):
     """DC motors (see :class:`DCMotorParameters`)."""
 
     kind: Literal["dc_motor"]
-    parameters: DCMotorParameters = _parameters(DCMotorParameters)  # type: ignore[arg-type]
+    parameters: DCMotorParameters = _parameters(DCMotorParameters)
 
 
 class TorqueSourceSpec(ActuatorSpec):
     """Torque sources (see :class:`TorqueSourceParameters`)."""
 
     kind: Literal["torque_source"]
-    parameters: TorqueSourceParameters = _parameters(TorqueSourceParameters)  # type: ignore[arg-type]
+    parameters: TorqueSourceParameters = _parameters(TorqueSourceParameters)
 
 
 class MatrixActuatorSpec(ActuatorSpec):
     """Any linear actuator (see :class:`MatrixParameters`)."""
 
     kind: Literal["matrix"]
-    parameters: MatrixParameters = _parameters(MatrixParameters)  # type: ignore[arg-type]
+    parameters: MatrixParameters = _parameters(MatrixParameters)
 
 
 Actuators = Annotated[
@@ -954,7 +955,7 @@ class ComputedTorqueSpec(ControllerSpec):
     """Computed torque (gains Kp, Kd)."""
 
     kind: Literal["computed_torque"]
-    gains: PDGains = _parameters(PDGains)  # type: ignore[arg-type]
+    gains: PDGains = _parameters(PDGains)
     gain_rule: _no_gain_rule("computed_torque") = None  # type: ignore[valid-type]
     adapted: _adapts_nothing("computed_torque") = None  # type: ignore[valid-type]
     initial: _Empty = Field(default_factory=_Empty)
@@ -965,7 +966,7 @@ class PDGravitySpec(ControllerSpec):
     """PD + gravity (gains Kp, Kd)."""
 
     kind: Literal["pd_gravity"]
-    gains: PDGains = _parameters(PDGains)  # type: ignore[arg-type]
+    gains: PDGains = _parameters(PDGains)
     gain_rule: _no_gain_rule("pd_gravity") = None  # type: ignore[valid-type]
     adapted: _adapts_nothing("pd_gravity") = None  # type: ignore[valid-type]
     initial: _Empty = Field(default_factory=_Empty)
@@ -976,7 +977,7 @@ class SlotineLiSpec(ControllerSpec):
     """Slotine-Li (gains K_D, Lambda, Gamma)."""
 
     kind: Literal["slotine_li"]
-    gains: SlotineLiGains = _parameters(SlotineLiGains)  # type: ignore[arg-type]
+    gains: SlotineLiGains = _parameters(SlotineLiGains)
     gain_rule: _no_gain_rule("slotine_li") = None  # type: ignore[valid-type]
     initial: _Empty = Field(default_factory=_Empty)
     options: _Empty = Field(default_factory=_Empty)
@@ -1087,14 +1088,14 @@ class SinusoidsSpec(TrajectorySpec):
     """Sinusoids (see :class:`SinusoidsParameters`)."""
 
     kind: Literal["sinusoids"]
-    parameters: SinusoidsParameters = _parameters(SinusoidsParameters)  # type: ignore[arg-type]
+    parameters: SinusoidsParameters = _parameters(SinusoidsParameters)
 
 
 class SplineSpec(TrajectorySpec):
     """A spline (see :class:`SplineParameters`)."""
 
     kind: Literal["spline"]
-    parameters: SplineParameters = _parameters(SplineParameters)  # type: ignore[arg-type]
+    parameters: SplineParameters = _parameters(SplineParameters)
 
 
 class RandomSplineSpec(TrajectorySpec):
@@ -1108,7 +1109,7 @@ class HoldSpec(TrajectorySpec):
     """A hold (see :class:`HoldParameters`)."""
 
     kind: Literal["hold"]
-    parameters: HoldParameters = _parameters(HoldParameters)  # type: ignore[arg-type]
+    parameters: HoldParameters = _parameters(HoldParameters)
 
 
 class FourierSpec(TrajectorySpec):

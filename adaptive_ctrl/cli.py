@@ -8,7 +8,8 @@ Subcommands:
 * ``run STUDY.toml``: any study file (see :mod:`adaptive_ctrl.studies`);
 * ``sweep noise``: the noise-sensitivity sweep on a process pool or a Dask cluster, resumable;
   ``sweep study STUDY.toml --vary PATH=V1,V2,...``: any grid over a study file;
-* ``check-urdf PATH``: the inertia audit and the model checks of a robot.
+* ``check-urdf PATH``: the inertia audit and the model checks of a robot;
+* ``schema``: the JSON Schema of a study file, for editors that complete and check TOML.
 
 The command imports the numerical stack only in the subcommand that runs, so ``--help`` answers
 at once.
@@ -841,7 +842,23 @@ def _parser() -> argparse.ArgumentParser:
         help="print J at the neutral configuration (default: %(default)s)",
     )  # fmt: skip
     check.set_defaults(func=_check_urdf)
+
+    schema = sub.add_parser(
+        "schema",
+        help="print the JSON Schema of a study file",
+        description="Print the JSON Schema (draft 2020-12) of a study file, so that an editor "
+        "can complete and check study files: save it, e.g. as study.schema.json, and put "
+        "'#:schema ./study.schema.json' on the first line of a study (taplo, Even Better TOML).",
+    )
+    schema.set_defaults(func=_schema)
     return parser
+
+
+def _schema(args: argparse.Namespace) -> int:
+    from .studies import study_json_schema
+
+    print(json.dumps(study_json_schema(), indent=2))
+    return 0
 
 
 def _warmup(args: argparse.Namespace) -> int:

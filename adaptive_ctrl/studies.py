@@ -74,6 +74,7 @@ from ._study_schema import (
     RobotSpec,
     SensorsSpec,
     StudyModel,
+    Table,
     TrajectorySpec,
     plain,
     study_json_schema,
@@ -590,7 +591,7 @@ class Study(StudyModel):
     def _build_sensors(self, n: int) -> Sensors:
         from .sensors import Channel, Sensors
 
-        def channel(spec: Mapping[str, Any] | None) -> Channel | None:
+        def channel(spec: Table | None) -> Channel | None:
             if spec is None:
                 return None
             kw = plain(spec)

@@ -314,3 +314,51 @@ def test_sigterm_stops_a_sweep_like_ctrl_c_and_leaves_no_process(tmp_path, capsy
     assert (
         f"16 runs ({stored} read from the store, {16 - stored} executed)" in capsys.readouterr().out
     )
+
+
+def test_schema_prints_a_json_schema_that_every_shipped_study_file_meets(capsys):
+    """`adaptive-ctrl schema` is a valid JSON Schema; each file in studies/ meets it, a bad one not.
+
+    The sections with kinds are unions told apart by ``kind``, each kind's keys closed.
+    """
+    import tomllib
+
+    import jsonschema
+
+    assert main(["schema"]) == 0
+    schema = json.loads(capsys.readouterr().out)
+    jsonschema.Draft202012Validator.check_schema(schema)
+    validator = jsonschema.Draft202012Validator(schema)
+    files = sorted((ROOT / "studies").glob("*.toml"))
+    assert len(files) >= 5
+    for path in files:
+        data = tomllib.loads(path.read_text())
+        assert not list(validator.iter_errors(data)), path.name
+        assert isinstance(Study.from_dict(data), Study)  # and the models accept it
+    kinds = {
+        "actuator": {"paper", "dc_motor", "torque_source", "matrix"},
+        "controller": {
+            "observer_backstepping",
+            "torque_sensing_backstepping",
+            "computed_torque",
+            "pd_gravity",
+            "slotine_li",
+        },
+        "trajectory": {"paper", "sinusoids", "spline", "random_spline", "hold", "fourier"},
+        "plant": {"builtin"},
+    }
+    for section, expected in kinds.items():
+        union = schema["properties"][section]
+        assert union["discriminator"]["propertyName"] == "kind"
+        assert set(union["discriminator"]["mapping"]) == expected
+    assert schema["$defs"]["PDGains"]["additionalProperties"] is False
+    base = tomllib.loads((ROOT / "studies" / "paper_a.toml").read_text())
+    for bad in (
+        {**base, "speed": 1.0},
+        {**base, "controller": {"kind": "lqr"}},
+        {**base, "controller": {"kind": "pd_gravity", "gains": {"Kp": 1.0}}},
+        {**base, "controller": {"gains": {"K_s": -1.0}}},
+        {**base, "plant": {"kind": "unknown"}},
+        {**base, "seed": 1.5},
+    ):
+        assert list(validator.iter_errors(bad)), bad
