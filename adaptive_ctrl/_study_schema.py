@@ -21,6 +21,7 @@ from typing import Annotated, Any, ClassVar, Literal, NoReturn, get_args, get_or
 
 import numpy as np
 from pydantic import (
+    AfterValidator,
     AllowInfNan,
     BaseModel,
     BeforeValidator,
@@ -267,7 +268,7 @@ Float = Annotated[float, BeforeValidator(_as_float), Strict(), AllowInfNan(False
 Positive = Annotated[Float, Field(gt=0)]
 NonNegative = Annotated[Float, Field(ge=0)]
 Fraction = Annotated[Float, Field(ge=0, lt=0.5)]
-Time = Annotated[float, BeforeValidator(_as_float), Strict(), BeforeValidator(_not_nan)]
+Time = Annotated[float, BeforeValidator(_as_float), Strict(), AfterValidator(_not_nan)]
 Int = Annotated[int, BeforeValidator(_as_int), Strict()]
 Bool = Annotated[bool, BeforeValidator(_as_bool), Strict()]
 Str = Annotated[str, Strict()]
@@ -697,6 +698,45 @@ class RobotSpec(Section):
 # ---------------------------------------------------------------------------------------------
 
 
+def _checked() -> Any:
+    """A table field that is checked also when left out (its keys may be required)."""
+    return Field(default_factory=dict, validate_default=True)
+
+
+class _ParametersSection(KindSection):
+    """A section ``{kind, parameters}``: the kind and a table of its parameters."""
+
+    parameters: Table = Field(default_factory=_Empty)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The section as plain values (no ``parameters`` if there are none)."""
+        out: dict[str, Any] = {"kind": self.kind}
+        if self.parameters:
+            out["parameters"] = self.parameters.to_dict()
+        return out
+
+
+class ActuatorSpec(_ParametersSection):
+    """The true actuator (the controller believes the same one).
+
+    Attributes:
+        kind: ``"paper"`` (A = -20 pi I, D = 100 I), ``"dc_motor"`` (parameters gear_ratio,
+            torque_constant, back_emf_constant, resistance, inductance, voltage_limit),
+            ``"torque_source"`` (bandwidth, u_max) or ``"matrix"`` (A, D, h, h_velocity, u_max).
+        parameters: the parameters of that kind.
+    """
+
+    section: ClassVar[str] = "actuator"
+    is_section: ClassVar[bool] = True
+
+
+class PaperActuatorSpec(ActuatorSpec):
+    """The paper's actuator, A = -20 pi I, D = 100 I."""
+
+    kind: Literal["paper"] = "paper"
+    parameters: _Empty = _checked()
+
+
 class DCMotorParameters(Table):
     """A DC motor behind a gear per joint (:meth:`~adaptive_ctrl.actuators.Actuator.dc_motor`)."""
 
@@ -708,11 +748,25 @@ class DCMotorParameters(Table):
     voltage_limit: PositivePerJoint = None
 
 
+class DCMotorSpec(ActuatorSpec):
+    """DC motors (see :class:`DCMotorParameters`)."""
+
+    kind: Literal["dc_motor"]
+    parameters: DCMotorParameters = _checked()
+
+
 class TorqueSourceParameters(Table):
     """A first-order torque source of a bandwidth [rad/s], with an optional input limit."""
 
     bandwidth: Positive
     u_max: PositivePerJoint = None
+
+
+class TorqueSourceSpec(ActuatorSpec):
+    """Torque sources (see :class:`TorqueSourceParameters`)."""
+
+    kind: Literal["torque_source"]
+    parameters: TorqueSourceParameters = _checked()
 
 
 class MatrixParameters(Table):
@@ -725,59 +779,11 @@ class MatrixParameters(Table):
     u_max: PositivePerJoint = None
 
 
-def _parameters(table: type[Table]) -> Any:
-    """The ``parameters`` field of a kind, checked also when left out (its keys may be needed)."""
-    return Field(default_factory=dict, validate_default=True)
-
-
-class ActuatorSpec(KindSection):
-    """The true actuator (the controller believes the same one).
-
-    Attributes:
-        kind: ``"paper"`` (A = -20 pi I, D = 100 I), ``"dc_motor"`` (parameters gear_ratio,
-            torque_constant, back_emf_constant, resistance, inductance, voltage_limit),
-            ``"torque_source"`` (bandwidth, u_max) or ``"matrix"`` (A, D, h, h_velocity, u_max).
-        parameters: the parameters of that kind.
-    """
-
-    section: ClassVar[str] = "actuator"
-    is_section: ClassVar[bool] = True
-    parameters: Table = Field(default_factory=_Empty)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The section as plain values."""
-        out: dict[str, Any] = {"kind": self.kind}
-        if self.parameters:
-            out["parameters"] = self.parameters.to_dict()
-        return out
-
-
-class PaperActuatorSpec(ActuatorSpec):
-    """The paper's actuator, A = -20 pi I, D = 100 I."""
-
-    kind: Literal["paper"] = "paper"
-    parameters: _Empty = _parameters(_Empty)
-
-
-class DCMotorSpec(ActuatorSpec):
-    """DC motors (see :class:`DCMotorParameters`)."""
-
-    kind: Literal["dc_motor"]
-    parameters: DCMotorParameters = _parameters(DCMotorParameters)
-
-
-class TorqueSourceSpec(ActuatorSpec):
-    """Torque sources (see :class:`TorqueSourceParameters`)."""
-
-    kind: Literal["torque_source"]
-    parameters: TorqueSourceParameters = _parameters(TorqueSourceParameters)
-
-
 class MatrixActuatorSpec(ActuatorSpec):
     """Any linear actuator (see :class:`MatrixParameters`)."""
 
     kind: Literal["matrix"]
-    parameters: MatrixParameters = _parameters(MatrixParameters)
+    parameters: MatrixParameters = _checked()
 
 
 Actuators = Annotated[
@@ -955,7 +961,7 @@ class ComputedTorqueSpec(ControllerSpec):
     """Computed torque (gains Kp, Kd)."""
 
     kind: Literal["computed_torque"]
-    gains: PDGains = _parameters(PDGains)
+    gains: PDGains = _checked()
     gain_rule: _no_gain_rule("computed_torque") = None  # type: ignore[valid-type]
     adapted: _adapts_nothing("computed_torque") = None  # type: ignore[valid-type]
     initial: _Empty = Field(default_factory=_Empty)
@@ -966,7 +972,7 @@ class PDGravitySpec(ControllerSpec):
     """PD + gravity (gains Kp, Kd)."""
 
     kind: Literal["pd_gravity"]
-    gains: PDGains = _parameters(PDGains)
+    gains: PDGains = _checked()
     gain_rule: _no_gain_rule("pd_gravity") = None  # type: ignore[valid-type]
     adapted: _adapts_nothing("pd_gravity") = None  # type: ignore[valid-type]
     initial: _Empty = Field(default_factory=_Empty)
@@ -977,7 +983,7 @@ class SlotineLiSpec(ControllerSpec):
     """Slotine-Li (gains K_D, Lambda, Gamma)."""
 
     kind: Literal["slotine_li"]
-    gains: SlotineLiGains = _parameters(SlotineLiGains)
+    gains: SlotineLiGains = _checked()
     gain_rule: _no_gain_rule("slotine_li") = None  # type: ignore[valid-type]
     initial: _Empty = Field(default_factory=_Empty)
     options: _Empty = Field(default_factory=_Empty)
@@ -1000,6 +1006,32 @@ ControllerSpec.kinds = Controllers
 # ---------------------------------------------------------------------------------------------
 
 
+class TrajectorySpec(_ParametersSection):
+    """The reference q_d(t).
+
+    Attributes:
+        kind: ``"paper"`` (eq. (51)), ``"sinusoids"`` (offset, amplitude, frequency, phase),
+            ``"spline"`` (times, waypoints, boundary), ``"random_spline"`` (duration,
+            n_waypoints, margin, boundary, seed, lower, upper; the limits default to the arm's,
+            the duration to the study's and the seed to the study's), ``"hold"`` (q) or
+            ``"fourier"``, an exciting trajectory for identification
+            (:func:`~adaptive_ctrl.excitation.exciting_trajectory`: harmonics, base_frequency,
+            indices, candidates, seed, margin, start_at_rest, velocity_limit,
+            acceleration_limit, refine; the seed defaults to the study's).
+        parameters: the parameters of that kind.
+    """
+
+    section: ClassVar[str] = "trajectory"
+    is_section: ClassVar[bool] = True
+
+
+class PaperTrajectorySpec(TrajectorySpec):
+    """The paper's reference, eq. (51) (2 joints)."""
+
+    kind: Literal["paper"] = "paper"
+    parameters: _Empty = _checked()
+
+
 class SinusoidsParameters(Table):
     """q_d = offset + amplitude sin(2 pi frequency t + phase), per joint."""
 
@@ -1009,12 +1041,26 @@ class SinusoidsParameters(Table):
     phase: Array = None
 
 
+class SinusoidsSpec(TrajectorySpec):
+    """Sinusoids (see :class:`SinusoidsParameters`)."""
+
+    kind: Literal["sinusoids"]
+    parameters: SinusoidsParameters = _checked()
+
+
 class SplineParameters(Table):
     """A cubic spline through waypoints at times [s]."""
 
     times: Vector
     waypoints: Array
     boundary: Literal["zero", "rest"] | None = None
+
+
+class SplineSpec(TrajectorySpec):
+    """A spline (see :class:`SplineParameters`)."""
+
+    kind: Literal["spline"]
+    parameters: SplineParameters = _checked()
 
 
 class RandomSplineParameters(Table):
@@ -1029,10 +1075,24 @@ class RandomSplineParameters(Table):
     upper: PerJoint = None
 
 
+class RandomSplineSpec(TrajectorySpec):
+    """A random spline (see :class:`RandomSplineParameters`)."""
+
+    kind: Literal["random_spline"]
+    parameters: RandomSplineParameters = _checked()
+
+
 class HoldParameters(Table):
     """A constant q_d."""
 
     q: PerJoint
+
+
+class HoldSpec(TrajectorySpec):
+    """A hold (see :class:`HoldParameters`)."""
+
+    kind: Literal["hold"]
+    parameters: HoldParameters = _checked()
 
 
 class FourierParameters(Table):
@@ -1050,73 +1110,11 @@ class FourierParameters(Table):
     refine: Annotated[Int, Field(ge=0)] | None = None
 
 
-class TrajectorySpec(KindSection):
-    """The reference q_d(t).
-
-    Attributes:
-        kind: ``"paper"`` (eq. (51)), ``"sinusoids"`` (offset, amplitude, frequency, phase),
-            ``"spline"`` (times, waypoints, boundary), ``"random_spline"`` (duration,
-            n_waypoints, margin, boundary, seed, lower, upper; the limits default to the arm's,
-            the duration to the study's and the seed to the study's), ``"hold"`` (q) or
-            ``"fourier"``, an exciting trajectory for identification
-            (:func:`~adaptive_ctrl.excitation.exciting_trajectory`: harmonics, base_frequency,
-            indices, candidates, seed, margin, start_at_rest, velocity_limit,
-            acceleration_limit, refine; the seed defaults to the study's).
-        parameters: the parameters of that kind.
-    """
-
-    section: ClassVar[str] = "trajectory"
-    is_section: ClassVar[bool] = True
-    parameters: Table = Field(default_factory=_Empty)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The section as plain values."""
-        out: dict[str, Any] = {"kind": self.kind}
-        if self.parameters:
-            out["parameters"] = self.parameters.to_dict()
-        return out
-
-
-class PaperTrajectorySpec(TrajectorySpec):
-    """The paper's reference, eq. (51) (2 joints)."""
-
-    kind: Literal["paper"] = "paper"
-    parameters: _Empty = _parameters(_Empty)
-
-
-class SinusoidsSpec(TrajectorySpec):
-    """Sinusoids (see :class:`SinusoidsParameters`)."""
-
-    kind: Literal["sinusoids"]
-    parameters: SinusoidsParameters = _parameters(SinusoidsParameters)
-
-
-class SplineSpec(TrajectorySpec):
-    """A spline (see :class:`SplineParameters`)."""
-
-    kind: Literal["spline"]
-    parameters: SplineParameters = _parameters(SplineParameters)
-
-
-class RandomSplineSpec(TrajectorySpec):
-    """A random spline (see :class:`RandomSplineParameters`)."""
-
-    kind: Literal["random_spline"]
-    parameters: RandomSplineParameters = _parameters(RandomSplineParameters)
-
-
-class HoldSpec(TrajectorySpec):
-    """A hold (see :class:`HoldParameters`)."""
-
-    kind: Literal["hold"]
-    parameters: HoldParameters = _parameters(HoldParameters)
-
-
 class FourierSpec(TrajectorySpec):
     """An exciting trajectory (see :class:`FourierParameters`)."""
 
     kind: Literal["fourier"]
-    parameters: FourierParameters = _parameters(FourierParameters)
+    parameters: FourierParameters = _checked()
 
 
 Trajectories = Annotated[
