@@ -384,6 +384,33 @@ def test_errors_found_when_building_name_the_key_path(change, path, hint):
     assert hint in message, message
 
 
+def test_sections_built_on_their_own_report_like_a_file():
+    """A section built by its constructor raises the same StudyError, at the file's key path.
+
+    ``PlantSpec`` has one kind, ``"builtin"``, the default; the default kind is left out of
+    ``to_dict`` (so the keys of existing runs stay).
+    """
+    from adaptive_ctrl.studies import BuiltinPlantSpec, ControllerSpec, PlantSpec
+
+    with pytest.raises(
+        StudyError, match=r"^controller\.kind: unknown value 'lqr'; allowed values: ob"
+    ):
+        ControllerSpec(kind="lqr")
+    with pytest.raises(StudyError, match=r"^controller\.gains\.Kd: missing; .*needs: Kd\.$"):
+        ControllerSpec(kind="pd_gravity", gains={"Kp": 1.0})
+    with pytest.raises(StudyError, match=r"^plant\.damping: must be non-negative, got -1\.0"):
+        PlantSpec(damping=-1.0)
+    with pytest.raises(
+        StudyError, match=r"^plant\.kind: unknown value 'mujoco'; allowed values: b"
+    ):
+        Study.from_dict({"plant": {"kind": "mujoco"}})
+    plant = PlantSpec(damping=0.5)
+    assert isinstance(plant, BuiltinPlantSpec) and plant.kind == "builtin"
+    assert Study.from_dict({"plant": {"kind": "builtin", "damping": 0.5}}).plant == plant
+    assert Study().to_dict()["plant"] == {}
+    assert Study.from_dict({"plant": {"damping": 0.5}}).to_dict()["plant"] == {"damping": 0.5}
+
+
 def test_from_toml_errors_name_the_file(tmp_path):
     """A missing file, bad TOML and a bad key all raise StudyError naming the file."""
     with pytest.raises(StudyError, match="cannot read the study file"):
