@@ -75,12 +75,14 @@ def _join(path: str, key: str) -> str:
 
 
 class _Place:
-    """Where a loc tuple points: the dotted path and the model that holds its last key."""
+    """Where a loc tuple points: its dotted path, and the model it ends at (or ``None``).
+
+    ``context`` names the table for a message: the kind it belongs to (``controller kind
+    'pd_gravity'``) or what it is (``a sensor channel``).
+    """
 
     def __init__(self, model: type[BaseModel], loc: tuple[Any, ...], path: str) -> None:
         self.path = path
-        self.owner: type[BaseModel] | None = model
-        self.owner_path = path
         self.context = ""
         current: type[BaseModel] | None = model
         items = list(loc)
@@ -96,7 +98,6 @@ class _Place:
                 self.path = _join(self.path, key)
                 current = None
                 continue
-            self.owner, self.owner_path = current, self.path
             self.path = _join(self.path, key)
             members = _models_of(fields[key].annotation)
             current = members[0] if len(members) == 1 else None
@@ -436,9 +437,7 @@ def _nothing(message: str) -> Any:
 
 def plain(value: Any) -> Any:
     """Lists for tuples, dicts for tables, recursively (for TOML, JSON and the constructors)."""
-    if isinstance(value, Table):
-        return {k: plain(v) for k, v in value.items()}
-    if isinstance(value, Mapping):
+    if isinstance(value, Mapping):  # a Table too
         return {k: plain(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
         return [plain(v) for v in value]
@@ -521,7 +520,7 @@ class Table(_Model):
         return key in self.keys()
 
     def __eq__(self, other: object) -> bool:
-        if isinstance(other, Table | Mapping):
+        if isinstance(other, Mapping):
             return dict(self.items()) == dict(other.items())
         return NotImplemented
 
