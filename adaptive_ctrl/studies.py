@@ -174,7 +174,9 @@ class Study(StudyModel):
 
     Build one with :meth:`from_toml`, :meth:`from_dict`, :func:`paper_study` or the constructor
     (whose defaults are the paper's arm, actuator and reference under controller (a) with
-    default gains). :meth:`build` makes the objects, :meth:`run` simulates.
+    default gains). :meth:`build` makes the objects, :meth:`run` simulates. A study is a frozen
+    pydantic model (its fields and sections are in :mod:`adaptive_ctrl._study_schema`): equal
+    studies compare and hash equal, and every constructor checks its values.
 
     Attributes:
         name: a label (file names, plots).
