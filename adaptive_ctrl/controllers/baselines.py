@@ -154,7 +154,26 @@ class _RigidBodyBaseline(Controller):
 
 
 class _PDBaseline(_RigidBodyBaseline):
-    """A stateless baseline with gains K_p, K_d and a Pinocchio model of the believed parameters."""
+    """A stateless baseline with gains K_p, K_d and a Pinocchio model of the believed parameters.
+
+    A subclass gives the rigid-body law in :meth:`_torque`; the friction feedforward, the signals
+    and the input u = -D^-1 A tau_cmd are added here, the same for every such law.
+
+    Args:
+        model: the arm's non-minimal model.
+        actuator: the actuator the controller believes (for u = -D^-1 A tau_cmd).
+        Kp: position gain K_p, symmetric positive definite n x n (a scalar is Kp * I, a vector
+            its diagonal); its unit is the subclass's.
+        Kd: velocity gain K_d, same rules.
+        theta_hat: the believed parameters (n_parameters,); default the true ones.
+        friction: the joint friction believed; default the arm's URDF friction.
+
+    Raises:
+        GainError: a gain is not symmetric positive definite n x n (the message names it).
+        ShapeError: theta_hat has the wrong size, or the actuator another n.
+
+    Signals: ``"tau_cmd"``, ``"e_q"``.
+    """
 
     def __init__(
         self,
@@ -171,9 +190,34 @@ class _PDBaseline(_RigidBodyBaseline):
         self.Kd = _gain(Kd, self.n, "Kd")
         self._pin_model = model.pinocchio_model(self.theta_hat0)
         self._pin_data = self._pin_model.createData()
+        # Diagonal gains, and scalar ones as (n, -K_d, -K_p): the fast paths of a law.
+        self._kp = _diagonal(self.Kp)
+        self._kd = _diagonal(self.Kd)
+        self._kp_kd: tuple[int, float, float] | None = None
+        kp, kd = self._kp, self._kd
+        if kp is not None and kd is not None and np.all(kp == kp[0]) and np.all(kd == kd[0]):
+            self._kp_kd = (self.n, -float(kd[0]), -float(kp[0]))
 
     def _gains(self) -> dict[str, np.ndarray]:
         return {"Kp": self.Kp, "Kd": self.Kd}
+
+    def _torque(self, meas: Measurement, ref: Reference, e: np.ndarray) -> np.ndarray:
+        """The rigid-body law's tau_cmd at the sample, before friction (e = q - q_d)."""
+        raise NotImplementedError
+
+    def evaluate(
+        self, t: float, x_c: np.ndarray, meas: Measurement, ref: Reference
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Return u = -D^-1 A (tau_cmd + F_hat(q_d_dot)) and an empty state derivative."""
+        e = meas.q - ref.q
+        tau_cmd = self._torque(meas, ref, e)
+        if self._friction_torque is not None:
+            tau_cmd = tau_cmd + self._friction_torque(ref.q_dot)
+        self.signals = {"tau_cmd": tau_cmd, "e_q": e}
+        scalar = self._tau_to_u_scalar
+        if scalar is not None:
+            return scalar * tau_cmd, _EMPTY
+        return self._input(tau_cmd, meas, t), _EMPTY
 
     def step(self, t: float, meas: Measurement, ref: Reference, dt: float) -> np.ndarray:
         """Return u at the sample (the controller has no state)."""
@@ -183,34 +227,18 @@ class _PDBaseline(_RigidBodyBaseline):
 class PDGravity(_PDBaseline):
     """PD control with gravity compensation: tau_cmd = g_hat(q) - K_p e - K_d e_dot.
 
-    Args:
-        model: the arm's non-minimal model (only its arm and parameter layout are used).
-        actuator: the actuator the controller believes (for u = -D^-1 A tau_cmd).
-        Kp: position gain K_p [N m / rad], symmetric positive definite n x n (a scalar is
-            Kp * I, a vector its diagonal).
-        Kd: velocity gain K_d [N m s / rad], same rules.
-        theta_hat: the believed parameters (n_parameters,); default the true ones.
-
-    Raises:
-        GainError: a gain is not symmetric positive definite n x n (the message names it).
-        ShapeError: theta_hat has the wrong size, or the actuator another n.
-
-    Signals: ``"tau_cmd"``, ``"e_q"``.
+    Takes the arguments of every PD baseline (``model``, ``actuator``, ``Kp``, ``Kd``,
+    ``theta_hat``, ``friction``), raises the same errors and gives the same signals
+    (``"tau_cmd"``, ``"e_q"``); only the arm and the parameter layout of ``model`` are used.
+    Here K_p is in [N m / rad] and K_d in [N m s / rad].
     """
 
     name = "PD+gravity"
 
-    def evaluate(
-        self, t: float, x_c: np.ndarray, meas: Measurement, ref: Reference
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Return u = -D^-1 A (g_hat(q) - K_p e - K_d e_dot) and an empty state derivative."""
-        e = meas.q - ref.q
+    def _torque(self, meas: Measurement, ref: Reference, e: np.ndarray) -> np.ndarray:
+        """tau_cmd = g_hat(q) - K_p e - K_d e_dot."""
         g_hat = pin.computeGeneralizedGravity(self._pin_model, self._pin_data, self._q_pin(meas.q))
-        tau_cmd = g_hat - self.Kp @ e - self.Kd @ (meas.q_dot - ref.q_dot)
-        if self._friction_torque is not None:
-            tau_cmd = tau_cmd + self._friction_torque(ref.q_dot)
-        self.signals = {"tau_cmd": tau_cmd, "e_q": e}
-        return self._input(tau_cmd, meas, t), _EMPTY
+        return g_hat - self.Kp @ e - self.Kd @ (meas.q_dot - ref.q_dot)
 
 
 class ComputedTorque(_PDBaseline):
@@ -220,46 +248,16 @@ class ComputedTorque(_PDBaseline):
     acceleration (RNEA(q, q_dot, a) = M(q) a + n(q, q_dot), rotor inertia included). With a
     perfect model and torque source the error obeys e_ddot + K_d e_dot + K_p e = 0.
 
-    Args:
-        model: the arm's non-minimal model.
-        actuator: the actuator the controller believes (for u = -D^-1 A tau_cmd).
-        Kp: position gain K_p [1/s^2], symmetric positive definite n x n (scalar: Kp * I).
-        Kd: velocity gain K_d [1/s], same rules.
-        theta_hat: the believed parameters (n_parameters,); default the true ones.
-
-    Raises:
-        GainError: a gain is not symmetric positive definite n x n (the message names it).
-        ShapeError: theta_hat has the wrong size, or the actuator another n.
-
-    Signals: ``"tau_cmd"``, ``"e_q"``.
+    Takes the arguments of every PD baseline (``model``, ``actuator``, ``Kp``, ``Kd``,
+    ``theta_hat``, ``friction``), raises the same errors and gives the same signals
+    (``"tau_cmd"``, ``"e_q"``). Here K_p is in [1/s^2] and K_d in [1/s].
     """
 
     name = "computed torque"
 
-    def __init__(
-        self,
-        model: NonMinimalModel,
-        actuator: Actuator,
-        Kp: ArrayLike,
-        Kd: ArrayLike,
-        theta_hat: ArrayLike | None = None,
-        *,
-        friction: JointFriction | None = None,
-    ) -> None:
-        super().__init__(model, actuator, Kp, Kd, theta_hat, friction=friction)
-        self._kp = _diagonal(self.Kp)
-        self._kd = _diagonal(self.Kd)
-        self._kp_kd: tuple[int, float, float] | None = None
-        kp, kd = self._kp, self._kd
-        if kp is not None and kd is not None and np.all(kp == kp[0]) and np.all(kd == kd[0]):
-            self._kp_kd = (self.n, -float(kd[0]), -float(kp[0]))
-
-    def evaluate(
-        self, t: float, x_c: np.ndarray, meas: Measurement, ref: Reference
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Return u = -D^-1 A RNEA_hat(q, q_dot, q_d_ddot - K_d e_dot - K_p e), no state."""
+    def _torque(self, meas: Measurement, ref: Reference, e: np.ndarray) -> np.ndarray:
+        """tau_cmd = RNEA_hat(q, q_dot, q_d_ddot - K_d e_dot - K_p e)."""
         q, q_dot = meas.q, meas.q_dot
-        e = q - ref.q
         e_dot = q_dot - ref.q_dot
         if self._kp_kd is not None:
             # Scalar gains: a = q_d_ddot - K_d e_dot - K_p e by two BLAS axpy (in place).
@@ -272,14 +270,7 @@ class ComputedTorque(_PDBaseline):
         else:
             a = ref.q_ddot - self.Kd @ e_dot - self.Kp @ e
         q_pin = q if self._identity_map else self._arm.to_pinocchio(q)
-        tau_cmd = pin.rnea(self._pin_model, self._pin_data, q_pin, q_dot, a)
-        if self._friction_torque is not None:
-            tau_cmd = tau_cmd + self._friction_torque(ref.q_dot)
-        self.signals = {"tau_cmd": tau_cmd, "e_q": e}
-        scalar = self._tau_to_u_scalar
-        if scalar is not None:
-            return scalar * tau_cmd, _EMPTY
-        return self._input(tau_cmd, meas, t), _EMPTY
+        return pin.rnea(self._pin_model, self._pin_data, q_pin, q_dot, a)
 
 
 class SlotineLi(_RigidBodyBaseline):
