@@ -16,7 +16,7 @@ import os
 import sys
 import tempfile
 import tomllib
-import xml.etree.ElementTree as ET
+import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -27,9 +27,10 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from . import urdf as _urdf
 from .exceptions import InertiaError, RobotLoadError, ShapeError, UnsupportedJointError
 
-__all__ = ["Arm", "InertiaReport", "audit_inertia", "bundled_robots", "load_arm"]
+__all__ = ["Arm", "InertiaReport", "audit_inertia", "bundled_robots", "load_arm", "modified_urdf"]
 
 #: Joints locked by default when an example-robot-data arm is loaded for an arm study. Locking a
 #: joint welds the bodies it carries to its parent at the reference value, so Pinocchio merges
@@ -168,195 +169,6 @@ def _body_names(model: pin.Model) -> list[str]:
     return names
 
 
-_MOVING_TYPES = frozenset({"revolute", "continuous", "prismatic"})
-_URDF_JOINT_TYPES = _MOVING_TYPES | {"fixed", "floating", "planar"}
-_MULTI_DOF_TYPES = {"floating": "6 DOF", "planar": "3 DOF"}
-
-
-@dataclass(frozen=True)
-class _UrdfInfo:
-    """What the XML of a URDF says that Pinocchio's model does not keep.
-
-    Attributes:
-        mimics: each joint with a ``<mimic>`` tag, and the joint it follows.
-        no_inertial: the links without an ``<inertial>`` element.
-    """
-
-    mimics: Mapping[str, str]
-    no_inertial: frozenset[str]
-
-
-def _named(elements: list[ET.Element], what: str, path: Path) -> dict[str, ET.Element]:
-    """Map name -> element; every element needs a unique, non-empty name."""
-    out: dict[str, ET.Element] = {}
-    for index, element in enumerate(elements, start=1):
-        name = element.get("name", "").strip()
-        if not name:
-            raise RobotLoadError(
-                f"URDF file '{path}': <{what}> number {index} has no name attribute; every "
-                f'<{what}> needs a unique name="...".'
-            )
-        if name in out:
-            raise RobotLoadError(
-                f"URDF file '{path}' has two <{what}> elements named '{name}': {what} names must "
-                "be unique; rename or remove one of them."
-            )
-        out[name] = element
-    return out
-
-
-def _joint_link(joint: ET.Element, role: str, links: Mapping[str, ET.Element], path: Path) -> str:
-    """The link named by a joint's <parent> or <child>, which must be a <link> of the file."""
-    name = joint.get("name")
-    tag = joint.find(role)
-    link = (tag.get("link", "") if tag is not None else "").strip()
-    if not link:
-        raise RobotLoadError(
-            f"joint '{name}' in '{path}' has no <{role} link=\"...\"/>: every joint needs a "
-            "parent and a child link."
-        )
-    if link not in links:
-        raise RobotLoadError(
-            f"joint '{name}' in '{path}' names {role} link '{link}', which is not a <link> of the "
-            f"file (links: {sorted(links)}); add the link or fix the name."
-        )
-    return link
-
-
-def _check_axis(joint: ET.Element, path: Path) -> None:
-    """A moving joint's axis must be three finite numbers, not all zero (default 1 0 0)."""
-    axis = joint.find("axis")
-    if axis is None:
-        return
-    text = axis.get("xyz", "1 0 0")
-    try:
-        values = [float(v) for v in text.split()]
-    except ValueError:
-        values = []
-    name = joint.get("name")
-    if len(values) != 3 or not all(np.isfinite(values)):
-        raise RobotLoadError(
-            f"joint '{name}' in '{path}' has axis xyz=\"{text}\": an axis needs three finite "
-            'numbers, e.g. xyz="0 0 1".'
-        )
-    if not any(values):
-        raise RobotLoadError(
-            f"joint '{name}' in '{path}' has axis xyz=\"{text}\": an axis needs a non-zero "
-            'vector (the direction the joint turns about or slides along), e.g. xyz="0 0 1".'
-        )
-
-
-def _check_tree(parent_of: Mapping[str, tuple[str, str]], links: Sequence[str], path: Path) -> None:
-    """The links and joints must form one tree: no closed loop, one root link."""
-    for link in links:
-        seen = [link]
-        chain: list[str] = []
-        current = link
-        while current in parent_of:
-            joint, current = parent_of[current]
-            chain.append(joint)
-            if current == link:
-                raise RobotLoadError(
-                    f"URDF file '{path}' has a closed kinematic loop: link '{link}' is its own "
-                    f"ancestor through joints {chain}; a URDF must be a tree (closed loops are "
-                    "not supported): remove one of these joints."
-                )
-            if current in seen:
-                break  # a loop above this link: reported when its own links are visited
-            seen.append(current)
-    roots = [link for link in links if link not in parent_of]
-    if len(roots) > 1:
-        raise RobotLoadError(
-            f"URDF file '{path}' has {len(roots)} root links {roots} (links that are the child "
-            "of no joint): a URDF must be one tree; connect each extra root to the tree with a "
-            "joint, or remove it."
-        )
-
-
-def _validate_urdf(path: Path) -> _UrdfInfo:
-    """Check the text and the structure of a URDF before Pinocchio parses it.
-
-    Raises:
-        RobotLoadError: the file is missing, empty, not UTF-8, not XML, not a ``<robot>``, or its
-            links and joints are not one tree of named elements; the message names the element.
-        UnsupportedJointError: a joint is floating, planar or of an unknown type.
-    """
-    if not path.is_file():
-        raise RobotLoadError(f"URDF file '{path}' does not exist (or is not a file).")
-    try:
-        data = path.read_bytes()
-    except OSError as err:
-        raise RobotLoadError(f"URDF file '{path}' cannot be read: {err}.") from err
-    if not data.strip():
-        raise RobotLoadError(f"URDF file '{path}' is empty; a URDF needs a <robot> element.")
-    try:
-        data.decode("utf-8")
-    except UnicodeDecodeError as err:
-        line = data[: err.start].count(b"\n") + 1
-        raise RobotLoadError(
-            f"URDF file '{path}' is not UTF-8 text: byte 0x{data[err.start]:02x} at line {line} "
-            "cannot be decoded; save the file as UTF-8."
-        ) from err
-    try:
-        root = ET.fromstring(data)
-    except ET.ParseError as err:
-        raise RobotLoadError(f"URDF file '{path}' is not well-formed XML: {err}.") from err
-    if root.tag != "robot":
-        raise RobotLoadError(
-            f"URDF file '{path}' has root element <{root.tag}>; a URDF needs <robot>."
-        )
-    links = _named(root.findall("link"), "link", path)
-    if not links:
-        raise RobotLoadError(f"URDF file '{path}' has no <link>; an arm needs links and joints.")
-    joints = _named(root.findall("joint"), "joint", path)
-    parent_of: dict[str, tuple[str, str]] = {}
-    mimics: dict[str, str] = {}
-    for name, joint in joints.items():
-        kind = joint.get("type", "")
-        if kind not in _URDF_JOINT_TYPES:
-            raise UnsupportedJointError(
-                f"joint '{name}' in '{path}' has type '{kind}', which is not a URDF joint type: "
-                f"use one of {sorted(_URDF_JOINT_TYPES)} (an arm's moving joints are revolute, "
-                "continuous or prismatic)."
-            )
-        if kind in _MULTI_DOF_TYPES:
-            raise UnsupportedJointError(
-                f"joint '{name}' in '{path}' is a {kind} joint (URDF type '{kind}', "
-                f"{_MULTI_DOF_TYPES[kind]}): only 1-DOF joints (revolute, continuous, prismatic) "
-                "are supported and an arm must have a fixed base. Make it a fixed joint (to weld "
-                "the base to the world) or remove it from the URDF."
-            )
-        parent = _joint_link(joint, "parent", links, path)
-        child = _joint_link(joint, "child", links, path)
-        if child in parent_of:
-            other = parent_of[child][0]
-            raise RobotLoadError(
-                f"URDF file '{path}' has a closed kinematic loop: link '{child}' is the child "
-                f"of two joints, '{other}' and '{name}'; a URDF must be a tree (closed loops are "
-                "not supported): remove one of the joints, or give it its own child link."
-            )
-        parent_of[child] = (name, parent)
-        if kind in _MOVING_TYPES:
-            _check_axis(joint, path)
-        mimic = joint.find("mimic")
-        if mimic is not None and kind in _MOVING_TYPES:
-            leader = mimic.get("joint", "").strip()
-            if leader not in joints or leader == name:
-                raise RobotLoadError(
-                    f"joint '{name}' in '{path}' has <mimic joint=\"{leader}\">, which is not "
-                    f"another joint of the file (joints: {sorted(joints)})."
-                )
-            mimics[name] = leader
-    _check_tree(parent_of, list(links), path)
-    if not any(j.get("type") in _MOVING_TYPES for j in joints.values()):
-        raise RobotLoadError(
-            f"URDF file '{path}' has no moving joint (joints: {sorted(joints)}): an arm needs at "
-            "least one revolute, continuous or prismatic joint."
-        )
-    no_inertial = frozenset(n for n, link in links.items() if link.find("inertial") is None)
-    return _UrdfInfo(mimics, no_inertial)
-
-
 @contextmanager
 def _captured_stderr() -> Iterator[list[str]]:
     """Capture what C++ code writes to file descriptor 2 (urdfdom's parse errors).
@@ -391,8 +203,13 @@ def _parser_errors(text: str) -> list[str]:
     ]
 
 
-def _read_urdf(path: Path) -> tuple[pin.Model, _UrdfInfo]:
-    info = _validate_urdf(path)
+def _read_urdf(path: Path) -> tuple[pin.Model, _urdf.UrdfInfo]:
+    """Check a URDF's structure (:func:`adaptive_ctrl.urdf.validate`), then parse it with Pinocchio.
+
+    urdfdom reports the values it cannot read (a mass that is not a number, ...) on the C++
+    standard error and drops the element; its messages are captured and become the error.
+    """
+    _, info = _urdf.validate(path)
     with _captured_stderr() as log:
         try:
             model: pin.Model | None = pin.buildModelFromUrdf(str(path))
@@ -591,20 +408,6 @@ def _frozen(arr: np.ndarray) -> np.ndarray:
     return arr
 
 
-def _mimic_joints(path: Path) -> dict[str, str]:
-    """The mimic joints of a URDF and the joints they follow; empty if the file cannot be read."""
-    try:
-        root = ET.parse(path).getroot()
-    except (OSError, ET.ParseError):
-        return {}
-    out = {}
-    for joint in root.findall("joint"):
-        mimic = joint.find("mimic")
-        if mimic is not None and joint.get("name") and mimic.get("joint"):
-            out[str(joint.get("name"))] = str(mimic.get("joint"))
-    return out
-
-
 def _resolve(source: str | Path) -> tuple[pin.Model, dict[str, Any]]:
     """Find and parse a robot; return its model and what we know about it."""
     text = str(source)
@@ -635,7 +438,7 @@ def _resolve(source: str | Path) -> tuple[pin.Model, dict[str, Any]]:
             urdf = Path(robot_loader.df_path)
             return model, {
                 "name": text,
-                "info": _UrdfInfo(_mimic_joints(urdf), frozenset()),
+                "info": _urdf.lenient_info(urdf),
                 "urdf_path": urdf,
                 "package_dirs": [Path(robot_loader.model_path).parent.parent, urdf.parent],
                 "gravity": None,
@@ -719,7 +522,7 @@ def load_arm(
                 "arm needs at least one joint; lock fewer joints."
             )
     _check_joints(model, f"robot '{name}'")
-    _check_mimics(model, meta["info"].mimics, name, meta["urdf_path"])
+    _check_mimics(model, meta["info"], name, meta["urdf_path"])
     g = gravity if gravity is not None else meta["gravity"]
     g = _GRAVITY_DEFAULT if g is None else g
     g_arr = np.asarray(g, dtype=float)
@@ -745,14 +548,91 @@ def load_arm(
     )
 
 
-def _check_mimics(
-    model: pin.Model, mimics: Mapping[str, str], name: str, urdf: Path | None
-) -> None:
+def modified_urdf(
+    source: str | Path,
+    *,
+    out: str | Path,
+    mass_scale: float = 1.0,
+    link_mass_scale: Mapping[str, float] | None = None,
+    payload: Sequence[Any] | None = None,
+) -> Path:
+    """Write a copy of a robot's URDF with other link masses or a payload: a plant that differs.
+
+    The plant of a study can load the copy while the controller keeps the nominal robot::
+
+        nominal = load_arm("paper_2dof")
+        path = modified_urdf("paper_2dof", mass_scale=1.2, out="heavy.urdf")
+        plant = Plant(load_arm(path, gravity=nominal.gravity), actuator)
+
+    A link's mass and its rotational inertia are scaled by the same factor, so its CoM and the
+    shape of its mass distribution stay (the link is as large, but denser). The payload is a new
+    link ``<link>_payload`` welded by a fixed joint ``<link>_payload_joint`` to the named link,
+    so that Pinocchio merges its inertia into that link's body. Mesh and texture paths are made
+    absolute, so the copy shows in the viewer from any folder. Everything else in the file
+    (joints, limits, ``<dynamics>``, ``<mimic>``, ``<transmission>``, comments) is kept as is.
+
+    What lives outside the URDF does not travel with it: a bundled robot's gravity and end frame
+    (``robot.toml``) and the joints locked by default for an example-robot-data name (the
+    panda's fingers). Pass ``gravity=`` and ``locked_joints=`` to :func:`load_arm` for the copy.
+
+    Args:
+        source: a bundled robot name, an example-robot-data name or a URDF path (as
+            :func:`load_arm` takes it; the file is checked the same way).
+        out: the file to write (its folder must exist; not the source itself). It is written
+            atomically.
+        mass_scale: factor on the mass and inertia of every link with an ``<inertial>``, > 0.
+        link_mass_scale: further factors for some links, by link name, > 0 (multiplied with
+            ``mass_scale``).
+        payload: ``(link, mass)``, ``(link, mass, com)`` or ``(link, mass, com, inertia)``: a
+            mass [kg] with its CoM [m] in the named link's frame (default its origin) and its
+            rotational inertia about the CoM [kg m^2] (``None``: a point mass; 3 principal
+            moments; or a symmetric positive semi-definite 3 x 3 matrix).
+
+    Returns:
+        The path written.
+
+    Raises:
+        RobotLoadError: the source cannot be loaded (as in :func:`load_arm`); a factor or a mass
+            that is not a positive finite number; a link name that is not a link of the URDF or
+            has no ``<inertial>``; ``out`` is the source, a folder, or in a missing folder.
+        ShapeError: the payload's com or inertia has the wrong shape or is not symmetric PSD.
+    """
+    _, meta = _resolve(source)
+    path: Path = meta["urdf_path"]
+    target = Path(out).expanduser().resolve()
+    if target == path.resolve():
+        raise RobotLoadError(
+            f"out '{target}' is the source URDF itself; write the modified copy to another file."
+        )
+    root = _urdf.parse(path)  # checked by _resolve: by load_arm's checks or by Pinocchio
+    missing = _urdf.modify(
+        root,
+        source=path,
+        package_dirs=meta["package_dirs"],
+        mass_scale=mass_scale,
+        link_mass_scale=link_mass_scale,
+        payload=payload,
+    )
+    if missing:
+        shown = ", ".join(missing[:3]) + (
+            f" and {len(missing) - 3} more" if len(missing) > 3 else ""
+        )
+        warnings.warn(
+            f"mesh files of '{path}' not found, left as they are in the copy: {shown}",
+            UserWarning,
+            stacklevel=2,
+        )
+    _urdf.write_atomic(root, target)
+    return target
+
+
+def _check_mimics(model: pin.Model, info: _urdf.UrdfInfo, name: str, urdf: Path | None) -> None:
     """Refuse the mimic joints that are still joints of the model (i.e. were not locked)."""
+    mimics = info.mimics
     left = [j for j in mimics if model.existJointName(j)]
     if left:
         joint_name, leader = left[0], mimics[left[0]]
-        where = f" ('{urdf}')" if urdf else ""
+        where = info.where("joint", joint_name, urdf)
         others = f" (mimic joints left: {left})" if len(left) > 1 else ""
         raise UnsupportedJointError(
             f"joint '{joint_name}' of robot '{name}'{where} mimics joint '{leader}' (a <mimic> "
@@ -766,9 +646,13 @@ def _inertia_message(
     model: pin.Model, bad: Sequence[InertiaReport], name: str, meta: Mapping[str, Any]
 ) -> str:
     """The InertiaError message: the bad bodies, the file, links without <inertial>, the fix."""
-    lines = "\n  ".join(r.describe() for r in bad)
+    info: _urdf.UrdfInfo = meta["info"]
+    lines = "\n  ".join(
+        (f"line {info.link_lines[r.link]}: " if r.link in info.link_lines else "") + r.describe()
+        for r in bad
+    )
     where = f" ('{meta['urdf_path']}')" if meta.get("urdf_path") else ""
-    no_inertial: frozenset[str] = meta["info"].no_inertial
+    no_inertial = info.no_inertial
     missing = sorted(
         {
             frame.name
