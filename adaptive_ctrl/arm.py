@@ -554,6 +554,7 @@ def modified_urdf(
     out: str | Path,
     mass_scale: float = 1.0,
     link_mass_scale: Mapping[str, float] | None = None,
+    scale_inertia: bool = True,
     payload: Sequence[Any] | None = None,
 ) -> Path:
     """Write a copy of a robot's URDF with other link masses or a payload: a plant that differs.
@@ -564,8 +565,12 @@ def modified_urdf(
         path = modified_urdf("paper_2dof", mass_scale=1.2, out="heavy.urdf")
         plant = Plant(load_arm(path, gravity=nominal.gravity), actuator)
 
-    A link's mass and its rotational inertia are scaled by the same factor, so its CoM and the
-    shape of its mass distribution stay (the link is as large, but denser). The payload is a new
+    A link's mass and its rotational inertia about its CoM are scaled by the same factor, so its
+    CoM and the shape of its mass distribution stay (the link is as large, but denser); with
+    ``scale_inertia=False`` only the mass changes, as if the added mass sat at the CoM. The
+    non-minimal model's parameters of a link are its mass and its inertia about the CoM, so a
+    controller that adapts the masses alone can reach the truth of the second kind of copy, and
+    not of the first. The payload is a new
     link ``<link>_payload`` welded by a fixed joint ``<link>_payload_joint`` to the named link,
     so that Pinocchio merges its inertia into that link's body. Mesh and texture paths are made
     absolute, so the copy shows in the viewer from any folder. Everything else in the file
@@ -583,6 +588,7 @@ def modified_urdf(
         mass_scale: factor on the mass and inertia of every link with an ``<inertial>``, > 0.
         link_mass_scale: further factors for some links, by link name, > 0 (multiplied with
             ``mass_scale``).
+        scale_inertia: scale each link's rotational inertia with its mass (default), or keep it.
         payload: ``(link, mass)``, ``(link, mass, com)`` or ``(link, mass, com, inertia)``: a
             mass [kg] with its CoM [m] in the named link's frame (default its origin) and its
             rotational inertia about the CoM [kg m^2] (``None``: a point mass; 3 principal
@@ -611,6 +617,7 @@ def modified_urdf(
         package_dirs=meta["package_dirs"],
         mass_scale=mass_scale,
         link_mass_scale=link_mass_scale,
+        scale_inertia=scale_inertia,
         payload=payload,
     )
     if missing:

@@ -8,13 +8,16 @@ Subcommands:
 * ``run STUDY.toml``: any study file (see :mod:`adaptive_ctrl.studies`);
 * ``sweep noise``: the noise-sensitivity sweep on a process pool or a Dask cluster, resumable;
   ``sweep study STUDY.toml --vary PATH=V1,V2,...``: any grid over a study file;
-* ``check-urdf PATH``: the inertia audit and the model checks of a robot.
+* ``check-urdf PATH``: the inertia audit and the model checks of a robot;
+* ``modify-urdf SOURCE --out FILE``: a copy of a robot's URDF with scaled link masses or a
+  payload link, for a plant that differs from the controller's model.
 
 The command imports the numerical stack only in the subcommand that runs, so ``--help`` answers
 at once.
 
 Every file is written atomically (a temporary file beside it, then ``os.replace``), so an
-interrupted command never leaves a half-written file, and ``--out`` must be a folder.
+interrupted command never leaves a half-written file, and ``--out`` must be a folder (a file for
+``modify-urdf``).
 """
 
 from __future__ import annotations
@@ -87,6 +90,41 @@ def _check_urdf(args: argparse.Namespace) -> int:
     ok = all(c.passed for c in checks)
     print("All checks passed." if ok else "Some checks FAILED.")
     return 0 if ok else 1
+
+
+def _modify_urdf(args: argparse.Namespace) -> int:
+    from . import urdf
+    from .arm import modified_urdf
+
+    scales: dict[str, float] = {}
+    for item in args.link_mass_scale:
+        link, sep, value = item.partition("=")
+        try:
+            scales[link.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep or not link.strip():
+            raise _OutputError(f"--link-mass-scale {item!r}: expected LINK=FACTOR, e.g. link2=1.5.")
+    payload = None
+    if args.payload is not None:
+        link, mass = args.payload
+        payload = (link, mass, args.payload_com, args.payload_inertia)
+    elif args.payload_com is not None or args.payload_inertia is not None:
+        raise _OutputError("--payload-com and --payload-inertia need --payload LINK MASS.")
+    path = modified_urdf(
+        args.source,
+        out=args.out,
+        mass_scale=args.mass_scale,
+        link_mass_scale=scales,
+        scale_inertia=not args.keep_inertia,
+        payload=payload,
+    )
+    masses = urdf.link_masses(urdf.parse(path))
+    total = sum(masses.values())
+    print(f"wrote {path}: {len(masses)} links with mass, {total:.6g} kg in all")
+    for name, mass in masses.items():
+        print(f"  {name}: {mass:.6g} kg")
+    return 0
 
 
 def _sample_count(text: str) -> int:
@@ -841,6 +879,43 @@ def _parser() -> argparse.ArgumentParser:
         help="print J at the neutral configuration (default: %(default)s)",
     )  # fmt: skip
     check.set_defaults(func=_check_urdf)
+
+    modify = sub.add_parser(
+        "modify-urdf",
+        help="write a copy of a robot's URDF with scaled link masses or a payload link",
+        description="Write a copy of a robot's URDF in which link masses are scaled (with their "
+        "rotational inertia, unless --keep-inertia) and/or a payload link is welded to a link, "
+        "for a plant that differs from the model the controller keeps. Mesh paths become "
+        "absolute; every other element is kept. Gravity and locked joints are not part of a "
+        "URDF: give them again when loading the copy.",
+    )
+    modify.add_argument("source", help="URDF path, bundled robot or example-robot-data name")
+    modify.add_argument("--out", required=True, help="the URDF file to write (its folder exists)")
+    modify.add_argument(
+        "--mass-scale", type=float, default=1.0,
+        help="factor on every link's mass (default: %(default)s)",
+    )  # fmt: skip
+    modify.add_argument(
+        "--link-mass-scale", action="append", default=[], metavar="LINK=FACTOR",
+        help="a further factor on one link's mass; repeat for more links (default: none)",
+    )  # fmt: skip
+    modify.add_argument(
+        "--keep-inertia", action="store_true",
+        help="keep each link's rotational inertia about its CoM (default: scaled with the mass)",
+    )  # fmt: skip
+    modify.add_argument(
+        "--payload", nargs=2, metavar=("LINK", "MASS"), default=None,
+        help="weld a payload of MASS [kg] to LINK (default: none)",
+    )  # fmt: skip
+    modify.add_argument(
+        "--payload-com", nargs=3, type=float, metavar=("X", "Y", "Z"), default=None,
+        help="the payload's CoM in LINK's frame [m] (default: its origin)",
+    )  # fmt: skip
+    modify.add_argument(
+        "--payload-inertia", nargs=3, type=float, metavar=("IXX", "IYY", "IZZ"), default=None,
+        help="the payload's principal moments about its CoM [kg m^2] (default: a point mass)",
+    )  # fmt: skip
+    modify.set_defaults(func=_modify_urdf)
     return parser
 
 

@@ -320,14 +320,14 @@ def _positive(value: Any, what: str) -> float:
     return x
 
 
-def _scale_link(link: Element, factor: float) -> None:
-    """Multiply a link's mass and rotational inertia by factor (its CoM stays where it is)."""
+def _scale_link(link: Element, factor: float, scale_inertia: bool) -> None:
+    """Multiply a link's mass (and its rotational inertia) by factor; its CoM stays."""
     inertial = link.find("inertial")
     mass = inertial.find("mass")
     if mass is not None:
         mass.set("value", _fmt(float(mass.get("value", "0")) * factor))
     inertia = inertial.find("inertia")
-    if inertia is not None:
+    if inertia is not None and scale_inertia:
         for key in _INERTIA_KEYS:
             if inertia.get(key) is not None:
                 inertia.set(key, _fmt(float(inertia.get(key)) * factor))
@@ -349,7 +349,7 @@ def _payload_values(payload: Sequence[Any]) -> tuple[str, float, np.ndarray, np.
     if not isinstance(link, str):
         raise RobotLoadError(f"payload: the link must be a link name; got {link!r}.")
     mass = _positive(payload[1], "payload mass [kg]")
-    com_value = payload[2] if len(payload) > 2 else (0.0, 0.0, 0.0)
+    com_value = payload[2] if len(payload) > 2 and payload[2] is not None else (0.0, 0.0, 0.0)
     try:
         com = np.array(com_value, dtype=float)
     except (TypeError, ValueError):
@@ -416,6 +416,21 @@ def _add_payload(root: Element, links: Mapping[str, Element], payload: Sequence[
     return name
 
 
+def link_masses(root: Element) -> dict[str, float]:
+    """The mass of every link with an ``<inertial>`` [kg], by name (0 where no ``<mass>``)."""
+    out: dict[str, float] = {}
+    for link in root.findall("link"):
+        inertial = link.find("inertial")
+        if inertial is None or not link.get("name"):
+            continue
+        mass = inertial.find("mass")
+        try:
+            out[str(link.get("name"))] = float(mass.get("value", "0")) if mass is not None else 0.0
+        except ValueError:
+            continue
+    return out
+
+
 def resolve_filename(filename: str, source: Path, package_dirs: Sequence[Path]) -> str | None:
     """The absolute path of a mesh or texture named in a URDF, or ``None`` if it is not found.
 
@@ -442,6 +457,7 @@ def modify(
     package_dirs: Sequence[Path],
     mass_scale: float = 1.0,
     link_mass_scale: Mapping[str, float] | None = None,
+    scale_inertia: bool = True,
     payload: Sequence[Any] | None = None,
 ) -> list[str]:
     """Change a parsed URDF in place: scale link masses, add a payload, absolute mesh paths.
@@ -452,6 +468,8 @@ def modify(
         package_dirs: the folders where ``package://`` paths are looked up.
         mass_scale: factor on the mass and rotational inertia of every link with ``<inertial>``.
         link_mass_scale: further factors for some links, by name.
+        scale_inertia: scale the rotational inertia about the CoM with the mass (a denser link);
+            ``False`` keeps it (the added mass sits at the CoM).
         payload: ``(link, mass[, com[, inertia]])``: a link of that mass [kg], CoM [m] (in the
             named link's frame) and rotational inertia about its CoM [kg m^2] (``None``: a point
             mass; 3 principal moments; or a 3 x 3 matrix), welded to the named link.
@@ -481,7 +499,7 @@ def modify(
         factors[name] *= factor
     for name, factor in factors.items():
         if factor != 1.0:
-            _scale_link(links[name], factor)
+            _scale_link(links[name], factor, scale_inertia)
     if payload is not None:
         _add_payload(root, links, payload)
     missing = []
