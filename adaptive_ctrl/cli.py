@@ -50,6 +50,7 @@ def _check_urdf(args: argparse.Namespace) -> int:
     from .arm import audit_inertia, load_arm
     from .checks import model_checks
     from .nonminimal import NonMinimalModel
+    from .urdf import lenient_info
 
     arm = load_arm(args.source, check_inertia=False)
     print(f"{arm!r}")
@@ -58,8 +59,10 @@ def _check_urdf(args: argparse.Namespace) -> int:
         print(f"  locked joints (merged into their parent bodies): {arm.locked_joints}")
     print("Inertia audit:")
     reports = audit_inertia(arm.model)
+    lines = lenient_info(arm.urdf_path).link_lines if arm.urdf_path else {}
     for report in reports:
-        print(f"  {report.describe()}")
+        where = f"line {lines[report.link]}: " if report.link in lines else ""
+        print(f"  {where}{report.describe()}")
     if not all(r.ok for r in reports):
         print(
             "The inertia audit failed: every moving body needs mass > 0 and a positive-definite "

@@ -283,3 +283,65 @@ def test_urdfdom_errors_become_the_message(tmp_path):
     with pytest.raises(RobotLoadError, match=r"mass \[heavy\] is not a float") as err:
         load_arm(path, check_inertia=False)
     assert "at line" not in str(err.value)
+
+
+# -- 10. the line of the element ---------------------------------------------------------------
+def _line_of(path: Path, fragment: str, occurrence: int = 1) -> int:
+    """The line of the file holding the occurrence-th appearance of fragment (0 if none)."""
+    hits = [i for i, text in enumerate(path.read_text().splitlines(), 1) if fragment in text]
+    return hits[occurrence - 1] if len(hits) >= occurrence else 0
+
+
+@pytest.mark.parametrize(
+    ("elements", "error", "pattern"),
+    [
+        (
+            (link("base"), link("l1"), joint("j1", "base", "l1", axis="0 0 0")),
+            RobotLoadError,
+            r"joint 'j1' \(line {j1} of '.*bad.urdf'\) has axis",
+        ),
+        (
+            (link("base"), link("l1"), joint("j1", "base", "l1", "ball")),
+            UnsupportedJointError,
+            r"joint 'j1' \(line {j1} of '.*bad.urdf'\) has type 'ball'",
+        ),
+        (
+            (link("base"), joint("j1", "base", "ghost")),
+            RobotLoadError,
+            r"joint 'j1' \(line {j1} of '.*bad.urdf'\) names child link 'ghost'",
+        ),
+        (
+            (link("base"), link("l1"), link("l2"), joint("j1", "base", "l1"),
+             joint("j1", "l1", "l2")),
+            RobotLoadError,
+            r"two <joint> elements named 'j1' \(lines {j1} and {j1_2}\)",
+        ),
+        (
+            (link("base"), link("l1"), link("stray"), joint("j1", "base", "l1")),
+            RobotLoadError,
+            r"root links \['base', 'stray'\] \(lines {base} and {stray};",
+        ),
+        (
+            (link("base"), link("l1"), link("l2"), joint("j1", "base", "l1"),
+             joint("j2", "l1", "l2", extra='<mimic joint="j1"/>')),
+            UnsupportedJointError,
+            r"joint 'j2' of robot 'bad' \(line {j2} of '.*bad.urdf'\) mimics joint 'j1'",
+        ),
+        (
+            (link("base"), link("l1", mass=-1.0), joint("j1", "base", "l1")),
+            InertiaError,
+            r"line {l1}: link 'l1' \(joint 'j1'\): mass -1 kg",
+        ),
+    ],
+)  # fmt: skip
+def test_errors_name_the_line_of_the_element(tmp_path, elements, error, pattern):
+    """Each structural error gives the line of the element it names, as the file has it."""
+    path = write(tmp_path, *elements)
+    lines = {
+        name: _line_of(path, f'<{kind} name="{name}"')
+        for kind, names in (("joint", ("j1", "j2")), ("link", ("base", "l1", "stray")))
+        for name in names
+    }
+    lines["j1_2"] = _line_of(path, '<joint name="j1"', 2)
+    with pytest.raises(error, match=pattern.format(**lines)):
+        load_arm(path)
