@@ -323,14 +323,24 @@ def _positive(value: Any, what: str) -> float:
 def _scale_link(link: Element, factor: float, scale_inertia: bool) -> None:
     """Multiply a link's mass (and its rotational inertia) by factor; its CoM stays."""
     inertial = link.find("inertial")
-    mass = inertial.find("mass")
-    if mass is not None:
-        mass.set("value", _fmt(float(mass.get("value", "0")) * factor))
-    inertia = inertial.find("inertia")
-    if inertia is not None and scale_inertia:
-        for key in _INERTIA_KEYS:
-            if inertia.get(key) is not None:
-                inertia.set(key, _fmt(float(inertia.get(key)) * factor))
+    targets: list[tuple[Element, tuple[str, ...]]] = [(inertial.find("mass"), ("value",))]
+    if scale_inertia:
+        targets.append((inertial.find("inertia"), _INERTIA_KEYS))
+    for element, keys in targets:
+        if element is None:
+            continue
+        for key in keys:
+            text = element.get(key)
+            if text is None:
+                continue
+            try:
+                value = float(text)
+            except ValueError:
+                raise RobotLoadError(
+                    f"link '{link.get('name')}' (line {_line(element)}) has <{element.tag} "
+                    f'{key}="{text}">, which is not a number; fix it before scaling.'
+                ) from None
+            element.set(key, _fmt(value * factor))
 
 
 def _payload_values(payload: Sequence[Any]) -> tuple[str, float, np.ndarray, np.ndarray]:
