@@ -243,3 +243,22 @@ def test_controller_a_adapts_toward_the_plant_that_differs_from_its_model(tmp_pa
     assert np.all(end < np.abs(theta[-1] - nominal))  # nearer the plant than the model
     late = result.t >= 2.5
     assert np.max(np.linalg.norm(result.e_q[late], axis=1)) < 1e-3
+
+
+def test_the_readme_example_runs(tmp_path, monkeypatch):
+    """The README block 'A plant that differs from the model' runs after the API example (0.2 s)."""
+    blocks = re.findall(
+        r"```python\n(.*?)```",
+        (Path(__file__).resolve().parents[1] / "README.md").read_text(),
+        flags=re.DOTALL,
+    )
+    (block,) = [code for code in blocks if "modified_urdf(" in code]
+    assert "duration=10.0" in blocks[0] and "duration=10.0" in block
+    monkeypatch.chdir(tmp_path)
+    namespace: dict = {}
+    api = blocks[0].replace("duration=10.0", "duration=0.2").replace("(5.0, 10.0)", "(0.1, 0.2)")
+    exec(compile(api, "README.md", "exec"), namespace)
+    exec(compile(block.replace("duration=10.0", "duration=0.2"), "README.md", "exec"), namespace)
+    assert namespace["plant"].arm.model.inertias[1].mass == pytest.approx(1.2)
+    assert namespace["arm"].model.inertias[1].mass == pytest.approx(1.0)
+    assert abs(namespace["result"].t[-1] - 0.2) < 1e-12
