@@ -40,7 +40,7 @@ from .exceptions import (
 
 if TYPE_CHECKING:  # what the lazy imports below provide, for type checkers and readers
     from .actuators import Actuator
-    from .arm import Arm, audit_inertia, bundled_robots, load_arm
+    from .arm import Arm, audit_inertia, bundled_robots, load_arm, modified_urdf
     from .controllers.backstepping import (
         ObserverBacksteppingController,
         ObserverInitialState,
@@ -88,6 +88,7 @@ _LAZY: dict[str, tuple[str, ...]] = {
         "audit_inertia",
         "bundled_robots",
         "load_arm",
+        "modified_urdf",
     ),
     "controllers.backstepping": (
         "ObserverBacksteppingController",
@@ -230,6 +231,7 @@ __all__ = [
     "identification_regressor",
     "load_arm",
     "lyapunov_terms",
+    "modified_urdf",
     "natural_rate",
     "natural_step",
     "noise_sensitivity",
