@@ -34,6 +34,7 @@ import math
 import numbers
 import sys
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -192,25 +193,19 @@ def simulate(
         max_state=max_state, ivp_options=ivp_options,
     )  # fmt: skip
     log = _Log(K + 1, n, with_torque, arm.name, settings)
+    run = _Run(T, K, order, substeps, integrator, ivp_options, max_state, callback)
     show = sys.stderr.isatty() if progress is None else bool(progress)
     bar = _progress(K, show, controller)
     try:
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             if mode == "digital":
                 assert sensors is not None
-                _run_digital(
-                    plant, controller, trajectory, sensors, x0, log, bar,
-                    T=T, K=K, order=order, substeps=substeps, integrator=integrator,
-                    ivp_options=ivp_options, max_state=max_state, callback=callback,
-                )  # fmt: skip
+                _run_digital(plant, controller, trajectory, sensors, x0, log, bar, run)
             else:
                 assert isinstance(plant, Plant) and substeps is not None
                 _run_continuous(
-                    plant, controller, trajectory, x0, log, bar,
-                    T=T, K=K, order=order, substeps=substeps, integrator=integrator,
-                    ivp_options=ivp_options, max_state=max_state, with_torque=with_torque,
-                    callback=callback,
-                )  # fmt: skip
+                    plant, controller, trajectory, x0, log, bar, run, with_torque=with_torque
+                )
     except SimulationDiverged as err:
         if err.result is not None:
             _add_adaptation(err.result, controller)
@@ -246,6 +241,20 @@ def _add_adaptation(result: Result, controller: Controller) -> None:
 
 
 # -- the two loops ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Run:
+    """What both loops take from ``simulate``'s arguments: timing, integration, the callback."""
+
+    T: float
+    K: int
+    order: int
+    substeps: int | None
+    integrator: str
+    ivp_options: Mapping[str, Any] | None
+    max_state: float
+    callback: Callable[[float, np.ndarray, np.ndarray], Any] | None
+
+
 def _run_digital(
     plant: PlantProtocol,
     controller: Controller,
@@ -254,16 +263,10 @@ def _run_digital(
     x0: np.ndarray,
     log: _Log,
     bar: Any,
-    *,
-    T: float,
-    K: int,
-    order: int,
-    substeps: int | None,
-    integrator: str,
-    ivp_options: Mapping[str, Any] | None,
-    max_state: float,
-    callback: Callable[[float, np.ndarray, np.ndarray], Any] | None = None,
+    run: _Run,
 ) -> None:
+    T, K, order, substeps, integrator = run.T, run.K, run.order, run.substeps, run.integrator
+    ivp_options, max_state, callback = run.ivp_options, run.max_state, run.callback
     n = plant.n
     n2 = 2 * n
     limit_sq = max_state * max_state
@@ -386,17 +389,14 @@ def _run_continuous(
     x0: np.ndarray,
     log: _Log,
     bar: Any,
+    run: _Run,
     *,
-    T: float,
-    K: int,
-    order: int,
-    substeps: int,
-    integrator: str,
-    ivp_options: Mapping[str, Any] | None,
-    max_state: float,
     with_torque: bool,
-    callback: Callable[[float, np.ndarray, np.ndarray], Any] | None = None,
 ) -> None:
+    T, K, order, integrator = run.T, run.K, run.order, run.integrator
+    ivp_options, max_state, callback = run.ivp_options, run.max_state, run.callback
+    assert run.substeps is not None
+    substeps = run.substeps
     n = plant.n
     n2, n3 = 2 * n, 3 * n
     h = T / substeps
