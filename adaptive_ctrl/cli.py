@@ -892,6 +892,7 @@ def _parser() -> argparse.ArgumentParser:
         "'#:schema ./study.schema.json' on the first line of a study (taplo, Even Better TOML).",
     )
     schema.set_defaults(func=_schema)
+
     modify = sub.add_parser(
         "modify-urdf",
         help="write a copy of a robot's URDF with scaled link masses or a payload link",
