@@ -1217,6 +1217,9 @@ class PinocchioPlantSpec(PlantSpec):
 
     Attributes:
         kind: ``"pinocchio"``.
+        urdf: the URDF of the true arm, when it differs from the model the controller keeps
+            (e.g. a copy written by ``adaptive-ctrl modify-urdf``): the same joints, loaded
+            with the robot's locked joints, gravity and armature; ``None``: the robot's own.
         damping: viscous joint damping [N m s/rad], scalar or (n,); ``None``: the URDF's.
         friction: Coulomb joint friction [N m], scalar or (n,); ``None``: the URDF's.
         coulomb_velocity: velocity scale of the smooth Coulomb law [rad/s].
@@ -1224,6 +1227,7 @@ class PinocchioPlantSpec(PlantSpec):
     """
 
     kind: Literal["pinocchio"] = "pinocchio"
+    urdf: Str | None = None
     damping: NonNegativePerJoint = None
     friction: NonNegativePerJoint = None
     coulomb_velocity: Positive | None = None
@@ -1247,7 +1251,7 @@ class MujocoPlantSpec(PlantSpec):
 
     Attributes:
         kind: ``"mujoco"``.
-        damping, friction, payload: as for the Pinocchio plant.
+        urdf, damping, friction, payload: as for the Pinocchio plant.
         timestep: MuJoCo's step [s]; ``None``: MujocoPlant's default.
         integrator: MuJoCo's integrator.
         actuation: the actuator path: ``"auto"``, ``"filter"`` (MuJoCo's own first-order
@@ -1258,6 +1262,7 @@ class MujocoPlantSpec(PlantSpec):
     """
 
     kind: Literal["mujoco"]
+    urdf: Str | None = None
     damping: NonNegativePerJoint = None
     friction: NonNegativePerJoint = None
     payload: Payload | None = None

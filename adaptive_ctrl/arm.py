@@ -530,7 +530,13 @@ def load_arm(
         raise ShapeError(f"gravity must be 3 finite numbers [m/s^2]; got {g!r}.")
     model.gravity = pin.Motion(g_arr, np.zeros(3))
     if armature is not None:
-        arm_arr = np.broadcast_to(np.asarray(armature, dtype=float), (model.nv,)).copy()
+        arm_in = np.asarray(armature, dtype=float)
+        if arm_in.ndim > 1 or arm_in.size not in (1, model.nv):
+            raise ShapeError(
+                f"armature has shape {arm_in.shape}; robot '{name}' has {model.nv} joints: give "
+                f"one rotor inertia [kg m^2] or {model.nv}."
+            )
+        arm_arr = np.broadcast_to(arm_in, (model.nv,)).copy()
         if np.any(arm_arr < 0) or not np.all(np.isfinite(arm_arr)):
             raise ShapeError(f"armature must be finite and >= 0; got {armature!r}.")
         model.armature = arm_arr

@@ -81,7 +81,7 @@ from .exceptions import (
     SimulationDiverged,
     SimulationError,
 )
-from .plant import Payload, joint_terms
+from .plant import Payload, _urdf_of, joint_terms
 
 __all__ = ["INSTALL_HINT", "MujocoPlant", "Table"]
 
@@ -676,6 +676,7 @@ class MujocoPlant:
         return {
             "kind": "mujoco",
             "mujoco": mujoco.__version__,
+            "urdf": _urdf_of(self.arm),
             "actuation": self.actuation,
             "timestep": self.timestep,
             "integrator": self.integrator,

@@ -35,6 +35,7 @@ import functools
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -223,6 +224,11 @@ class PlantProtocol(Protocol):
     def describe(self) -> dict[str, Any]:
         """A JSON-serialisable description, stored in the Result's ``settings["plant"]``."""
         ...
+
+
+def _urdf_of(arm: Arm) -> str | None:
+    """The resolved path of the arm's URDF (the true arm's, in a plant's description)."""
+    return None if arm.urdf_path is None else str(Path(arm.urdf_path).resolve())
 
 
 def _per_joint(value: ArrayLike | None, default: np.ndarray, n: int, what: str) -> FloatArray:
@@ -704,6 +710,7 @@ class Plant:
     def describe(self) -> dict[str, Any]:
         """A JSON-serialisable description (for a Result's settings)."""
         return {
+            "urdf": _urdf_of(self.arm),
             "damping": self.damping.tolist(),
             "friction": self.friction.tolist(),
             "coulomb_velocity": self.coulomb_velocity,

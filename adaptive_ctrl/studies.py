@@ -366,8 +366,9 @@ class Study(StudyModel):
         with _at("sensors"):
             sensors = self._build_sensors(arm.n)
         p = self.plant
+        true_arm = self._plant_arm(arm)
         if p.kind == "mujoco":
-            plant: Any = self._build_mujoco_plant(arm, actuator)
+            plant: Any = self._build_mujoco_plant(true_arm, actuator)
         else:
             with _at("plant"):
                 payload = None if p.payload is None else Payload(**plain(p.payload))
@@ -375,7 +376,7 @@ class Study(StudyModel):
                 if p.coulomb_velocity is not None:
                     extra["coulomb_velocity"] = p.coulomb_velocity
                 plant = Plant(
-                    arm,
+                    true_arm,
                     actuator,
                     damping=plain(p.damping),
                     friction=plain(p.friction),
@@ -403,6 +404,33 @@ class Study(StudyModel):
         if self.max_periods is not None:
             kwargs["max_periods"] = self.max_periods
         return BuiltStudy(arm, actuator, controller, trajectory, sensors, kwargs)
+
+    def _plant_arm(self, arm: Arm) -> Arm:
+        """The true arm: ``arm`` itself, or the one of ``plant.urdf`` with the same joints."""
+        if self.plant.urdf is None:
+            return arm
+        from .arm import load_arm
+
+        with _at("plant.urdf"):  # a URDF holds no gravity, armature or locks: the robot's
+            true_arm = load_arm(
+                self.plant.urdf, locked_joints=dict(arm.locked_joints), gravity=arm.gravity.tolist()
+            )
+        if list(true_arm.joint_names) != list(arm.joint_names):
+            raise StudyError(
+                f"plant.urdf: {self.plant.urdf!r} has the joints {list(true_arm.joint_names)}; "
+                f"the robot '{arm.name}' has {list(arm.joint_names)}. The plant's URDF must "
+                "have the robot's joints (a copy with other masses or a payload link, as "
+                "adaptive-ctrl modify-urdf writes)."
+            )
+        if np.any(arm.armature != true_arm.armature):
+            with _at("plant.urdf"):
+                true_arm = load_arm(
+                    self.plant.urdf,
+                    locked_joints=dict(arm.locked_joints),
+                    gravity=arm.gravity.tolist(),
+                    armature=arm.armature.tolist(),
+                )
+        return true_arm
 
     def _build_mujoco_plant(self, arm: Arm, actuator: Actuator) -> Any:
         """The MuJoCo plant of ``[plant] kind = "mujoco"`` (MissingExtraError without MuJoCo)."""
@@ -467,7 +495,13 @@ class Study(StudyModel):
         model = getattr(controller, "model", None)
         if index is None or model is None or getattr(plant, "payload", None) is not None:
             return None
-        truth = model.true_parameters()
+        true_arm = getattr(plant, "arm", None)
+        if true_arm is not None and true_arm is not model.arm:
+            from .nonminimal import NonMinimalModel
+
+            truth = NonMinimalModel(true_arm).true_parameters()
+        else:
+            truth = model.true_parameters()
         return {model.parameter_names[i]: float(truth[i]) for i in index}
 
     def _build_actuator(self, n: int) -> Actuator:

@@ -214,28 +214,25 @@ def test_modify_urdf_command_refuses_bad_values_in_one_line(args, message, tmp_p
 def test_controller_a_adapts_toward_the_plant_that_differs_from_its_model(tmp_path):
     """The plant's masses are 20 % above the model's: (a) tracks, and its estimates reach them.
 
-    The study identify_paper (controller (a), exciting Fourier reference, masses adapted) runs on
-    a plant loaded from a copy of the paper's URDF with both link masses x 1.2 (the inertia about
-    each CoM kept, so that the truth is within the adapted parameters), while the controller keeps
-    the nominal model (1 kg each). The estimates start at (1.5, 1.3) kg.
+    The study identify_paper (controller (a), exciting Fourier reference, masses adapted) runs
+    with ``plant.urdf`` set to a copy of the paper's URDF with both link masses x 1.2 (the
+    inertia about each CoM kept, so that the truth is within the adapted parameters), while the
+    controller keeps the nominal model (1 kg each). The estimates start at (1.5, 1.3) kg. The
+    run's ``theta_true`` is the plant's, not the model's.
     """
-    from adaptive_ctrl.plant import Plant
-    from adaptive_ctrl.simulate import simulate
     from adaptive_ctrl.studies import Study
 
     study = Study.from_toml(Path(__file__).resolve().parents[1] / "studies/identify_paper.toml")
-    arm, actuator, controller, trajectory, _, kwargs = study.build()
     heavy = modified_urdf(
         "paper_2dof", mass_scale=1.2, scale_inertia=False, out=tmp_path / "h.urdf"
     )
-    plant_arm = load_arm(heavy, gravity=arm.gravity)
-    kwargs["plant"] = Plant(plant_arm, actuator, damping=0.0, friction=0.0)
-    kwargs["duration"] = 5.0
-    result = simulate(arm, actuator, controller, trajectory, **kwargs)
-    index = controller.adapted_index
-    nominal = controller.model.true_parameters()[index]
+    result = study.with_values({"plant.urdf": str(heavy), "duration": 5.0}).run()
+    assert result.settings["plant"]["urdf"] == str(Path(heavy).resolve())
+    plant_arm = load_arm(heavy, gravity=load_arm("paper_2dof").gravity)
     truth = np.array([b[0] for b in _bodies(plant_arm)])
+    nominal = np.array([b[0] for b in _bodies(load_arm("paper_2dof"))])
     np.testing.assert_allclose(truth, 1.2 * nominal, rtol=1e-12)
+    np.testing.assert_allclose(list(result.settings["theta_true"].values()), truth, rtol=1e-12)
     theta = result.signals["theta_hat"]
     start, end = np.abs(theta[0] - truth), np.abs(theta[-1] - truth)
     assert np.linalg.norm(end) < 0.25 * np.linalg.norm(start)
@@ -243,6 +240,17 @@ def test_controller_a_adapts_toward_the_plant_that_differs_from_its_model(tmp_pa
     assert np.all(end < np.abs(theta[-1] - nominal))  # nearer the plant than the model
     late = result.t >= 2.5
     assert np.max(np.linalg.norm(result.e_q[late], axis=1)) < 1e-3
+
+
+def test_a_plant_urdf_with_other_joints_is_refused(tmp_path):
+    """plant.urdf must have the robot's joints; the error names the key and both joint lists."""
+    from adaptive_ctrl.exceptions import StudyError
+    from adaptive_ctrl.studies import Study
+
+    study = Study.from_toml(Path(__file__).resolve().parents[1] / "studies/identify_paper.toml")
+    other = modified_urdf("ur5", mass_scale=1.1, out=tmp_path / "ur5.urdf")
+    with pytest.raises(StudyError, match=r"^plant\.urdf: .* has the joints \[.*must have"):
+        study.with_values({"plant.urdf": str(other)}).build()
 
 
 def test_the_readme_example_runs(tmp_path, monkeypatch):
