@@ -82,6 +82,7 @@ from .exceptions import (
     SimulationError,
 )
 from .plant import Payload, _urdf_of, joint_terms
+from .urdf import resolve_filename
 
 __all__ = ["INSTALL_HINT", "MujocoPlant", "Table"]
 
@@ -218,21 +219,18 @@ def _lock(joint: ET.Element, value: float) -> None:
 
 def _resolve_mesh(filename: str, arm: Arm) -> str:
     """An absolute path for a URDF mesh file name (``package://``, ``file://`` or relative)."""
-    if filename.startswith("file://"):
-        return str(Path(filename[len("file://") :]).resolve())
+    assert arm.urdf_path is not None
+    urdf = Path(arm.urdf_path)
+    found = resolve_filename(filename, urdf, arm.package_dirs)
+    if found is not None:
+        return found
     if filename.startswith("package://"):
-        rest = filename[len("package://") :]
-        for folder in arm.package_dirs:
-            candidate = Path(folder) / rest
-            if candidate.is_file():
-                return str(candidate.resolve())
         raise RobotLoadError(
             f"mesh '{filename}' of arm '{arm.name}' is not found under any of its package "
             f"folders {[str(p) for p in arm.package_dirs]}; pass meshes=False to build the "
             "MuJoCo model without geometry."
         )
-    assert arm.urdf_path is not None
-    return str((Path(arm.urdf_path).parent / filename).resolve())
+    return str((urdf.parent / filename.removeprefix("file://")).resolve())  # MuJoCo names it
 
 
 def _urdf_text(arm: Arm, meshes: bool) -> str:

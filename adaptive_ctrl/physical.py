@@ -49,6 +49,7 @@ __all__ = ["PhysicalSet", "natural_rate", "natural_step"]
 #: Relative slack of the tests of membership (``contains``, the fast path of ``project``).
 _MOMENT_TOL = 1e-9
 _BOUND_TOL = 1e-12
+_BLOCK_ROWS = 4096  # rows of a history checked at once by first_outside
 #: How far the natural step may grow a mass, an armature or Sigma's largest eigenvalue, as a
 #: multiple of the nominal value (a numerical safeguard: it never acts for ordinary steps).
 _GROWTH_CAP = 1e3
@@ -501,6 +502,15 @@ class PhysicalSet:
                 f"thetas has shape {X.shape}; it needs one row of {self.size} adapted "
                 f"parameters per sample, (N, {self.size})."
             )
+        # In blocks, so that a long log does not need the (N, bodies, 3, 3) Sigma all at once.
+        for start in range(0, len(X), _BLOCK_ROWS):
+            hits = np.flatnonzero(self._outside_rows(X[start : start + _BLOCK_ROWS]))
+            if hits.size:
+                return start + int(hits[0])
+        return None
+
+    def _outside_rows(self, X: np.ndarray) -> np.ndarray:
+        """Which rows of X (N, size) lie outside the set (a boolean (N,))."""
         with np.errstate(invalid="ignore"):
             outside = ~np.all(np.isfinite(X), axis=1)
             if self._has_box:
@@ -514,8 +524,7 @@ class PhysicalSet:
             if self.total_mass is not None:
                 total = X[:, self._mass_pos].sum(axis=1)
                 outside |= np.abs(total - self.total_mass) > _BOUND_TOL * self.total_mass
-        hits = np.flatnonzero(outside)
-        return int(hits[0]) if hits.size else None
+        return outside
 
     def _box_ok(self, x: np.ndarray) -> bool:
         if not self._has_box:

@@ -447,3 +447,13 @@ def test_first_outside_agrees_with_contains_row_by_row(case, seed, rows, inside)
     assert phys.first_outside(thetas) == expected
     with pytest.raises(ShapeError, match="one row of"):
         phys.first_outside(thetas[0])
+
+
+def test_first_outside_finds_a_row_past_the_first_block() -> None:
+    """A long history is checked in blocks; the index counts from the history's first row."""
+    phys = _set("panda", "all")
+    inside = phys.project(_model("panda").true_parameters()[phys.adapted_index])[0]
+    thetas = np.tile(inside, (10_000, 1))
+    assert phys.first_outside(thetas) is None
+    thetas[5_000, 0] = -1.0  # a negative mass
+    assert phys.first_outside(thetas) == 5_000
