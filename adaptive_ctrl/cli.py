@@ -5,7 +5,7 @@ Subcommands:
 * ``reproduce``: the paper's study, controllers (a) and (b), Figs. 1-3, the Lyapunov function
   along run (a) (Fig. 4), the metrics table, the saved runs, and the check that (a) is the same
   with and without the sensor's noise and fault;
-* ``run STUDY.toml``: any study file (see :mod:`adaptive_ctrl.studies`);
+* ``run STUDY.toml``: any study file (see :mod:`adaptive_ctrl.studies.study`);
 * ``sweep noise``: the noise-sensitivity sweep on a process pool or a Dask cluster, resumable;
   ``sweep study STUDY.toml --vary PATH=V1,V2,...``: any grid over a study file;
 * ``check-urdf PATH``: the inertia audit and the model checks of a robot;
@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING, Any
 from .exceptions import AdaptiveCtrlError
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .results import Result
+    from .sim.results import Result
     from .studies import Study
 
 __all__ = ["main"]
@@ -48,10 +48,10 @@ class _OutputError(AdaptiveCtrlError, ValueError):
 
 
 def _check_urdf(args: argparse.Namespace) -> int:
-    from .arm import audit_inertia, load_arm
-    from .checks import model_checks
-    from .nonminimal import NonMinimalModel
-    from .urdf import lenient_info
+    from .model.arm import audit_inertia, load_arm
+    from .model.checks import model_checks
+    from .model.nonminimal import NonMinimalModel
+    from .model.urdf import lenient_info
 
     arm = load_arm(args.source, check_inertia=False)
     print(f"{arm!r}")
@@ -97,8 +97,8 @@ def _check_urdf(args: argparse.Namespace) -> int:
 
 
 def _modify_urdf(args: argparse.Namespace) -> int:
-    from . import urdf
-    from .arm import modified_urdf
+    from .model import urdf
+    from .model.arm import modified_urdf
 
     scales: dict[str, float] = {}
     for item in args.link_mass_scale:
@@ -179,7 +179,7 @@ def _save_replay(result: Result, path: Path, title: str) -> Path | None:
     from .exceptions import MissingExtraError
 
     try:
-        from .viewer import export_html
+        from .viz.viewer import export_html
     except ImportError as err:  # pragma: no cover - the module ships with the package
         print(f"note: no HTML replay ({err}).")
         return None
@@ -229,21 +229,21 @@ def _relative(paths: Sequence[Path], out: Path) -> str:
 
 # -- reproduce ----------------------------------------------------------------------------------
 def _reproduce(args: argparse.Namespace) -> int:
-    from .plotting import (
+    from .studies import (
+        compare_paper,
+        paper_study,
+        paper_table_markdown,
+        run_studies,
+        summary_metrics,
+        write_atomic,
+    )
+    from .viz.plotting import (
         fig_control_inputs,
         fig_lyapunov,
         fig_torque_estimation_error,
         fig_tracking_errors,
         save_figure,
     )
-    from .studies import (
-        compare_paper,
-        paper_study,
-        paper_table_markdown,
-        summary_metrics,
-        write_atomic,
-    )
-    from .sweeps import run_studies
 
     out = _out_dir(args.out)
     timing = {"seed": args.seed, "duration": args.duration, "rate": args.rate}
@@ -282,7 +282,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         "fig3_control_inputs": fig_control_inputs(ra, rb),
     }
     # V(t) and the terms of V_dot of controller (a)'s noisy run: the truth is known here.
-    from .lyapunov import lyapunov_terms
+    from .control.lyapunov import lyapunov_terms
 
     controller_a = studies["a"].build().controller
     figures["fig4_lyapunov"] = fig_lyapunov(lyapunov_terms(ra, controller_a), ra.t)
@@ -351,7 +351,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         f"{[round(float(x), 4) for x in theta['b']]}"
     )
     # The sufficient condition of the paper's proof, for the gains of the run (eq. (32)).
-    from .lyapunov import gain_condition
+    from .control.lyapunov import gain_condition
 
     built = studies["a"].build()
     report = gain_condition(built.controller, built.trajectory, t_end=args.duration)
@@ -451,8 +451,8 @@ def _parameters_markdown(parameters: dict[str, Any] | None) -> str:
 
 def _run(args: argparse.Namespace) -> int:
     from .exceptions import SimulationDiverged
-    from .plotting import fig_parameter_error, plot_result, save_figure
     from .studies import Study, parameter_metrics, summary_metrics, write_atomic
+    from .viz.plotting import fig_parameter_error, plot_result, save_figure
 
     study = _study_overrides(Study.from_toml(args.study), args)
     if args.out:
@@ -540,7 +540,7 @@ def _run_sweep_command(
     and a rerun of the same command finishes the other runs.
     """
     from .exceptions import SweepTerminated
-    from .sweeps import count_stored, run_sweep
+    from .studies import count_stored, run_sweep
 
     executor = _executor(args)
     store = out / "runs"
@@ -587,9 +587,8 @@ def _run_sweep_command(
 
 
 def _sweep_noise(args: argparse.Namespace) -> int:
-    from .plotting import save_figure
-    from .studies import write_atomic
-    from .sweeps import noise_figures, noise_sensitivity, noise_summary
+    from .studies import noise_figures, noise_sensitivity, noise_summary, write_atomic
+    from .viz.plotting import save_figure
 
     out = _out_dir(args.out)
     sweep = noise_sensitivity(
@@ -639,9 +638,8 @@ def _sweep_noise(args: argparse.Namespace) -> int:
 
 
 def _sweep_any_arm(args: argparse.Namespace) -> int:
-    from .plotting import save_figure
-    from .studies import write_atomic
-    from .sweeps import any_arm_figure, any_arm_sweep, any_arm_table
+    from .studies import any_arm_figure, any_arm_sweep, any_arm_table, write_atomic
+    from .viz.plotting import save_figure
 
     out = _out_dir(args.out)
     sweep = any_arm_sweep(
@@ -688,8 +686,7 @@ def _parse_vary(items: Sequence[str]) -> dict[str, list[Any]]:
 
 
 def _sweep_study(args: argparse.Namespace) -> int:
-    from .studies import Study
-    from .sweeps import Sweep
+    from .studies import Study, Sweep
 
     base = _study_overrides(Study.from_toml(args.study), args)
     out = _out_dir(args.out or Path("results") / f"{base.name}_sweep")
@@ -809,7 +806,7 @@ def _parser() -> argparse.ArgumentParser:
     noise.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz]")
     _add_sweep_options(noise)
     noise.set_defaults(func=_sweep_noise)
-    from .sweeps import ANY_ARM_CONTROLLERS, FIXED_BASE_ARMS
+    from .studies import ANY_ARM_CONTROLLERS, FIXED_BASE_ARMS
 
     arms = kinds.add_parser(
         "any-arm",
@@ -940,7 +937,7 @@ def _schema(args: argparse.Namespace) -> int:
 
 
 def _warmup(args: argparse.Namespace) -> int:
-    from .controllers import compiled
+    from .control import compiled
 
     if not compiled.available():
         print("numba is not installed: the controllers run their numpy step.", file=sys.stderr)

@@ -63,7 +63,7 @@ class SimulationDiverged(AdaptiveCtrlError, RuntimeError):
         time: simulation time at which divergence was detected [s].
         signal: name of the signal that diverged (e.g. ``"q_dot"``).
         last_state: the last finite plant state (``None`` if there was none).
-        result: the partial :class:`~adaptive_ctrl.results.Result` up to the last finite sample.
+        result: the partial :class:`~adaptive_ctrl.sim.Result` up to the last finite sample.
     """
 
     def __init__(
@@ -94,7 +94,7 @@ class ResultFileError(SimulationError):
     """A saved Result cannot be written or read back.
 
     The file is missing, not an ``.npz`` archive, truncated or corrupted, or its entries or
-    metadata disagree with what :meth:`~adaptive_ctrl.results.Result.save` writes. A
+    metadata disagree with what :meth:`~adaptive_ctrl.sim.Result.save` writes. A
     :class:`SimulationError` (and so a ``ValueError``), as every refused Result file was before.
     """
 

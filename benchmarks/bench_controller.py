@@ -24,7 +24,7 @@ import numpy as np
 import pinocchio as pin
 
 import adaptive_ctrl as ac
-from adaptive_ctrl.controllers import compiled
+from adaptive_ctrl.control import compiled
 
 TARGETS = {  # case -> the compiled step's target, in pin.aba(panda) calls
     "paper_2dof": 5.0,

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 import adaptive_ctrl as ac
-from adaptive_ctrl.simulate import _stable_substeps
+from adaptive_ctrl.sim.simulator import _stable_substeps
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_controller import _case, ready  # noqa: E402

@@ -27,15 +27,15 @@ from pathlib import Path
 
 import numpy as np
 
-from adaptive_ctrl.actuators import Actuator
-from adaptive_ctrl.arm import load_arm
-from adaptive_ctrl.controllers import compiled
-from adaptive_ctrl.controllers.baselines import ComputedTorque
-from adaptive_ctrl.nonminimal import NonMinimalModel
-from adaptive_ctrl.plant import Plant
-from adaptive_ctrl.simulate import simulate
+from adaptive_ctrl.control import compiled
+from adaptive_ctrl.control.baselines import ComputedTorque
+from adaptive_ctrl.model.actuators import Actuator
+from adaptive_ctrl.model.arm import load_arm
+from adaptive_ctrl.model.nonminimal import NonMinimalModel
+from adaptive_ctrl.sim.plant import Plant
+from adaptive_ctrl.sim.simulator import simulate
+from adaptive_ctrl.sim.trajectories import Sinusoids
 from adaptive_ctrl.studies import paper_study
-from adaptive_ctrl.trajectories import Sinusoids
 
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_controller import aba_panda, machine  # noqa: E402

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from adaptive_ctrl.actuators import Actuator
 from adaptive_ctrl.exceptions import ActuatorError, ShapeError
+from adaptive_ctrl.model.actuators import Actuator
 
 
 def _random_state(rng, n):

@@ -172,7 +172,7 @@ def test_the_lyapunov_function_still_decreases_with_the_projection_acting() -> N
     transient (measured: it never rises). RK4 steps of 0.5 ms cross a bound by at most 1e-4 kg
     (measured 1.6e-5).
     """
-    from adaptive_ctrl.lyapunov import lyapunov_terms
+    from adaptive_ctrl.control.lyapunov import lyapunov_terms
 
     arm = ac.load_arm("paper_2dof")
     model = ac.NonMinimalModel(arm)
@@ -274,7 +274,7 @@ def test_a_sweep_reports_when_the_estimates_left_the_physical_set(tmp_path) -> N
     """
     from pathlib import Path
 
-    from adaptive_ctrl.sweeps import Sweep, run_sweep
+    from adaptive_ctrl.studies import Sweep, run_sweep
 
     path = Path(__file__).resolve().parents[1] / "studies" / "panda_fast_adaptation.toml"
     base = ac.Study.from_toml(path).with_values({"duration": 0.05})

@@ -8,13 +8,13 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from adaptive_ctrl.arm import audit_inertia, bundled_robots, load_arm
 from adaptive_ctrl.exceptions import (
     InertiaError,
     RobotLoadError,
     ShapeError,
     UnsupportedJointError,
 )
+from adaptive_ctrl.model.arm import audit_inertia, bundled_robots, load_arm
 
 PAPER_URDF = Path(__file__).resolve().parents[1] / "robots" / "paper_2dof" / "paper_2dof.urdf"
 
@@ -176,7 +176,7 @@ def test_planar_joint_is_refused(tmp_path):
 
 def test_spherical_joint_in_model_is_refused():
     """A Pinocchio model with a spherical joint is refused by the Arm, naming the joint."""
-    from adaptive_ctrl.arm import Arm
+    from adaptive_ctrl.model.arm import Arm
 
     model = pin.Model()
     model.addJoint(0, pin.JointModelSpherical(), pin.SE3.Identity(), "ball")

@@ -13,22 +13,21 @@ import numpy as np
 import pytest
 
 import adaptive_ctrl as ac
-from adaptive_ctrl.actuators import Actuator
-from adaptive_ctrl.arm import load_arm
-from adaptive_ctrl.controllers.backstepping import (
+from adaptive_ctrl.control.backstepping import (
     ObserverBacksteppingController,
     ObserverInitialState,
     TorqueSensingBacksteppingController,
 )
-from adaptive_ctrl.controllers.base import Reference
+from adaptive_ctrl.control.base import Measurement, Reference
+from adaptive_ctrl.control.gains import BacksteppingGains
+from adaptive_ctrl.control.lyapunov import gain_condition, lyapunov_terms
 from adaptive_ctrl.exceptions import GainError, TrajectoryError
-from adaptive_ctrl.friction import JointFriction
-from adaptive_ctrl.gains import BacksteppingGains
-from adaptive_ctrl.lyapunov import gain_condition, lyapunov_terms
-from adaptive_ctrl.nonminimal import NonMinimalModel
-from adaptive_ctrl.plant import Plant
-from adaptive_ctrl.sensors import Measurement
-from adaptive_ctrl.trajectories import FunctionTrajectory, PaperTrajectory, Sinusoids
+from adaptive_ctrl.model.actuators import Actuator
+from adaptive_ctrl.model.arm import load_arm
+from adaptive_ctrl.model.friction import JointFriction
+from adaptive_ctrl.model.nonminimal import NonMinimalModel
+from adaptive_ctrl.sim.plant import Plant
+from adaptive_ctrl.sim.trajectories import FunctionTrajectory, PaperTrajectory, Sinusoids
 
 
 class ClosedLoop:
@@ -364,7 +363,7 @@ def test_actuator_adaptation_is_eq_21():
 
 def test_the_gyroscopic_term_is_on_by_default_wherever_it_can_act() -> None:
     """gyroscopic=None: off only where w x (I w) vanishes for the nominal and adapted inertias."""
-    from adaptive_ctrl.controllers.backstepping import gyroscopic_acts
+    from adaptive_ctrl.control.backstepping import gyroscopic_acts
 
     paper = ac.NonMinimalModel(ac.load_arm("paper_2dof"))
     actuator = ac.Actuator.paper(2)

@@ -13,10 +13,9 @@ from pathlib import Path
 import pytest
 
 from adaptive_ctrl import viewer
-from adaptive_ctrl.actuators import Actuator
-from adaptive_ctrl.arm import load_arm
 from adaptive_ctrl.cli import main
-from adaptive_ctrl.controllers.baselines import ComputedTorque
+from adaptive_ctrl.control.baselines import ComputedTorque
+from adaptive_ctrl.control.gains import BacksteppingGains
 from adaptive_ctrl.exceptions import (
     GainError,
     RobotLoadError,
@@ -25,13 +24,14 @@ from adaptive_ctrl.exceptions import (
     StudyError,
     TrajectoryError,
 )
-from adaptive_ctrl.gains import BacksteppingGains
-from adaptive_ctrl.nonminimal import NonMinimalModel
-from adaptive_ctrl.results import Result
-from adaptive_ctrl.sensors import Channel, Sensors
-from adaptive_ctrl.simulate import simulate
+from adaptive_ctrl.model.actuators import Actuator
+from adaptive_ctrl.model.arm import load_arm
+from adaptive_ctrl.model.nonminimal import NonMinimalModel
+from adaptive_ctrl.sim.results import Result
+from adaptive_ctrl.sim.sensors import Channel, Sensors
+from adaptive_ctrl.sim.simulator import simulate
+from adaptive_ctrl.sim.trajectories import PaperTrajectory, SplineTrajectory
 from adaptive_ctrl.studies import Study
-from adaptive_ctrl.trajectories import PaperTrajectory, SplineTrajectory
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = ROOT / "studies"

@@ -6,8 +6,6 @@ from pathlib import Path
 
 import pytest
 
-from adaptive_ctrl.arm import load_arm
-from adaptive_ctrl.checks import model_checks
 from adaptive_ctrl.cli import main
 from adaptive_ctrl.exceptions import (
     CheckError,
@@ -15,6 +13,8 @@ from adaptive_ctrl.exceptions import (
     RobotLoadError,
     UnsupportedJointError,
 )
+from adaptive_ctrl.model.arm import load_arm
+from adaptive_ctrl.model.checks import model_checks
 
 _INERTIAL = (
     '<inertial><origin xyz="0 0 0.1"/><mass value="{mass}"/>'

@@ -4,14 +4,13 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from adaptive_ctrl.actuators import Actuator
-from adaptive_ctrl.arm import load_arm
-from adaptive_ctrl.controllers.base import Reference
-from adaptive_ctrl.controllers.baselines import ComputedTorque, PDGravity, SlotineLi
+from adaptive_ctrl.control.base import Measurement, Reference
+from adaptive_ctrl.control.baselines import ComputedTorque, PDGravity, SlotineLi
 from adaptive_ctrl.exceptions import GainError, ParameterError, ShapeError
-from adaptive_ctrl.friction import JointFriction
-from adaptive_ctrl.nonminimal import NonMinimalModel
-from adaptive_ctrl.sensors import Measurement
+from adaptive_ctrl.model.actuators import Actuator
+from adaptive_ctrl.model.arm import load_arm
+from adaptive_ctrl.model.friction import JointFriction
+from adaptive_ctrl.model.nonminimal import NonMinimalModel
 
 
 @pytest.fixture(scope="module")

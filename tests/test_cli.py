@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from adaptive_ctrl.cli import main
-from adaptive_ctrl.results import Result
+from adaptive_ctrl.sim.results import Result
 from adaptive_ctrl.studies import Study, paper_study
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -9,9 +9,10 @@ import pinocchio as pin
 import pytest
 
 import adaptive_ctrl as ac
-from adaptive_ctrl.arm import load_arm
 from adaptive_ctrl.exceptions import ParameterError, ShapeError, TrajectoryError
-from adaptive_ctrl.excitation import (
+from adaptive_ctrl.model.arm import load_arm
+from adaptive_ctrl.model.nonminimal import NonMinimalModel
+from adaptive_ctrl.sim.excitation import (
     DEFAULT_ACCELERATION_LIMIT,
     FourierTrajectory,
     exciting_trajectory,
@@ -21,8 +22,7 @@ from adaptive_ctrl.excitation import (
     parameter_scale,
     regressor_condition,
 )
-from adaptive_ctrl.nonminimal import NonMinimalModel
-from adaptive_ctrl.trajectories import Sinusoids
+from adaptive_ctrl.sim.trajectories import Sinusoids
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from adaptive_ctrl.exceptions import AdaptiveCtrlError, ResultFileError
-from adaptive_ctrl.results import Result
+from adaptive_ctrl.sim.results import Result
 
 FUZZ = settings(
     max_examples=300,

@@ -16,9 +16,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from adaptive_ctrl.arm import load_arm
 from adaptive_ctrl.cli import main
 from adaptive_ctrl.exceptions import AdaptiveCtrlError
+from adaptive_ctrl.model.arm import load_arm
 
 FUZZ_SETTINGS = settings(
     max_examples=200,

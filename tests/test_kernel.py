@@ -15,19 +15,18 @@ import os
 import numpy as np
 import pytest
 
-from adaptive_ctrl.actuators import Actuator
-from adaptive_ctrl.arm import load_arm
-from adaptive_ctrl.controllers.backstepping import (
+from adaptive_ctrl.control.backstepping import (
     ObserverBacksteppingController,
     TorqueSensingBacksteppingController,
 )
-from adaptive_ctrl.controllers.base import Reference
+from adaptive_ctrl.control.base import Measurement, Reference
+from adaptive_ctrl.control.gains import BacksteppingGains
 from adaptive_ctrl.exceptions import GainError
-from adaptive_ctrl.gains import BacksteppingGains
-from adaptive_ctrl.nonminimal import NonMinimalModel
-from adaptive_ctrl.sensors import Measurement
-from adaptive_ctrl.simulate import simulate
-from adaptive_ctrl.trajectories import PaperTrajectory
+from adaptive_ctrl.model.actuators import Actuator
+from adaptive_ctrl.model.arm import load_arm
+from adaptive_ctrl.model.nonminimal import NonMinimalModel
+from adaptive_ctrl.sim.simulator import simulate
+from adaptive_ctrl.sim.trajectories import PaperTrajectory
 
 pytest.importorskip("numba")
 
@@ -136,7 +135,7 @@ def test_compiled_run_equals_the_numpy_run(name):
             )
         trajectory = PaperTrajectory() if name == "paper_2dof" else None
         if trajectory is None:
-            from adaptive_ctrl.trajectories import Sinusoids
+            from adaptive_ctrl.sim.trajectories import Sinusoids
 
             trajectory = Sinusoids(arm.neutral() + 0.2, 0.2, 0.25)
         runs[kernel] = simulate(arm, actuator, controller, trajectory, duration=0.3)
@@ -195,7 +194,7 @@ def test_kernel_module_works_without_a_writable_cache_folder(tmp_path):
         "import numba.core.caching as caching\n"
         "for cls in caching.CacheImpl._locator_classes:\n"
         "    cls.from_function = classmethod(lambda cls, function, source: None)\n"
-        "from adaptive_ctrl.controllers import _kernel\n"
+        "from adaptive_ctrl.control import _kernel\n"
         "from adaptive_ctrl import _rk4_kernel\n"
         "assert type(_kernel.parameter_size._cache).__name__ == 'NullCache'\n"
         "n = 2\n"
@@ -219,7 +218,7 @@ def test_kernel_module_works_without_a_writable_cache_folder(tmp_path):
 
 def test_cache_folder_is_named_and_warmup_returns():
     """warmup() compiles or loads the kernel; cache_folder() says where numba keeps it."""
-    from adaptive_ctrl.controllers import compiled
+    from adaptive_ctrl.control import compiled
 
     assert compiled.warmup(quiet=True) >= 0.0
     folder = compiled.cache_folder()
@@ -233,7 +232,7 @@ def test_first_use_says_it_compiles_and_later_uses_stay_quiet(monkeypatch, capsy
     """
     from types import SimpleNamespace
 
-    from adaptive_ctrl.controllers import compiled
+    from adaptive_ctrl.control import compiled
 
     def dispatcher(index, misses):
         cache_file = SimpleNamespace(_index_path=str(index))
@@ -261,7 +260,7 @@ def test_first_use_says_it_compiles_and_later_uses_stay_quiet(monkeypatch, capsy
 
 def test_without_numba_auto_runs_numpy_and_numba_says_what_to_install(monkeypatch):
     """kernel="auto" needs no numba; kernel="numba" without it names the package."""
-    from adaptive_ctrl.controllers import compiled
+    from adaptive_ctrl.control import compiled
 
     monkeypatch.setattr(compiled, "available", lambda: False)
     model = NonMinimalModel(load_arm("paper_2dof"))

@@ -10,9 +10,9 @@ import pytest
 
 import adaptive_ctrl as ac
 from adaptive_ctrl import loop as loop_module
-from adaptive_ctrl.controllers.base import Controller
+from adaptive_ctrl.control.base import Controller
 from adaptive_ctrl.exceptions import SensorError, ShapeError, SimulationDiverged, SimulationError
-from adaptive_ctrl.simulate import _stable_substeps
+from adaptive_ctrl.sim.simulator import _stable_substeps
 
 T = 1e-3
 Q0_PAPER = [1.6 - math.pi / 4, 1 - math.pi / 6]
@@ -412,7 +412,7 @@ def test_the_result_works_with_metrics_plots_files_and_replay(tmp_path):
     assert metrics["samples"] == 201 and np.isfinite(metrics["rms_e_q_norm"])
     assert result.arm_name == "paper_2dof" and result.settings["mode"] == "external"
     assert result.settings["urdf"] == str(arm.urdf_path.resolve())
-    from adaptive_ctrl.plotting import plot_result, save_figure
+    from adaptive_ctrl.viz.plotting import plot_result, save_figure
 
     paths = save_figure(plot_result(result), tmp_path / "overview")
     assert all(p.stat().st_size > 0 for p in paths)
@@ -420,7 +420,7 @@ def test_the_result_works_with_metrics_plots_files_and_replay(tmp_path):
     np.testing.assert_array_equal(back.u, result.u)
     assert back.settings["loop"] == result.settings["loop"]
     pytest.importorskip("meshcat")
-    from adaptive_ctrl.viewer import export_html
+    from adaptive_ctrl.viz.viewer import export_html
 
     page = export_html(tmp_path / "replay.html", result, overlays=["e_q", "tau_hat"])
     assert "Plots: e_q, tau_hat per joint" in page.read_text()

@@ -9,9 +9,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from adaptive_ctrl.arm import load_arm, modified_urdf
 from adaptive_ctrl.cli import main
 from adaptive_ctrl.exceptions import RobotLoadError, ShapeError, UnsupportedJointError
+from adaptive_ctrl.model.arm import load_arm, modified_urdf
 
 _FINGERS = ["panda_finger_joint1", "panda_finger_joint2"]
 
@@ -129,7 +129,7 @@ def test_meshes_of_the_copy_resolve_from_any_folder(tmp_path):
     ]
     copy = load_arm(out, locked_joints=_FINGERS)
     assert copy.n == panda.n == 7
-    from adaptive_ctrl.viewer import _urdf_geometry
+    from adaptive_ctrl.viz.viewer import _urdf_geometry
 
     assert _urdf_geometry(copy)[1].ngeoms == len(meshes)
 

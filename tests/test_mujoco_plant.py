@@ -17,7 +17,7 @@ from adaptive_ctrl.studies import Study
 
 mujoco = pytest.importorskip("mujoco")
 
-from adaptive_ctrl.mujoco_plant import MujocoPlant, Table  # noqa: E402
+from adaptive_ctrl.sim.mujoco_plant import MujocoPlant, Table  # noqa: E402
 
 TEST_ARMS = ["paper_2dof", "double_pendulum", "ur3", "ur5", "panda", "kinova", "xarm7", "talos_arm"]
 
@@ -325,7 +325,7 @@ def test_a_mujoco_plant_in_continuous_mode_is_refused():
             arm, actuator, controller, ac.PaperTrajectory(), duration=0.1, plant=plant,
             integrator="solve_ivp",
         )  # fmt: skip
-    with pytest.raises(SimulationError, match=r"members of adaptive_ctrl.plant.PlantProtocol"):
+    with pytest.raises(SimulationError, match=r"members of adaptive_ctrl.sim.PlantProtocol"):
         ac.simulate(arm, actuator, controller, ac.PaperTrajectory(), duration=0.1, plant=object())  # type: ignore[arg-type]
 
 

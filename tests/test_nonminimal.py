@@ -6,9 +6,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from adaptive_ctrl.arm import load_arm
 from adaptive_ctrl.exceptions import ParameterError, ShapeError
-from adaptive_ctrl.nonminimal import BlockDiagonal, NonMinimalModel
+from adaptive_ctrl.model.arm import load_arm
+from adaptive_ctrl.model.nonminimal import BlockDiagonal, NonMinimalModel
 
 ROBOTS = ["paper_2dof", "double_pendulum", "ur5", "panda", "kinova", "xarm7"]
 

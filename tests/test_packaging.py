@@ -59,7 +59,7 @@ def test_installed_wheel_loads_the_paper_arm(wheel, tmp_path):
         check=True,
     )
     code = (
-        "import adaptive_ctrl, adaptive_ctrl.arm as a; "
+        "import adaptive_ctrl, adaptive_ctrl.model.arm as a; "
         "arm = a.load_arm('paper_2dof'); "
         "print(adaptive_ctrl.__file__); print(arm.urdf_path); print(arm.n, arm.gravity[1])"
     )

@@ -5,21 +5,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from adaptive_ctrl.actuators import Actuator
-from adaptive_ctrl.arm import load_arm
-from adaptive_ctrl.controllers.backstepping import (
+from adaptive_ctrl.control.backstepping import (
     ObserverBacksteppingController,
     ObserverInitialState,
     TorqueSensingBacksteppingController,
 )
+from adaptive_ctrl.control.gains import BacksteppingGains
+from adaptive_ctrl.control.lyapunov import lyapunov_terms
 from adaptive_ctrl.exceptions import SimulationDiverged
-from adaptive_ctrl.gains import BacksteppingGains
-from adaptive_ctrl.lyapunov import lyapunov_terms
-from adaptive_ctrl.nonminimal import NonMinimalModel
-from adaptive_ctrl.plant import Plant
-from adaptive_ctrl.sensors import Channel, Sensors
-from adaptive_ctrl.simulate import simulate
-from adaptive_ctrl.trajectories import PaperTrajectory
+from adaptive_ctrl.model.actuators import Actuator
+from adaptive_ctrl.model.arm import load_arm
+from adaptive_ctrl.model.nonminimal import NonMinimalModel
+from adaptive_ctrl.sim.plant import Plant
+from adaptive_ctrl.sim.sensors import Channel, Sensors
+from adaptive_ctrl.sim.simulator import simulate
+from adaptive_ctrl.sim.trajectories import PaperTrajectory
 
 Q0 = {"q": [1.6 - np.pi / 4, 1 - np.pi / 6]}
 
@@ -171,7 +171,7 @@ def test_controller_a_tracks_on_3d_arms(name):
 
     The gyroscopic extension is on; the run stays bounded and the error shrinks over it.
     """
-    from adaptive_ctrl.trajectories import random_spline
+    from adaptive_ctrl.sim.trajectories import random_spline
 
     arm = load_arm(name)
     model = NonMinimalModel(arm)

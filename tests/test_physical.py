@@ -10,10 +10,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import adaptive_ctrl
-from adaptive_ctrl.arm import load_arm
 from adaptive_ctrl.exceptions import GainError, ParameterError, ShapeError
-from adaptive_ctrl.nonminimal import NonMinimalModel
-from adaptive_ctrl.physical import PhysicalSet, _sigma_of, natural_rate, natural_step
+from adaptive_ctrl.model.arm import load_arm
+from adaptive_ctrl.model.nonminimal import NonMinimalModel
+from adaptive_ctrl.model.physical import PhysicalSet, _sigma_of, natural_rate, natural_step
 
 ROBOTS = ("paper_2dof", "panda")
 SUBSETS = ("all", "masses")
@@ -132,7 +132,7 @@ def test_project_leaves_interior_points_unchanged(case, seed):
         k = phys._in_body.size
         Q, _ = np.linalg.qr(rng.normal(size=(k, 3, 3)))
         eigs = phys.min_moment[:, None] * 10.0 ** rng.uniform(0.5, 5, (k, 3))
-        from adaptive_ctrl.physical import _entries_of
+        from adaptive_ctrl.model.physical import _entries_of
 
         theta[phys._in_pos] = _entries_of((Q * eigs[:, None, :]) @ np.swapaxes(Q, 1, 2))[
             phys._in_row, phys._in_col

@@ -9,10 +9,10 @@ import pinocchio as pin
 import pytest
 from scipy.linalg import expm
 
-from adaptive_ctrl.actuators import Actuator
-from adaptive_ctrl.arm import load_arm
 from adaptive_ctrl.exceptions import ShapeError, SimulationError
-from adaptive_ctrl.plant import Payload, Plant, rk4
+from adaptive_ctrl.model.actuators import Actuator
+from adaptive_ctrl.model.arm import load_arm
+from adaptive_ctrl.sim.plant import Payload, Plant, rk4
 
 
 @pytest.fixture(scope="module")
@@ -246,9 +246,9 @@ def test_rk4_applied_equals_the_generic_rk4_with_and_without_its_compiled_stages
     compiled = plant.rk4_applied(0.0, x, u, 1e-3, 2)
     np.testing.assert_allclose(compiled, reference, rtol=1e-13, atol=1e-13)
     import adaptive_ctrl
-    import adaptive_ctrl.plant as plant_module
+    import adaptive_ctrl.sim.plant as plant_module
 
-    monkeypatch.setitem(sys.modules, "adaptive_ctrl._rk4_kernel", None)  # the import fails
+    monkeypatch.setitem(sys.modules, "adaptive_ctrl.sim._rk4_kernel", None)  # the import fails
     monkeypatch.delattr(adaptive_ctrl, "_rk4_kernel", raising=False)
     fresh = functools.cache(plant_module._rk4_stages.__wrapped__)  # not the cached import
     monkeypatch.setattr(plant_module, "_rk4_stages", fresh)

@@ -8,7 +8,8 @@ import pytest
 from matplotlib.figure import Figure
 
 from adaptive_ctrl.exceptions import ShapeError
-from adaptive_ctrl.plotting import (
+from adaptive_ctrl.sim.results import Result
+from adaptive_ctrl.viz.plotting import (
     fig_control_inputs,
     fig_torque_estimation_error,
     fig_tracking_errors,
@@ -17,7 +18,6 @@ from adaptive_ctrl.plotting import (
     plot_sweep,
     save_figure,
 )
-from adaptive_ctrl.results import Result
 
 
 def _result(kind: str = "a", n: int = 2, N: int = 200, seed: int = 0) -> Result:
@@ -187,9 +187,9 @@ def test_lyapunov_figure_draws_v_and_every_term():
     """fig_lyapunov draws V on a log axis and the nine terms of V_dot plus their sum."""
     import numpy as np
 
-    from adaptive_ctrl.lyapunov import lyapunov_terms
-    from adaptive_ctrl.plotting import fig_lyapunov
+    from adaptive_ctrl.control.lyapunov import lyapunov_terms
     from adaptive_ctrl.studies import paper_study
+    from adaptive_ctrl.viz.plotting import fig_lyapunov
 
     study = paper_study("a", noisy=False, duration=0.2)
     result = study.run()

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from adaptive_ctrl.exceptions import ResultFileError, ShapeError, SimulationError
-from adaptive_ctrl.results import Result
+from adaptive_ctrl.sim.results import Result
 
 
 def _result(rng, N=50, n=3, with_torque=True, **extra):

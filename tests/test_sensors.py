@@ -5,8 +5,9 @@ import math
 import numpy as np
 import pytest
 
+from adaptive_ctrl.control.base import Measurement
 from adaptive_ctrl.exceptions import SensorError
-from adaptive_ctrl.sensors import Channel, Measurement, Sensors
+from adaptive_ctrl.sim.sensors import Channel, Sensors
 
 
 def _run(sensors, steps, n=2, dt=1e-3, signal=None):

@@ -4,10 +4,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from adaptive_ctrl.actuators import Actuator
-from adaptive_ctrl.arm import load_arm
-from adaptive_ctrl.controllers.base import Controller
-from adaptive_ctrl.controllers.baselines import ComputedTorque, PDGravity, SlotineLi
+from adaptive_ctrl.control.base import Controller
+from adaptive_ctrl.control.baselines import ComputedTorque, PDGravity, SlotineLi
 from adaptive_ctrl.exceptions import (
     SensorError,
     ShapeError,
@@ -15,12 +13,14 @@ from adaptive_ctrl.exceptions import (
     SimulationError,
     TrajectoryError,
 )
-from adaptive_ctrl.friction import JointFriction
-from adaptive_ctrl.nonminimal import NonMinimalModel
-from adaptive_ctrl.plant import Plant
-from adaptive_ctrl.sensors import Channel, Sensors
-from adaptive_ctrl.simulate import simulate
-from adaptive_ctrl.trajectories import FunctionTrajectory, Hold, PaperTrajectory, Sinusoids
+from adaptive_ctrl.model.actuators import Actuator
+from adaptive_ctrl.model.arm import load_arm
+from adaptive_ctrl.model.friction import JointFriction
+from adaptive_ctrl.model.nonminimal import NonMinimalModel
+from adaptive_ctrl.sim.plant import Plant
+from adaptive_ctrl.sim.sensors import Channel, Sensors
+from adaptive_ctrl.sim.simulator import simulate
+from adaptive_ctrl.sim.trajectories import FunctionTrajectory, Hold, PaperTrajectory, Sinusoids
 
 PANDA_POSE = np.array([0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8])
 

@@ -11,13 +11,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from adaptive_ctrl.controllers.backstepping import (
+from adaptive_ctrl.control.backstepping import (
     ObserverBacksteppingController,
     TorqueSensingBacksteppingController,
 )
-from adaptive_ctrl.controllers.baselines import ComputedTorque, PDGravity, SlotineLi
+from adaptive_ctrl.control.baselines import ComputedTorque, PDGravity, SlotineLi
+from adaptive_ctrl.control.gains import BacksteppingGains
 from adaptive_ctrl.exceptions import StudyError
-from adaptive_ctrl.gains import BacksteppingGains
+from adaptive_ctrl.sim.trajectories import Hold, PaperTrajectory, Sinusoids, SplineTrajectory
 from adaptive_ctrl.studies import (
     PAPER_Q0,
     Study,
@@ -28,7 +29,6 @@ from adaptive_ctrl.studies import (
     summary_metrics,
     write_atomic,
 )
-from adaptive_ctrl.trajectories import Hold, PaperTrajectory, Sinusoids, SplineTrajectory
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = ROOT / "studies"
@@ -88,7 +88,7 @@ def test_shipped_paper_files_equal_the_preset(letter):
 
 def test_shipped_any_arm_file_equals_the_preset():
     """studies/any_arm.toml is any_arm_study('kinova'): no gains, so the rule at its rate."""
-    from adaptive_ctrl.sweeps import any_arm_study
+    from adaptive_ctrl.studies import any_arm_study
 
     study = Study.from_toml(STUDIES / "any_arm.toml")
     assert study == any_arm_study("kinova")
@@ -390,7 +390,7 @@ def test_sections_built_on_their_own_report_like_a_file():
     ``PlantSpec`` has the kinds ``"pinocchio"`` (the default) and ``"mujoco"``; the default kind
     is left out of ``to_dict`` (so the keys of existing runs stay).
     """
-    from adaptive_ctrl.studies import ControllerSpec, PinocchioPlantSpec, PlantSpec
+    from adaptive_ctrl.studies.schema import ControllerSpec, PinocchioPlantSpec, PlantSpec
 
     with pytest.raises(
         StudyError, match=r"^controller\.kind: unknown value 'lqr'; allowed values: ob"
@@ -467,7 +467,7 @@ def test_with_values_sets_dotted_paths_and_checks_them():
 
 def test_replace_swaps_whole_sections_and_checks_them():
     """replace() sets top-level fields or whole sections, and validates the result."""
-    from adaptive_ctrl.studies import ControllerSpec
+    from adaptive_ctrl.studies.schema import ControllerSpec
 
     pd = ControllerSpec(kind="pd_gravity", gains={"Kp": 10.0, "Kd": 1.0})
     study = paper_study("a").replace(seed=4, controller=pd)

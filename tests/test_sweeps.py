@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 from adaptive_ctrl.exceptions import StudyError
-from adaptive_ctrl.results import Result
-from adaptive_ctrl.studies import paper_study
-from adaptive_ctrl.sweeps import (
+from adaptive_ctrl.sim.results import Result
+from adaptive_ctrl.studies import (
     Sweep,
     noise_figures,
     noise_sensitivity,
     noise_summary,
+    paper_study,
     run_studies,
     run_sweep,
 )
@@ -299,7 +299,7 @@ def test_a_truncated_npz_in_the_store_is_moved_aside_and_run_again(tmp_path, cap
     npz = tmp_path / f"{key}.npz"
     damaged = npz.read_bytes()[:1000]
     npz.write_bytes(damaged)
-    with caplog.at_level("WARNING", logger="adaptive_ctrl.sweeps"):
+    with caplog.at_level("WARNING", logger="adaptive_ctrl.studies.sweeps"):
         again = run_sweep(_one_run_sweep(), tmp_path, executor="serial", keep_results=True)
     assert not again["cached"].any()
     assert (tmp_path / f"{key}.npz.corrupt").read_bytes() == damaged
@@ -323,7 +323,7 @@ def test_a_damaged_record_is_moved_aside_and_run_again(tmp_path, caplog, content
     """A JSON record that does not parse or lacks its fields is renamed .corrupt and rerun."""
     key = run_sweep(_one_run_sweep(), tmp_path, executor="serial")["key"].iloc[0]
     (tmp_path / f"{key}.json").write_text(content)
-    with caplog.at_level("WARNING", logger="adaptive_ctrl.sweeps"):
+    with caplog.at_level("WARNING", logger="adaptive_ctrl.studies.sweeps"):
         again = run_sweep(_one_run_sweep(), tmp_path, executor="serial")
     assert not again["cached"].any() and again["status"].iloc[0] == "ok"
     assert (tmp_path / f"{key}.json.corrupt").read_text() == content
@@ -335,7 +335,7 @@ def test_a_record_of_another_run_is_not_counted(tmp_path, caplog):
     sweep = Sweep(paper_study("a", duration=DURATION), seeds=[0, 1])
     keys = list(run_sweep(sweep, tmp_path, executor="serial")["key"])
     (tmp_path / f"{keys[1]}.json").write_text((tmp_path / f"{keys[0]}.json").read_text())
-    with caplog.at_level("WARNING", logger="adaptive_ctrl.sweeps"):
+    with caplog.at_level("WARNING", logger="adaptive_ctrl.studies.sweeps"):
         again = run_sweep(sweep, tmp_path, executor="serial")
     assert list(again["cached"]) == [True, False]
     assert f"holds run '{keys[0]}', not '{keys[1]}'" in caplog.text

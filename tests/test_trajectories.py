@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from adaptive_ctrl.exceptions import ShapeError, TrajectoryError
-from adaptive_ctrl.trajectories import (
+from adaptive_ctrl.sim.trajectories import (
     FunctionTrajectory,
     Hold,
     PaperTrajectory,

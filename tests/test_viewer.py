@@ -19,9 +19,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from adaptive_ctrl.arm import load_arm
 from adaptive_ctrl.exceptions import MissingExtraError, SensorError, ShapeError
-from adaptive_ctrl.viewer import (
+from adaptive_ctrl.model.arm import load_arm
+from adaptive_ctrl.viz.viewer import (
     GHOST_PATH,
     INSTALL_HINT,
     ROBOT_PATH,
@@ -402,7 +402,7 @@ def test_result_like_object_is_replayed(tmp_path):
 
 def test_a_result_is_replayed_with_its_tracking_error(tmp_path):
     """A Result exports with the overlay the CLI asks for (e_q, a property of the Result)."""
-    from adaptive_ctrl.results import Result
+    from adaptive_ctrl.sim.results import Result
 
     t, q, q_d = paper_motion(50)
     zeros = np.zeros_like(q)
@@ -486,7 +486,7 @@ def test_core_package_does_not_import_meshcat():
     """Importing the package, its arm module or even its viewer module leaves meshcat unloaded."""
     code = (
         "import sys, importlib, pkgutil\n"
-        "import adaptive_ctrl, adaptive_ctrl.arm, adaptive_ctrl.viewer\n"
+        "import adaptive_ctrl, adaptive_ctrl.model.arm, adaptive_ctrl.viz.viewer\n"
         "assert 'meshcat' not in sys.modules, 'meshcat imported by the core package'\n"
         "for info in pkgutil.walk_packages(adaptive_ctrl.__path__, 'adaptive_ctrl.'):\n"
         "    try:\n"
@@ -583,11 +583,11 @@ def test_live_view_throttles_and_shows_the_last_state(paper_arm):
 
 def test_a_running_simulation_streams_to_the_live_view(paper_arm):
     """simulate(..., callback=LiveView(arm).as_callback()) draws the run while it is computed."""
-    from adaptive_ctrl.actuators import Actuator
-    from adaptive_ctrl.controllers.baselines import PDGravity
-    from adaptive_ctrl.nonminimal import NonMinimalModel
-    from adaptive_ctrl.simulate import simulate
-    from adaptive_ctrl.trajectories import PaperTrajectory
+    from adaptive_ctrl.control.baselines import PDGravity
+    from adaptive_ctrl.model.actuators import Actuator
+    from adaptive_ctrl.model.nonminimal import NonMinimalModel
+    from adaptive_ctrl.sim.simulator import simulate
+    from adaptive_ctrl.sim.trajectories import PaperTrajectory
 
     model = NonMinimalModel(paper_arm)
     controller = PDGravity(model, Actuator.paper(), Kp=50.0, Kd=10.0)

@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from adaptive_ctrl.arm import load_arm
-from adaptive_ctrl.viewer import LiveView, export_html
+from adaptive_ctrl.model.arm import load_arm
+from adaptive_ctrl.viz.viewer import LiveView, export_html
 
 pytestmark = pytest.mark.browser
 

@@ -1,0 +1,36 @@
+"""The controllers: the protocol, the paper's two designs, the baselines, gains and Lyapunov terms.
+
+Imports :mod:`adaptive_ctrl.model` and nothing above it. :class:`Controller` is the protocol
+(a continuous-time ``evaluate`` and a digital ``step``) over a :class:`Measurement` and a
+:class:`Reference`; :class:`ObserverBacksteppingController` is the paper's controller (a), with
+the adaptive torque observer, and :class:`TorqueSensingBacksteppingController` its torque-sensing
+variant (b); :class:`ComputedTorque`, :class:`SlotineLi` and :class:`PDGravity` are the baselines;
+:class:`BacksteppingGains` the validated gains and the rule that picks them for an arm;
+:func:`lyapunov_terms` and :func:`gain_condition` the paper's Lyapunov analysis of a run.
+"""
+
+from .backstepping import (
+    ObserverBacksteppingController,
+    ObserverInitialState,
+    TorqueSensingBacksteppingController,
+)
+from .base import Controller, Measurement, Reference
+from .baselines import ComputedTorque, PDGravity, SlotineLi
+from .gains import BacksteppingGains
+from .lyapunov import GainConditionReport, gain_condition, lyapunov_terms
+
+__all__ = [
+    "BacksteppingGains",
+    "ComputedTorque",
+    "Controller",
+    "GainConditionReport",
+    "Measurement",
+    "ObserverBacksteppingController",
+    "ObserverInitialState",
+    "PDGravity",
+    "Reference",
+    "SlotineLi",
+    "TorqueSensingBacksteppingController",
+    "gain_condition",
+    "lyapunov_terms",
+]

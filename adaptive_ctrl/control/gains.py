@@ -1,0 +1,389 @@
+"""Validated gain sets of the observer-based backstepping controllers.
+
+A gain may be given as a scalar (meaning scalar times the identity), a vector (a diagonal) or a
+full matrix. :meth:`BacksteppingGains.resolve` turns them into matrices of the right sizes for an
+arm and checks every condition the design needs; a violation raises :class:`GainError` naming the
+gain, what was wrong and what would be right.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+from ..exceptions import GainError
+
+__all__ = ["BacksteppingGains", "ResolvedGains", "as_gain_matrix"]
+
+GainLike = float | int | np.ndarray | list[float] | list[list[float]] | tuple[float, ...]
+
+
+def as_gain_matrix(
+    value: Any, size: int, name: str, *, symmetric: bool = True, definite: bool = True
+) -> np.ndarray:
+    """A gain as a (size, size) matrix, checked.
+
+    Args:
+        value: a scalar (times identity), a vector of length ``size`` (a diagonal) or a
+            (size, size) matrix.
+        size: the required size.
+        name: the gain's name, used in error messages.
+        symmetric: require a symmetric matrix.
+        definite: require a positive-definite matrix (of its symmetric part if not symmetric).
+
+    Raises:
+        GainError: wrong size, non-finite entries, asymmetry or not positive definite.
+    """
+    arr = _numeric(value, name)
+    if arr.ndim == 0:
+        mat = float(arr) * np.eye(size)
+    elif arr.ndim == 1:
+        if arr.shape != (size,):
+            raise GainError(
+                f"gain {name} has {arr.shape[0]} diagonal entries; it must be {size} x {size} "
+                f"(a scalar, {size} diagonal entries or a {size} x {size} matrix)."
+            )
+        mat = np.diag(arr)
+    elif arr.shape == (size, size):
+        mat = arr.copy()
+    else:
+        raise GainError(
+            f"gain {name} has shape {arr.shape}; it must be {size} x {size} "
+            f"(a scalar, {size} diagonal entries or a {size} x {size} matrix)."
+        )
+    if not np.all(np.isfinite(mat)):
+        raise GainError(f"gain {name} has non-finite entries.")
+    if mat.size == 0:
+        mat.setflags(write=False)
+        return mat
+    if symmetric and not np.allclose(mat, mat.T, rtol=1e-12, atol=1e-12 * np.abs(mat).max()):
+        raise GainError(
+            f"gain {name} must be symmetric; its largest asymmetry is "
+            f"{np.abs(mat - mat.T).max():.3g}."
+        )
+    if definite:
+        low = float(np.linalg.eigvalsh(0.5 * (mat + mat.T)).min()) if size else 1.0
+        if not low > 0.0:
+            raise GainError(
+                f"gain {name} must be positive definite; its smallest eigenvalue is {low:.6g}."
+            )
+    mat.setflags(write=False)
+    return mat
+
+
+def _numeric(value: Any, name: str) -> np.ndarray:
+    """``value`` as a float array, or a GainError that names the gain and the value."""
+    if isinstance(value, str | bytes | bool | np.bool_) or value is None:
+        raise GainError(
+            f"gain {name} must be a number, a list of diagonal entries or a matrix; got {value!r}."
+        )
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise GainError(
+            f"gain {name} must be a number, a list of diagonal entries or a matrix; got {value!r}."
+        ) from None
+    if arr.ndim > 2:
+        raise GainError(f"gain {name} has {arr.ndim} dimensions; a gain has at most 2.")
+    if not np.all(np.isfinite(arr)):
+        raise GainError(f"gain {name} has non-finite entries: {value!r}.")
+    if arr.ndim <= 1 and arr.size and not np.all(arr > 0.0):
+        raise GainError(
+            f"gain {name} must be positive definite (a scalar or diagonal entries > 0); got "
+            f"{value!r}."
+        )
+    return arr
+
+
+@dataclass(frozen=True)
+class ResolvedGains:
+    """Gain matrices of the right sizes for one arm (n joints, dim = rows of J).
+
+    Attributes:
+        K_L: (n, n), K_Lambda of eq. (14).
+        K_s: (dim, dim), eq. (16).
+        c1: (n, n), eq. (23).
+        K_o1: (n, n), eq. (19).
+        K_o2: (dim, dim), eq. (17).
+        K_q: (n, n), eq. (17).
+        P: (n, n), eq. (18), with P A + A^T P = -Q negative definite.
+        Q: (n, n), -(P A + A^T P).
+        Gamma1: (p, p), eq. (20), p = number of adapted parameters.
+        Gamma2: (pa, pa) or None, eq. (21).
+        P_inv: inverse of P.
+        Gamma_f: (2n, 2n) or None, the friction adaptation gain.
+    """
+
+    K_L: np.ndarray
+    K_s: np.ndarray
+    c1: np.ndarray
+    K_o1: np.ndarray
+    K_o2: np.ndarray
+    K_q: np.ndarray
+    P: np.ndarray
+    Q: np.ndarray
+    Gamma1: np.ndarray
+    Gamma2: np.ndarray | None
+    P_inv: np.ndarray
+    Gamma_f: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class BacksteppingGains:
+    """The gains of controllers (a) and (b) (eqs. (14)-(23)).
+
+    Each gain is a scalar (times identity), a diagonal or a full matrix. Sizes: K_L, c1, K_o1,
+    K_q, P are n x n; K_s and K_o2 are dim x dim (dim = 6n, plus n rotor rows); Gamma1 is p x p
+    for the p adapted parameters; Gamma2 (actuator adaptation, eq. (21)) is only used where a
+    torque signal exists.
+
+    Attributes:
+        K_L: position-error gain of the composite error s = J (e_q_dot + K_L e_q) (14).
+        K_s: damping on v_hat - v_r in f_d (16).
+        c1: backstepping gain on z1 = tau_hat - tau_d (23).
+        K_o1: observer gain on q_tilde (19).
+        K_o2: observer gain on v_tilde (17).
+        K_q: observer coupling of q_tilde into (17).
+        P: torque observer weight (18); P A + A^T P must be negative definite.
+        Gamma1: adaptation gain of the rigid-body parameters (20).
+        Gamma2: adaptation gain of the actuator parameters (21).
+        Gamma_f: adaptation gain of the joint friction [b_1..b_n, f_c,1..f_c,n] (2n x 2n), used
+            with ``friction="adapt"`` only.
+    """
+
+    K_L: Any = 150.0
+    K_s: Any = 5.0
+    c1: Any = 1.0
+    K_o1: Any = 0.1
+    K_o2: Any = 100.0
+    K_q: Any = 0.1
+    P: Any = 0.1
+    Gamma1: Any = 1e-3
+    Gamma2: Any = None
+    Gamma_f: Any = None
+    _tags: tuple[str, ...] = field(default=(), repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        for name in ("K_L", "K_s", "c1", "K_o1", "K_o2", "K_q", "P", "Gamma1", "Gamma2", "Gamma_f"):
+            value = getattr(self, name)
+            if value is not None or name in ("K_L", "K_s", "c1", "K_o1", "K_o2", "K_q", "P"):
+                _numeric(value, name)
+
+    @classmethod
+    def paper(cls) -> BacksteppingGains:
+        """The gains of the paper's Section V, with the sizes fixed (design note, section 8).
+
+        K_L = 150 I2, K_s = 5 I12, c1 = I2 (the paper prints I12), K_o1 = 0.1 I2,
+        K_o2 = 100 I12 (the paper prints I2), K_q = 0.1 I2, P = 0.1 I2, Gamma1 = 1e-3 diag(10, 5).
+        """
+        return cls(
+            K_L=150.0,
+            K_s=5.0,
+            c1=1.0,
+            K_o1=0.1,
+            K_o2=100.0,
+            K_q=0.1,
+            P=0.1,
+            Gamma1=1e-3 * np.array([10.0, 5.0]),
+            _tags=("paper",),
+        )
+
+    @classmethod
+    def for_arm(
+        cls,
+        model: Any,
+        actuator: Any = None,
+        *,
+        theta_nominal: np.ndarray | None = None,
+        adapted: Any = "masses",
+        control_period: float = 1e-3,
+        tracking: float = 150.0,
+        velocity: float = 10.0,
+        torque: float = 1.0,
+        observer: float = 100.0,
+        position_observer: float = 0.1,
+        torque_observer: float = 10.0,
+        observer_coupling: float = 1.0,
+        adaptation: float = 0.1,
+        friction_adaptation: float = 10.0,
+    ) -> BacksteppingGains:
+        """Gains for any arm, from bandwidths and the arm's nominal inertia.
+
+        Every argument after ``control_period`` is a rate in 1/s (or rad/s) that a control
+        engineer would choose; the matrices follow from the arm's nominal parameters, so the
+        same numbers suit a 1 kg planar arm and a 7-joint arm with 1e-4 kg m^2 wrists:
+
+        - K_L = tracking I: e_q decays at this rate once s = 0 (14).
+        - K_s = velocity M_nom (M_nom floored at 1e-9 of its largest entry): s decays at this
+          rate (16); inertia-weighted, so that J^T K_s J = velocity J^T M_nom J, a rate on
+          every joint whatever its inertia.
+        - c1 = torque I: the torque error z1 decays at this rate (23).
+        - K_o2 = observer M_nom: the observer's velocity error decays at this rate (17).
+        - K_o1 = position_observer I (19).
+        - P = diag(1 / (torque_observer^2 m_ii)), m_ii the diagonal of the joint-space mass
+          matrix J^T M_nom J at the arm's neutral configuration: the torque observer (18) and the
+          velocity observer then couple at about ``torque_observer`` rad/s on every joint.
+        - K_q = diag(observer_coupling^2 m_ii) (17): q_tilde couples into the observer at
+          about ``observer_coupling`` rad/s.
+        - Gamma1 = adaptation diag(scale_j^2) (20), scale_j the nominal size of parameter j
+          (its mass, the mean principal moment of its body, its armature): every estimate then
+          moves at a comparable relative rate.
+        - Gamma_f = friction_adaptation diag(m_11..m_nn, m_11..m_nn), for ``friction="adapt"``
+          (the damping and the Coulomb coefficient of a joint adapt in proportion to its
+          inertia).
+
+        Args:
+            model: the arm's :class:`~adaptive_ctrl.model.NonMinimalModel`.
+            actuator: the actuator (unused by the rule today; P's condition P A + A^T P < 0 is
+                checked when a controller resolves the gains).
+            theta_nominal: the parameters the controller believes; default the model's.
+            adapted: the adapted subset (as for the controllers), which sizes Gamma1.
+            control_period: the controller's period T [s]: every rate must be at most
+                2 pi / (10 T) (a tenth of the sampling frequency in rad/s).
+            tracking: rate of e_q once s = 0 [1/s].
+            velocity: rate of s [1/s].
+            torque: rate of z1 [1/s].
+            observer: rate of the observer's velocity error [1/s].
+            position_observer: K_o1 [1/s].
+            torque_observer: natural frequency of the torque observer's coupling [rad/s].
+            observer_coupling: natural frequency of the q_tilde coupling [rad/s].
+            adaptation: relative adaptation rate (Gamma1 in units of scale_j^2).
+            friction_adaptation: friction adaptation gain.
+
+        Raises:
+            GainError: a rate is not a positive number, or is faster than the control rate
+                can carry.
+        """
+        if not (np.isfinite(control_period) and control_period > 0.0):
+            raise GainError(
+                f"control_period must be a positive number of seconds; got {control_period!r}."
+            )
+        limit = 2.0 * np.pi / (10.0 * control_period)
+        rates = {
+            "tracking": tracking,
+            "velocity": velocity,
+            "torque": torque,
+            "observer": observer,
+            "position_observer": position_observer,
+            "torque_observer": torque_observer,
+            "observer_coupling": observer_coupling,
+        }
+        others = {"adaptation": adaptation, "friction_adaptation": friction_adaptation}
+        for name, value in {**rates, **others}.items():
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise GainError(f"for_arm: {name} must be a number; got {value!r}.")
+            if not (np.isfinite(value) and value > 0.0):
+                raise GainError(f"for_arm: {name} must be positive and finite; got {value!r}.")
+        for name, value in rates.items():
+            if value > limit:
+                raise GainError(
+                    f"for_arm: {name} = {value:g} 1/s is faster than the control rate can carry: "
+                    f"at a period of {control_period:g} s the limit is 2 pi / (10 T) = "
+                    f"{limit:.4g} 1/s. Lower {name} or shorten the control period."
+                )
+        theta = model.true_parameters() if theta_nominal is None else np.asarray(theta_nominal)
+        theta = model.check_parameters(theta, "theta_nominal")
+        M_nom = model.mass_matrix(theta)
+        # A rotor row of zero armature (talos_arm's last joint) leaves M_nom singular: a floor of
+        # 1e-9 of its largest entry keeps K_s and K_o2 positive definite, and changes nothing
+        # the range observer or J^T K_s J sees.
+        M_nom = M_nom + 1e-9 * float(np.max(np.diag(M_nom))) * np.eye(M_nom.shape[0])
+        q0 = model.arm.neutral()
+        m_q = np.diag(model.joint_mass_matrix(q0, theta)).copy()
+        index = model.select(adapted)
+        scale = _parameter_scales(model, theta)
+        return cls(
+            K_L=float(tracking),
+            K_s=velocity * M_nom,
+            c1=float(torque),
+            K_o1=float(position_observer),
+            K_o2=observer * M_nom,
+            K_q=observer_coupling**2 * m_q,
+            P=1.0 / (torque_observer**2 * m_q),
+            Gamma1=adaptation * scale[index] ** 2,
+            Gamma_f=friction_adaptation * np.concatenate((m_q, m_q)),
+            _tags=("for_arm",),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The gains as plain Python values (for saving a study's settings)."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            if f.name.startswith("_"):
+                continue
+            value = getattr(self, f.name)
+            out[f.name] = None if value is None else np.asarray(value, dtype=float).tolist()
+        return out
+
+    def resolve(
+        self,
+        n: int,
+        dim: int,
+        n_adapted: int,
+        A: np.ndarray,
+        n_actuator_params: int = 0,
+        n_friction_params: int = 0,
+    ) -> ResolvedGains:
+        """Matrices of the right sizes, with every design condition checked.
+
+        Args:
+            n: number of joints.
+            dim: rows of the stacked Jacobian.
+            n_adapted: number of adapted rigid-body parameters (size of Gamma1).
+            A: the actuator's (Hurwitz) A matrix, for the condition on P.
+            n_actuator_params: size of Gamma2 when actuator parameters are adapted.
+            n_friction_params: size of Gamma_f when friction is adapted (2n).
+
+        Raises:
+            GainError: a gain has the wrong size, is not symmetric positive definite where the
+                design needs it, or P A + A^T P is not negative definite.
+        """
+        K_L = as_gain_matrix(self.K_L, n, "K_L", symmetric=False)
+        K_s = as_gain_matrix(self.K_s, dim, "K_s")
+        c1 = as_gain_matrix(self.c1, n, "c1", symmetric=False)
+        K_o1 = as_gain_matrix(self.K_o1, n, "K_o1", symmetric=False)
+        K_o2 = as_gain_matrix(self.K_o2, dim, "K_o2", symmetric=False)
+        K_q = as_gain_matrix(self.K_q, n, "K_q")
+        P = as_gain_matrix(self.P, n, "P")
+        Gamma1 = as_gain_matrix(self.Gamma1, n_adapted, "Gamma1")
+        Gamma2 = None
+        if self.Gamma2 is not None and n_actuator_params:
+            Gamma2 = as_gain_matrix(self.Gamma2, n_actuator_params, "Gamma2")
+        Gamma_f = None
+        if self.Gamma_f is not None and n_friction_params:
+            Gamma_f = as_gain_matrix(self.Gamma_f, n_friction_params, "Gamma_f")
+        A = np.asarray(A, dtype=float)
+        Q = -(P @ A + A.T @ P)
+        q_low = float(np.linalg.eigvalsh(0.5 * (Q + Q.T)).min())
+        if not q_low > 0.0:
+            raise GainError(
+                "gain P must make P A + A^T P negative definite "
+                "(eq. (36): Q = -(P A + A^T P) > 0); "
+                f"the largest eigenvalue of P A + A^T P is {-q_low:.6g}. For a Hurwitz A, "
+                "P solving the Lyapunov equation P A + A^T P = -I works."
+            )
+        Q.setflags(write=False)
+        P_inv = scipy.linalg.inv(P)
+        P_inv.setflags(write=False)
+        return ResolvedGains(K_L, K_s, c1, K_o1, K_o2, K_q, P, Q, Gamma1, Gamma2, P_inv, Gamma_f)
+
+
+def _parameter_scales(model: Any, theta: np.ndarray) -> np.ndarray:
+    """The nominal size of each parameter, the scale of its adaptation gain.
+
+    Its body's mass, its body's mean principal moment (for the six inertia entries, off-diagonal
+    ones included), or its armature.
+    """
+    n = model.n
+    scale = np.empty(model.n_parameters)
+    for i in range(n):
+        block = theta[7 * i : 7 * i + 7]
+        Ixx, Iyy, Izz = block[1], block[4], block[6]
+        scale[7 * i] = abs(block[0])
+        scale[7 * i + 1 : 7 * i + 7] = abs(Ixx + Iyy + Izz) / 3.0
+    scale[7 * n :] = np.abs(theta[7 * n :])
+    tiny = np.finfo(float).tiny
+    return np.where(scale > tiny, scale, 1.0)

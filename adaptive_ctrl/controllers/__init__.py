@@ -1,1 +1,0 @@
-"""The controllers: the paper's observer-based backstepping designs and the baselines."""
