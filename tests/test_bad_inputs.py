@@ -12,7 +12,6 @@ from pathlib import Path
 
 import pytest
 
-from adaptive_ctrl import viewer
 from adaptive_ctrl.cli import main
 from adaptive_ctrl.control.baselines import ComputedTorque
 from adaptive_ctrl.control.gains import BacksteppingGains
@@ -32,6 +31,7 @@ from adaptive_ctrl.sim.sensors import Channel, Sensors
 from adaptive_ctrl.sim.simulator import simulate
 from adaptive_ctrl.sim.trajectories import PaperTrajectory, SplineTrajectory
 from adaptive_ctrl.studies import Study
+from adaptive_ctrl.viz import viewer
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = ROOT / "studies"

@@ -195,7 +195,7 @@ def test_kernel_module_works_without_a_writable_cache_folder(tmp_path):
         "for cls in caching.CacheImpl._locator_classes:\n"
         "    cls.from_function = classmethod(lambda cls, function, source: None)\n"
         "from adaptive_ctrl.control import _kernel\n"
-        "from adaptive_ctrl import _rk4_kernel\n"
+        "from adaptive_ctrl.sim import _rk4_kernel\n"
         "assert type(_kernel.parameter_size._cache).__name__ == 'NullCache'\n"
         "n = 2\n"
         "ints = np.zeros(_kernel.H_LEN, dtype=np.int64)\n"

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import adaptive_ctrl as ac
-from adaptive_ctrl import loop as loop_module
 from adaptive_ctrl.control.base import Controller
 from adaptive_ctrl.exceptions import SensorError, ShapeError, SimulationDiverged, SimulationError
+from adaptive_ctrl.sim import loop as loop_module
 from adaptive_ctrl.sim.simulator import _stable_substeps
 
 T = 1e-3

@@ -129,7 +129,7 @@ def test_meshes_of_the_copy_resolve_from_any_folder(tmp_path):
     ]
     copy = load_arm(out, locked_joints=_FINGERS)
     assert copy.n == panda.n == 7
-    from adaptive_ctrl.viz.viewer import _urdf_geometry
+    from adaptive_ctrl.viz.scene import _urdf_geometry
 
     assert _urdf_geometry(copy)[1].ngeoms == len(meshes)
 

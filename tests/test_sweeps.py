@@ -357,8 +357,8 @@ def test_an_unreachable_scheduler_is_a_package_error_soon(tmp_path, monkeypatch)
     import socket
     import time
 
-    from adaptive_ctrl import sweeps
     from adaptive_ctrl.exceptions import SchedulerError
+    from adaptive_ctrl.studies import sweeps
 
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))

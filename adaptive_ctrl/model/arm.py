@@ -63,7 +63,7 @@ def _robots_root() -> Path:
             return installed
     except (ModuleNotFoundError, TypeError):  # pragma: no cover - exotic importers
         pass
-    return Path(__file__).resolve().parent.parent / "robots"
+    return Path(__file__).resolve().parents[2] / "robots"
 
 
 def bundled_robots() -> tuple[str, ...]:
