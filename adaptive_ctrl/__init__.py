@@ -1,9 +1,14 @@
 """adaptive_ctrl: adaptive backstepping control of robot arms through actuator dynamics.
 
 The public surface: load an arm, build its non-minimal model, pick an actuator, a controller and a
-trajectory, and :func:`simulate` the closed loop into a :class:`Result`. The meshcat viewer lives
-in :mod:`adaptive_ctrl.viz.viewer` (optional extra ``viewer``) and is not imported here;
-:class:`MujocoPlant` (optional extra ``mujoco``) imports MuJoCo only when one is built.
+trajectory, and :func:`simulate` the closed loop into a :class:`Result`. The names come from the
+package's layers, each a folder that imports only those below it: :mod:`adaptive_ctrl.model`
+(the arm, its non-minimal model, actuators, physical parameters), :mod:`adaptive_ctrl.control`
+(the controller protocol, (a), (b) and the baselines), :mod:`adaptive_ctrl.sim` (references,
+plants, sensors, the simulator and its Result), :mod:`adaptive_ctrl.viz` (figures and the meshcat
+viewer, optional extra ``viewer``, not imported here) and :mod:`adaptive_ctrl.studies` (study
+files and sweeps). :class:`MujocoPlant` (optional extra ``mujoco``) imports MuJoCo only when one
+is built.
 
 The names below are imported when first used (PEP 562), so that ``import adaptive_ctrl`` and the
 ``adaptive-ctrl --help`` command do not load Pinocchio, SciPy and numba until they are needed.
