@@ -27,8 +27,7 @@ from collections.abc import Callable
 import numpy as np
 import pinocchio as pin
 
-from adaptive_ctrl.model.arm import load_arm
-from adaptive_ctrl.model.nonminimal import NonMinimalModel, kinematic_model
+from adaptive_ctrl.model import NonMinimalModel, kinematic_model, load_arm
 
 ROBOTS = ("paper_2dof", "double_pendulum", "ur5", "panda", "kinova", "xarm7")
 POOL = 64  # distinct configurations cycled through

@@ -27,14 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from adaptive_ctrl.control import compiled
-from adaptive_ctrl.control.baselines import ComputedTorque
-from adaptive_ctrl.model.actuators import Actuator
-from adaptive_ctrl.model.arm import load_arm
-from adaptive_ctrl.model.nonminimal import NonMinimalModel
-from adaptive_ctrl.sim.plant import Plant
-from adaptive_ctrl.sim.simulator import simulate
-from adaptive_ctrl.sim.trajectories import Sinusoids
+from adaptive_ctrl.control import ComputedTorque, compiled
+from adaptive_ctrl.model import Actuator, NonMinimalModel, load_arm
+from adaptive_ctrl.sim import Plant, Sinusoids, simulate
 from adaptive_ctrl.studies import paper_study
 
 sys.path.insert(0, str(Path(__file__).parent))
