@@ -245,11 +245,11 @@ def test_rk4_applied_equals_the_generic_rk4_with_and_without_its_compiled_stages
     reference = rk4(plant.held_input(u), 0.0, x, 1e-3, 2)
     compiled = plant.rk4_applied(0.0, x, u, 1e-3, 2)
     np.testing.assert_allclose(compiled, reference, rtol=1e-13, atol=1e-13)
-    import adaptive_ctrl
+    import adaptive_ctrl.sim
     import adaptive_ctrl.sim.plant as plant_module
 
     monkeypatch.setitem(sys.modules, "adaptive_ctrl.sim._rk4_kernel", None)  # the import fails
-    monkeypatch.delattr(adaptive_ctrl, "_rk4_kernel", raising=False)
+    monkeypatch.delattr(adaptive_ctrl.sim, "_rk4_kernel", raising=False)
     fresh = functools.cache(plant_module._rk4_stages.__wrapped__)  # not the cached import
     monkeypatch.setattr(plant_module, "_rk4_stages", fresh)
     plain = Plant(arm, actuator, damping=0.0, friction=0.0)
