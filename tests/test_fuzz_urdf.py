@@ -13,8 +13,7 @@ import io
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 from adaptive_ctrl.cli import main
 from adaptive_ctrl.exceptions import AdaptiveCtrlError

@@ -29,7 +29,7 @@ FACADE = 7  # adaptive_ctrl/__init__.py
 
 
 def module_name(path: Path) -> str:
-    parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+    parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)  # __init__.pyi too
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
@@ -80,7 +80,8 @@ def upward_imports(module: str, source: str, is_package: bool = False) -> list[s
 
 
 def package_files() -> list[Path]:
-    return sorted(PACKAGE.rglob("*.py"))
+    """Every module of the package, and the stubs that list each layer's public names."""
+    return sorted([*PACKAGE.rglob("*.py"), *PACKAGE.rglob("*.pyi")])
 
 
 def test_every_module_sits_in_a_layer():
@@ -94,9 +95,10 @@ def test_every_module_sits_in_a_layer():
 def test_no_module_imports_a_layer_above_its_own():
     problems = []
     for path in package_files():
-        if path == PACKAGE / "__init__.py":
+        if path.parent == PACKAGE and path.stem == "__init__":
             continue
-        problems += upward_imports(module_name(path), path.read_text(), path.name == "__init__.py")
+        is_package = path.stem == "__init__"
+        problems += upward_imports(module_name(path), path.read_text(), is_package)
     assert problems == []
 
 
@@ -118,11 +120,13 @@ def test_the_check_sees_an_upward_import():
 
 
 @pytest.mark.parametrize("layer", LAYERS)
-def test_importing_a_layer_loads_nothing_above_it(layer):
-    """At run time, importing a layer (its whole public API) loads no module of a higher layer."""
+def test_using_a_layer_loads_nothing_above_it(layer):
+    """At run time, every public name of a layer loads no module of a higher layer."""
     code = (
-        "import sys\n"
-        f"import adaptive_ctrl.{layer}\n"
+        "import sys, importlib\n"
+        f"layer = importlib.import_module('adaptive_ctrl.{layer}')\n"
+        "for name in layer.__all__:\n"
+        "    getattr(layer, name)\n"
         "print('\\n'.join(m for m in sys.modules if m.startswith('adaptive_ctrl.')))\n"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
@@ -133,15 +137,28 @@ def test_importing_a_layer_loads_nothing_above_it(layer):
     assert above == []
 
 
+def test_importing_the_package_or_a_layer_loads_no_heavy_library():
+    """The names are imported when first used: ``import adaptive_ctrl.sim`` loads no Pinocchio."""
+    heavy = ("pinocchio", "numba", "scipy", "pydantic", "matplotlib", "pandas")
+    code = (
+        "import sys\n"
+        f"import adaptive_ctrl, {', '.join(f'adaptive_ctrl.{layer}' for layer in LAYERS)}\n"
+        f"print([m for m in {heavy!r} if m in sys.modules])\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
+
+
 @pytest.mark.parametrize("layer", LAYERS)
 def test_each_layer_names_its_public_api(layer):
-    """A layer's ``__all__`` is sorted, and every name in it exists."""
+    """A layer says what it holds, and every name its stub lists exists."""
     module = importlib.import_module(f"adaptive_ctrl.{layer}")
     assert module.__doc__ and len(module.__doc__) > 200
-    names = module.__all__
-    assert names == sorted(names, key=lambda s: (not s.isupper(), s))
-    missing = [name for name in names if not hasattr(module, name)]
+    assert (PACKAGE / layer / "__init__.pyi").exists()
+    missing = [name for name in module.__all__ if not hasattr(module, name)]
     assert missing == []
+    assert len(module.__all__) >= 5
 
 
 def test_the_package_exports_each_name_from_its_layer():
@@ -165,7 +182,7 @@ def test_the_readme_architecture_names_every_module():
     readme = (ROOT / "README.md").read_text()
     section = readme.split("## Architecture", 1)[1].split("\n## ", 1)[0]
     missing = []
-    for path in package_files():
+    for path in sorted(PACKAGE.rglob("*.py")):
         relative = path.relative_to(PACKAGE).as_posix()
         if path.name == "__init__.py" and path.parent == PACKAGE:
             continue

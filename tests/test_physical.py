@@ -6,8 +6,7 @@ import functools
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from hypothesis import given, settings, strategies as st
 
 import adaptive_ctrl
 from adaptive_ctrl.exceptions import GainError, ParameterError, ShapeError

@@ -9,28 +9,7 @@ variant (b); :class:`ComputedTorque`, :class:`SlotineLi` and :class:`PDGravity` 
 :func:`lyapunov_terms` and :func:`gain_condition` the paper's Lyapunov analysis of a run.
 """
 
-from .backstepping import (
-    ObserverBacksteppingController,
-    ObserverInitialState,
-    TorqueSensingBacksteppingController,
-)
-from .base import Controller, Measurement, Reference
-from .baselines import ComputedTorque, PDGravity, SlotineLi
-from .gains import BacksteppingGains
-from .lyapunov import GainConditionReport, gain_condition, lyapunov_terms
+import lazy_loader
 
-__all__ = [
-    "BacksteppingGains",
-    "ComputedTorque",
-    "Controller",
-    "GainConditionReport",
-    "Measurement",
-    "ObserverBacksteppingController",
-    "ObserverInitialState",
-    "PDGravity",
-    "Reference",
-    "SlotineLi",
-    "TorqueSensingBacksteppingController",
-    "gain_condition",
-    "lyapunov_terms",
-]
+# The names listed in __init__.pyi, imported when first used.
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)

@@ -8,30 +8,7 @@ friction; :class:`PhysicalSet` the physically consistent parameters; :func:`mode
 model against Pinocchio's own algorithms.
 """
 
-from . import urdf
-from .actuators import Actuator
-from .arm import Arm, InertiaReport, audit_inertia, bundled_robots, load_arm, modified_urdf
-from .checks import ModelCheck, model_checks
-from .friction import JointFriction
-from .nonminimal import BlockDiagonal, NonMinimalModel, kinematic_model
-from .physical import PhysicalSet, natural_rate, natural_step
+import lazy_loader
 
-__all__ = [
-    "Actuator",
-    "Arm",
-    "BlockDiagonal",
-    "InertiaReport",
-    "JointFriction",
-    "ModelCheck",
-    "NonMinimalModel",
-    "PhysicalSet",
-    "audit_inertia",
-    "bundled_robots",
-    "kinematic_model",
-    "load_arm",
-    "model_checks",
-    "modified_urdf",
-    "natural_rate",
-    "natural_step",
-    "urdf",
-]
+# The names listed in __init__.pyi, imported when first used.
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)

@@ -9,55 +9,7 @@ or continuous-time loop into a :class:`Result`; :class:`ControlLoop` is that loo
 plant, for another simulator or a robot.
 """
 
-from .excitation import (
-    FourierTrajectory,
-    exciting_trajectory,
-    fourier_candidates,
-    identifiable,
-    identification_regressor,
-    parameter_scale,
-    regressor_condition,
-)
-from .loop import ControlLoop, LoopTiming
-from .mujoco_plant import MujocoPlant, Table
-from .plant import Payload, Plant, PlantProtocol
-from .results import Result
-from .sensors import Channel, Sensors
-from .simulator import simulate
-from .trajectories import (
-    FunctionTrajectory,
-    Hold,
-    PaperTrajectory,
-    Sinusoids,
-    SplineTrajectory,
-    Trajectory,
-    random_spline,
-)
+import lazy_loader
 
-__all__ = [
-    "Channel",
-    "ControlLoop",
-    "FourierTrajectory",
-    "FunctionTrajectory",
-    "Hold",
-    "LoopTiming",
-    "MujocoPlant",
-    "PaperTrajectory",
-    "Payload",
-    "Plant",
-    "PlantProtocol",
-    "Result",
-    "Sensors",
-    "Sinusoids",
-    "SplineTrajectory",
-    "Table",
-    "Trajectory",
-    "exciting_trajectory",
-    "fourier_candidates",
-    "identifiable",
-    "identification_regressor",
-    "parameter_scale",
-    "random_spline",
-    "regressor_condition",
-    "simulate",
-]
+# The names listed in __init__.pyi, imported when first used.
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)

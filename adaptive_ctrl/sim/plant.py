@@ -42,8 +42,7 @@ import numpy as np
 import pinocchio as pin
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg.blas import daxpy as _daxpy
-from scipy.linalg.blas import dcopy as _dcopy
+from scipy.linalg.blas import daxpy as _daxpy, dcopy as _dcopy
 
 from ..exceptions import ShapeError, SimulationError
 from ..model.actuators import Actuator

@@ -8,56 +8,7 @@ objects of the layers below; :func:`paper_study` and :func:`any_arm_study` are t
 stored as it completes.
 """
 
-from .presets import ANY_ARM_CONTROLLERS, FIXED_BASE_ARMS, PAPER_Q0, any_arm_study, paper_study
-from .schema import study_json_schema
-from .study import BuiltStudy, Study, write_atomic
-from .sweeps import (
-    Sweep,
-    SweepRun,
-    any_arm_figure,
-    any_arm_sweep,
-    any_arm_table,
-    count_stored,
-    noise_figures,
-    noise_sensitivity,
-    noise_summary,
-    run_studies,
-    run_sweep,
-)
-from .tables import (
-    compare_paper,
-    identical_runs,
-    iter_flat_metrics,
-    paper_table_markdown,
-    parameter_metrics,
-    summary_metrics,
-)
+import lazy_loader
 
-__all__ = [
-    "ANY_ARM_CONTROLLERS",
-    "FIXED_BASE_ARMS",
-    "PAPER_Q0",
-    "BuiltStudy",
-    "Study",
-    "Sweep",
-    "SweepRun",
-    "any_arm_figure",
-    "any_arm_study",
-    "any_arm_sweep",
-    "any_arm_table",
-    "compare_paper",
-    "count_stored",
-    "identical_runs",
-    "iter_flat_metrics",
-    "noise_figures",
-    "noise_sensitivity",
-    "noise_summary",
-    "paper_study",
-    "paper_table_markdown",
-    "parameter_metrics",
-    "run_studies",
-    "run_sweep",
-    "study_json_schema",
-    "summary_metrics",
-    "write_atomic",
-]
+# The names listed in __init__.pyi, imported when first used.
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)

@@ -7,31 +7,7 @@ paper's Figs. 1-3 and more (:func:`plot_result`); :func:`replay`, :func:`export_
 when one of them is called).
 """
 
-from .plotting import (
-    fig_control_inputs,
-    fig_lyapunov,
-    fig_parameter_error,
-    fig_torque_estimation_error,
-    fig_tracking_errors,
-    plot_comparison,
-    plot_result,
-    plot_sweep,
-    save_figure,
-)
-from .viewer import LiveView, Replay, export_html, replay
+import lazy_loader
 
-__all__ = [
-    "LiveView",
-    "Replay",
-    "export_html",
-    "fig_control_inputs",
-    "fig_lyapunov",
-    "fig_parameter_error",
-    "fig_torque_estimation_error",
-    "fig_tracking_errors",
-    "plot_comparison",
-    "plot_result",
-    "plot_sweep",
-    "replay",
-    "save_figure",
-]
+# The names listed in __init__.pyi, imported when first used.
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)
