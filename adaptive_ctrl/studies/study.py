@@ -46,8 +46,8 @@ turned into objects by :meth:`Study.build`. A study file looks like::
 Every key is checked (the sections are the pydantic models of :mod:`adaptive_ctrl.studies.schema`):
 an unknown key or a bad value raises :class:`~adaptive_ctrl.exceptions.StudyError` naming its
 dotted path (``controller.gains.K_s``) and what is allowed. :func:`study_json_schema` is the JSON
-Schema of a study file (``adaptive-ctrl schema``). :func:`paper_study` is the paper's Section V
-as a study.
+Schema of a study file (``adaptive-ctrl schema``). The bundled studies are in
+:mod:`~adaptive_ctrl.studies.presets`, the metrics of a run in :mod:`~adaptive_ctrl.studies.tables`.
 """
 
 from __future__ import annotations

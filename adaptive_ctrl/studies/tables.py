@@ -1,4 +1,11 @@
-"""Metrics of a run and the paper's comparison table."""
+"""The metrics of a run and the paper's comparison table.
+
+:func:`summary_metrics` gives a run's tracking error, torque error, input and chatter over a time
+window, :func:`parameter_metrics` its parameter estimates against the true values, and
+:func:`compare_paper` with :func:`paper_table_markdown` the table of the paper's Section V for
+controllers (a) and (b). :func:`iter_flat_metrics` flattens nested metrics into the columns of a
+sweep.
+"""
 
 from __future__ import annotations
 
