@@ -18,11 +18,11 @@ from typing import Any
 import numpy as np
 
 from ..model.arm import Arm
-from .scene import _meshcat
+from .scene import load_meshcat
 
 
 # -- overlays and the page -------------------------------------------------------------------
-def _overlay_png(
+def overlay_png(
     t: np.ndarray, overlays: Mapping[str, np.ndarray], joint_names: Sequence[str]
 ) -> tuple[bytes, float, float]:
     """Per-joint plot of the overlays against t, as PNG bytes and the axes' x extent (0..1)."""
@@ -144,12 +144,12 @@ var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
 
 @functools.cache
 def _meshcat_js() -> str:
-    path = Path(_meshcat().__file__).parent / "viewer" / "dist" / "main.min.js"
+    path = Path(load_meshcat().__file__).parent / "viewer" / "dist" / "main.min.js"
     text = path.read_text(encoding="utf-8")
     return text.replace("</script", "<\\/script")
 
 
-def _page(
+def page_html(
     commands: Sequence[bytes],
     *,
     title: str,
@@ -159,6 +159,11 @@ def _page(
     duration: float,
     overlay: tuple[bytes, float, float] | None,
 ) -> str:
+    """The whole page of a recorded scene, as one HTML string.
+
+    It holds meshcat's JavaScript, the recorded ``commands``, the caption and legend, and the
+    overlay plot if any (PNG bytes, then the x range of its axes as fractions of its width).
+    """
     block = ""
     if overlay is not None:
         png, x0, x1 = overlay
@@ -182,7 +187,8 @@ def _page(
     )
 
 
-def _legend(arm: Arm, *, ghost: bool, trace: bool, overlays: Mapping[str, Any]) -> str:
+def legend_text(arm: Arm, *, ghost: bool, trace: bool, overlays: Mapping[str, Any]) -> str:
+    """What each thing in the scene is, in one line of plain text."""
     parts = ["Solid: the arm at q."]
     if ghost:
         parts.append("Translucent green: the desired motion q_d.")

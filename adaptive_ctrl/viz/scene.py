@@ -29,17 +29,17 @@ GHOST_PATH = f"{SCENE_PATH}/ghost"
 TRACE_PATH = f"{SCENE_PATH}/trace"
 
 _GHOST_RGBA = (0.15, 0.75, 0.3, 0.3)
-_TRACE_RGB = (0.85, 0.15, 0.1)
-_DESIRED_TRACE_RGB = (0.1, 0.55, 0.2)
+TRACE_RGB = (0.85, 0.15, 0.1)
+DESIRED_TRACE_RGB = (0.1, 0.55, 0.2)
 _SKELETON_LINK_RGBA = (0.3, 0.45, 0.75, 1.0)
 _SKELETON_JOINT_RGBA = (0.25, 0.25, 0.28, 1.0)
 _FOV_DEG = 75.0  # vertical field of view of meshcat's default camera
-_MAX_TRACE_POINTS = 5000
-_MAX_FRAMING_SAMPLES = 100
+MAX_TRACE_POINTS = 5000
+MAX_FRAMING_SAMPLES = 100
 
 
 # -- optional dependency ---------------------------------------------------------------------
-def _meshcat() -> Any:
+def load_meshcat() -> Any:
     """Import meshcat, or raise MissingExtraError with the install hint."""
     try:
         with warnings.catch_warnings():
@@ -171,7 +171,7 @@ def _skeleton(model: Any, end_frame: str) -> Any:
     return geometry
 
 
-class _ArmGeometry:
+class ArmGeometry:
     """The arm's kinematic model with the geometry the viewer draws, placed by that model."""
 
     def __init__(self, arm: Arm) -> None:
@@ -272,10 +272,10 @@ def _up_rotation(gravity: np.ndarray) -> np.ndarray:
 
 
 # -- the scene -------------------------------------------------------------------------------
-class _Scene:
+class Scene:
     """The arm, its ghost and the traced paths in one meshcat visualizer."""
 
-    def __init__(self, vis: Any, geometry: _ArmGeometry, *, ghost: bool) -> None:
+    def __init__(self, vis: Any, geometry: ArmGeometry, *, ghost: bool) -> None:
         from pinocchio.visualize import MeshcatVisualizer
 
         self.vis = vis
@@ -305,7 +305,7 @@ class _Scene:
         import coal
         from pinocchio.visualize.meshcat_visualizer import loadMesh
 
-        mg = _meshcat().geometry
+        mg = load_meshcat().geometry
         nodes = []
         self.ghost_scales = []
         for obj in self.geometry.ghost.geometryObjects:
@@ -375,7 +375,7 @@ class _Scene:
 
     def line(self, name: str, points: np.ndarray, rgb: Sequence[float]) -> None:
         """Draw the polyline ``points`` (M, 3) [m] at ``TRACE_PATH/name``."""
-        mg = _meshcat().geometry
+        mg = load_meshcat().geometry
         self.vis[f"{TRACE_PATH}/{name}"].set_object(
             mg.Line(
                 mg.PointsGeometry(np.ascontiguousarray(points.T, dtype=np.float32)),
@@ -385,7 +385,7 @@ class _Scene:
 
     def animation(self, t: np.ndarray, q: np.ndarray, q_d: np.ndarray | None, fps: float) -> Any:
         """A meshcat Animation of the arm (and ghost) over t, resampled at fps, in real time."""
-        animation = _meshcat().animation
+        animation = load_meshcat().animation
         duration = float(t[-1] - t[0])
         frames = [float(k) for k in range(int(math.floor(duration * fps + 1e-9)) + 1)]
         if frames[-1] / fps < duration - 1e-9:
@@ -418,7 +418,8 @@ class _Scene:
         return anim
 
 
-def _decimate(rows: np.ndarray, limit: int) -> np.ndarray:
+def decimate(rows: np.ndarray, limit: int) -> np.ndarray:
+    """At most ``limit`` rows, evenly spaced, the first and the last kept."""
     if rows.shape[0] <= limit:
         return rows
     idx = np.unique(np.linspace(0, rows.shape[0] - 1, limit).round().astype(int))
@@ -426,7 +427,7 @@ def _decimate(rows: np.ndarray, limit: int) -> np.ndarray:
 
 
 # -- recording the command stream ------------------------------------------------------------
-class _Recorder:
+class Recorder:
     """A meshcat window that keeps the scene as meshcat's server does, and forwards commands.
 
     Passed as the ``window`` of a ``meshcat.Visualizer``, it sees every command: it keeps, per

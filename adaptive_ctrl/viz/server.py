@@ -8,7 +8,7 @@ import subprocess
 import threading
 from typing import Any, Self
 
-from .scene import _meshcat
+from .scene import load_meshcat
 
 
 # -- a meshcat server ------------------------------------------------------------------------
@@ -17,11 +17,11 @@ def _drain(stream: Any) -> None:
         pass
 
 
-class _Server:
+class Server:
     """A meshcat server on localhost (a subprocess), stopped by :meth:`close`."""
 
     def __init__(self) -> None:
-        meshcat = _meshcat()
+        meshcat = load_meshcat()
         with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints the URL
             self.window = meshcat.visualizer.ViewerWindow(
                 zmq_url=None, start_server=True, server_args=[]
@@ -55,10 +55,10 @@ class _Server:
                 stream.close()
 
 
-def _connect(viewer: Any) -> tuple[_Server | None, Any]:
+def connect(viewer: Any) -> tuple[Server | None, Any]:
     """A window to draw in: the given visualizer's, or that of a new server."""
     if viewer is None:
-        server = _Server()
+        server = Server()
         return server, server.window
     window = getattr(viewer, "window", None)
     if window is None or not hasattr(window, "send"):
@@ -67,7 +67,7 @@ def _connect(viewer: Any) -> tuple[_Server | None, Any]:
 
 
 # -- replay ----------------------------------------------------------------------------------
-class _OwnsServer:
+class OwnsServer:
     """A context manager that stops the meshcat server it started (a given viewer keeps running)."""
 
     _server: Any = None

@@ -44,24 +44,24 @@ import numpy as np
 
 from ..exceptions import RobotLoadError, SensorError, ShapeError
 from ..model.arm import Arm, load_arm
-from .page import _legend, _overlay_png, _page
+from .page import legend_text, overlay_png, page_html
 from .scene import (
-    _DESIRED_TRACE_RGB,
-    _MAX_FRAMING_SAMPLES,
-    _MAX_TRACE_POINTS,
-    _TRACE_RGB,
+    DESIRED_TRACE_RGB,
     GHOST_PATH,
     INSTALL_HINT,
+    MAX_FRAMING_SAMPLES,
+    MAX_TRACE_POINTS,
     ROBOT_PATH,
     SCENE_PATH,
     TRACE_PATH,
-    _ArmGeometry,
-    _decimate,
-    _meshcat,
-    _Recorder,
-    _Scene,
+    TRACE_RGB,
+    ArmGeometry,
+    Recorder,
+    Scene,
+    decimate,
+    load_meshcat,
 )
-from .server import _connect, _OwnsServer, _Server
+from .server import OwnsServer, Server, connect
 
 __all__ = [
     "GHOST_PATH",
@@ -230,7 +230,7 @@ class _Motion:
         return float(self.t[-1] - self.t[0])
 
 
-class Replay(_OwnsServer):
+class Replay(OwnsServer):
     """A run replayed in meshcat: the page of a meshcat server, and the same scene as HTML.
 
     Build one with :func:`replay`. The animation runs at real time (the slider shows the time
@@ -248,8 +248,8 @@ class Replay(_OwnsServer):
         *,
         arm: Arm,
         visualizer: Any,
-        recorder: _Recorder,
-        server: _Server | None,
+        recorder: Recorder,
+        server: Server | None,
         t0: float,
         duration: float,
         overlay: tuple[bytes, float, float] | None,
@@ -284,7 +284,7 @@ class Replay(_OwnsServer):
             The page: meshcat's JavaScript, the scene commands (meshes included) and the
             animation inlined, the overlay plot (if any) beside the 3-D view.
         """
-        return _page(
+        return page_html(
             self._recorder.commands(),
             title=title or f"{self.arm.name} replay",
             caption=self.arm.name,
@@ -327,40 +327,38 @@ def _build(
     viewer: Any,
     offline: bool,
 ) -> Replay:
-    meshcat = _meshcat()
+    meshcat = load_meshcat()
     if not (isinstance(fps, int | float) and math.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be a positive number of frames per second; got {fps!r}.")
     the_arm = _as_arm(arm, result)
     motion = _Motion(the_arm, result, t, q, q_d, overlays, ghost)
-    geometry = _ArmGeometry(the_arm)
-    server, forward = (None, None) if offline else _connect(viewer)
+    geometry = ArmGeometry(the_arm)
+    server, forward = (None, None) if offline else connect(viewer)
     try:
-        recorder = _Recorder(forward)
+        recorder = Recorder(forward)
         vis = meshcat.Visualizer(window=recorder)
-        scene = _Scene(vis, geometry, ghost=motion.q_d is not None)
-        framing = [_decimate(motion.q, _MAX_FRAMING_SAMPLES)]
+        scene = Scene(vis, geometry, ghost=motion.q_d is not None)
+        framing = [decimate(motion.q, MAX_FRAMING_SAMPLES)]
         if motion.q_d is not None:
-            framing.append(_decimate(motion.q_d, _MAX_FRAMING_SAMPLES))
+            framing.append(decimate(motion.q_d, MAX_FRAMING_SAMPLES))
         scene.frame(geometry.framing_points(np.vstack(framing)))
         scene.pose(motion.q[0])
         if motion.q_d is not None:
             scene.pose(motion.q_d[0], ghost=True)
         if trace:
             scene.line(
-                "actual", geometry.end_positions(_decimate(motion.q, _MAX_TRACE_POINTS)), _TRACE_RGB
+                "actual", geometry.end_positions(decimate(motion.q, MAX_TRACE_POINTS)), TRACE_RGB
             )
             if motion.q_d is not None:
-                desired = geometry.end_positions(_decimate(motion.q_d, _MAX_TRACE_POINTS))
-                scene.line("desired", desired, _DESIRED_TRACE_RGB)
+                desired = geometry.end_positions(decimate(motion.q_d, MAX_TRACE_POINTS))
+                scene.line("desired", desired, DESIRED_TRACE_RGB)
         vis.set_animation(
             scene.animation(motion.t, motion.q, motion.q_d, float(fps)), play=autoplay
         )
         overlay = (
-            _overlay_png(motion.t, motion.overlays, the_arm.joint_names)
-            if motion.overlays
-            else None
+            overlay_png(motion.t, motion.overlays, the_arm.joint_names) if motion.overlays else None
         )
-        legend = _legend(
+        legend = legend_text(
             the_arm, ghost=motion.q_d is not None, trace=trace, overlays=motion.overlays
         )
     except BaseException:
@@ -509,7 +507,7 @@ def export_html(
 
 
 # -- live view -------------------------------------------------------------------------------
-class LiveView(_OwnsServer):
+class LiveView(OwnsServer):
     """The arm drawn live in meshcat while a simulation runs.
 
     ``LiveView(arm)`` starts a meshcat server on localhost (see :attr:`url`); each
@@ -540,15 +538,15 @@ class LiveView(_OwnsServer):
         open_browser: bool = False,
         trace_points: int = 2000,
     ) -> None:
-        meshcat = _meshcat()
+        meshcat = load_meshcat()
         if trace_points < 2:
             raise ValueError(f"trace_points must be >= 2; got {trace_points!r}.")
         self.arm = _as_arm(arm, None)
-        self._geometry = _ArmGeometry(self.arm)
-        self._server, window = _connect(viewer)
+        self._geometry = ArmGeometry(self.arm)
+        self._server, window = connect(viewer)
         try:
             self._vis = meshcat.Visualizer(window=window)
-            self._scene = _Scene(self._vis, self._geometry, ghost=ghost)
+            self._scene = Scene(self._vis, self._geometry, ghost=ghost)
             rng = np.random.default_rng(0)
             samples = [self.arm.neutral()] + [self.arm.random_configuration(rng) for _ in range(32)]
             self._scene.frame(self._geometry.framing_points(np.array(samples)))
@@ -603,7 +601,7 @@ class LiveView(_OwnsServer):
             self._trace.append(self._geometry.end_positions(q_arr[None, :])[0])
             del self._trace[: -self._trace_points]
             if len(self._trace) >= 2:
-                self._scene.line("actual", np.array(self._trace), _TRACE_RGB)
+                self._scene.line("actual", np.array(self._trace), TRACE_RGB)
         self.time = float(t)
         self.updates += 1
 
