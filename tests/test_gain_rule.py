@@ -41,6 +41,10 @@ def test_rule_weights_by_the_nominal_inertia(kinova):
     assert gains.Gamma1[0] == pytest.approx(0.1 * theta[0] ** 2)
     mean = (theta[1] + theta[4] + theta[6]) / 3.0
     assert gains.Gamma1[2] == pytest.approx(0.1 * mean**2)  # Ixy, zero in the URDF
+    # No disturbance estimate unless asked for; asked for, it settles at that rate on every joint.
+    assert gains.Gamma_d is None
+    with_d = ac.BacksteppingGains.for_arm(model, actuator, theta_nominal=theta, disturbance=3.0)
+    np.testing.assert_allclose(with_d.Gamma_d, 3.0**2 * m_q)
 
 
 def test_rule_on_an_arm_with_a_rotor_row_of_zero_armature():
@@ -195,3 +199,36 @@ def test_adapted_friction_stays_physical():
     assert estimates.max() > 0.0  # some estimates moved up ...
     held = (estimates[1:] == 0.0) & (estimates[:-1] == 0.0)
     assert held.any()  # ... and some were pushed below zero and held there
+
+
+def test_disturbance_estimate_absorbs_a_constant_torque_the_model_misses():
+    """An actuator drift h the controller does not know is a constant joint torque.
+
+    The true actuator tau_dot = A tau + D u + h settles tau at -A^-1 h = [0.5, -0.3] N m above
+    what controller (a)'s torque observer believes (A = -20 pi I, h = 20 pi [0.5, -0.3]). At an
+    equilibrium of d_hat_dot = -Gamma_d (s_q + J+ v_t) only the sum s_q + J+ v_t vanishes, so
+    d_hat carries most of the offset, not all of it (the observer's (K_s - K_o2) s_q term takes
+    the rest): d_hat ends within 20 % of -[0.5, -0.3], and the tracking error is at least ten
+    times smaller than without the estimate. Masses known (an adapted mass would absorb part of
+    a constant torque through gravity).
+    """
+    arm = ac.load_arm("paper_2dof")
+    model = ac.NonMinimalModel(arm)
+    believed = ac.Actuator.paper()
+    offset = np.array([0.5, -0.3])
+    true = ac.Actuator(believed.A, believed.D, -believed.A @ offset)
+    reference = ac.Sinusoids([1.0, 0.5], 0.1, 0.5)
+    errors = {}
+    for disturbance in (None, 3.0):
+        gains = ac.BacksteppingGains.for_arm(
+            model, believed, adapted=[], position_observer=2.0, disturbance=disturbance
+        )
+        controller = ac.ObserverBacksteppingController(model, believed, gains, adapted=[])
+        result = ac.simulate(
+            arm, true, controller, reference, duration=8.0, progress=False,
+            initial_state={"q": [1.0, 0.5]},
+        )  # fmt: skip
+        errors[disturbance] = result.metrics(window=(6.0, 8.0))["rms_e_q_norm"]
+        if disturbance is not None:
+            np.testing.assert_allclose(result.signals["d_hat"][-1], -offset, rtol=0.2)
+    assert errors[3.0] < 0.1 * errors[None], errors

@@ -41,6 +41,8 @@ OPTIONS = [
     {"rho_velocity": "measured"},
     {"discretization": "euler", "observer": "paper"},
     {"discretization": "euler"},
+    {"disturbance": 3.0},
+    {"disturbance": 3.0, "observer": "paper", "friction": "adapt", "adapted": "all"},
 ]
 CLASSES = (ObserverBacksteppingController, TorqueSensingBacksteppingController)
 
@@ -59,6 +61,14 @@ def _relative(a, b):
 
 def _pair(cls, model, actuator, **options):
     nominal = model.true_parameters() * 1.2
+    if "disturbance" in options:  # the rule's gains with the joint-torque disturbance estimate
+        options["gains"] = BacksteppingGains.for_arm(
+            model,
+            actuator,
+            theta_nominal=nominal,
+            adapted=options.get("adapted", "masses"),
+            disturbance=options.pop("disturbance"),
+        )
     make = {
         kernel: cls(model, actuator, theta_nominal=nominal, kernel=kernel, **options)
         for kernel in ("numba", "numpy")
@@ -95,7 +105,7 @@ def test_kernel_matches_numpy(setup, cls, options):
         )
     else:
         actuator = Actuator.torque_source(n, 20 * np.pi, u_max=50.0)
-    compiled, oracle = _pair(cls, model, actuator, **options)
+    compiled, oracle = _pair(cls, model, actuator, **dict(options))
     assert compiled.kernel == "numba" and oracle.kernel == "numpy"
     for _ in range(3):
         meas, ref, x = _random_sample(arm, oracle, rng)

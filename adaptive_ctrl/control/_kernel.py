@@ -33,7 +33,7 @@ from .._numba import jit, jit_inlined
 # Header of the integer buffer I.
 H_N, H_DIM, H_NR, H_P, H_NPAR = 0, 1, 2, 3, 4
 H_SENSING, H_PAPER_OBSERVER, H_FRICTION, H_GYROSCOPIC, H_SEMI_IMPLICIT = 5, 6, 7, 8, 9
-H_RHO_MEASURED, H_SATURATE, H_LEN = 10, 11, 12
+H_RHO_MEASURED, H_SATURATE, H_DISTURBANCE, H_LEN = 10, 11, 12, 13
 FRICTION_NONE, FRICTION_NOMINAL, FRICTION_ADAPT = 0, 1, 2
 # Entries of a symmetric 3 x 3 tensor (row-major) as indices into (Ixx, Ixy, Ixz, Iyy, Iyz, Izz).
 _SYM = (0, 1, 2, 1, 3, 4, 2, 4, 5)
@@ -408,9 +408,9 @@ def _unpack(floats, matrices, blocks_in, ints, masks):
 
     ``floats`` (1-D): g0, theta_nominal, the rotor tails of K_s and K_o2, h_0, u_min, u_max, the
     friction b, f_c and v_c. ``matrices`` (zero-padded): the CoM levers (n, 3), K_L, K_o1, K_q,
-    P^-1, c1, A, D, D^-1, H_v, Gamma1 (p, p), Gamma_f (2n, 2n). ``blocks_in``: the 3 x 3 blocks
-    of K_s, then of K_o2. ``ints``: the header, then the adapted indices. ``masks``: the support
-    masks (all, strict). Indexing (not reshaping) keeps every view free.
+    P^-1, c1, A, D, D^-1, H_v, Gamma1 (p, p), Gamma_f (2n, 2n), Gamma_d (n, n). ``blocks_in``:
+    the 3 x 3 blocks of K_s, then of K_o2. ``ints``: the header, then the adapted indices.
+    ``masks``: the support masks (all, strict). Indexing (not reshaping) keeps every view free.
     """
     n, nr, p, npar = ints[H_N], ints[H_NR], ints[H_P], ints[H_NPAR]
     g0 = floats[0:3]
@@ -433,13 +433,14 @@ def _unpack(floats, matrices, blocks_in, ints, masks):
     P_inv, c1, A = matrices[4, :n, :n], matrices[5, :n, :n], matrices[6, :n, :n]
     D, D_inv, H_v = matrices[7, :n, :n], matrices[8, :n, :n], matrices[9, :n, :n]
     Gamma1, Gamma_f = matrices[10, :p, :p], matrices[11, : 2 * n, : 2 * n]
+    Gamma_d = matrices[12, :n, :n]
     K_s, K_o2 = blocks_in[: 2 * n], blocks_in[2 * n : 4 * n]
     adapted = ints[H_LEN : H_LEN + p]
     supp, strict = masks[0], masks[1]
     return (
         lever, g0, theta_nominal, K_L, K_o1, K_q, P_inv, c1, A, K_s, K_s_tail, K_o2, K_o2_tail,
         Gamma1, Gamma_f, D, D_inv, h0, H_v, u_min, u_max, friction_b, friction_fc, friction_vc,
-        adapted, supp, strict, o,
+        Gamma_d, adapted, supp, strict, o,
     )  # fmt: skip
 
 
@@ -460,24 +461,28 @@ def backstepping(floats, matrices, blocks_in, ints, masks, X, inp, place, jw, x_
         blocks_in: ditto.
         ints: ditto.
         masks: ditto.
-        X: the controller state [q_hat, w | v_hat, (tau_hat), theta_hat, (theta_f_hat)].
+        X: the controller state [q_hat, w | v_hat, (tau_hat), theta_hat, (theta_f_hat),
+            (d_hat)].
         inp: [t, dt, q, q_dot, tau_m, q_d, q_dot_d, q_ddot_d, q_dddot_d]; dt <= 0 asks for the
             continuous-time form.
         place: Pinocchio's joint placements [t_j, R_j] at q (3, 4n).
         jw: Pinocchio's world joint Jacobian at q (6, n).
         x_out: receives the next state (dt > 0) or the state derivative (dt <= 0).
         sig: receives the signal row (e_q, s, q_hat, v_hat, q_t, v_t, theta_hat, tau_d,
-            tau_d_dot, v_hat_dot, d_rho, e_q^T s_q, [theta_f_hat], tau_hat | tau_m, z1, u).
+            tau_d_dot, v_hat_dot, d_rho, e_q^T s_q, [theta_f_hat], [d_hat], tau_hat | tau_m, z1,
+            u).
     """
     (lever, g0, theta_nominal, K_L, K_o1, K_q, P_inv, c1, A, K_s, K_s_tail, K_o2, K_o2_tail,
      Gamma1, Gamma_f, D, D_inv, h0, H_v, u_min, u_max, friction_b, friction_fc, friction_vc,
-     adapted, supp, strict, _) = _unpack(floats, matrices, blocks_in, ints, masks)  # fmt: skip
+     Gamma_d, adapted, supp, strict, _
+     ) = _unpack(floats, matrices, blocks_in, ints, masks)  # fmt: skip
     n, dim, nr, p, npar = ints[H_N], ints[H_DIM], ints[H_NR], ints[H_P], ints[H_NPAR]
     sensing = ints[H_SENSING] != 0
     paper_observer = ints[H_PAPER_OBSERVER] != 0
     friction_mode = ints[H_FRICTION]
     gyroscopic = ints[H_GYROSCOPIC] != 0
     rho_measured = ints[H_RHO_MEASURED] != 0
+    disturbance = ints[H_DISTURBANCE] != 0
     dt = inp[1]
     semi_implicit = dt > 0.0 and ints[H_SEMI_IMPLICIT] != 0
     q = inp[2 : 2 + n]
@@ -522,6 +527,10 @@ def backstepping(floats, matrices, blocks_in, ints, masks, X, inp, place, jw, x_
         friction_b = X[o : o + n]
         friction_fc = X[o + n : o + 2 * n]
         o += 2 * n
+    o_disturbance = o
+    d_hat = X[o : o + n] if disturbance else X[0:0]
+    if disturbance:
+        o += n
     n_state = o
 
     # The signals that are logged live in the signal row itself.
@@ -553,6 +562,9 @@ def backstepping(floats, matrices, blocks_in, ints, masks, X, inp, place, jw, x_
     if friction_mode == FRICTION_ADAPT:
         sig[k : k + 2 * n] = X[o_friction : o_friction + 2 * n]
         k += 2 * n
+    if disturbance:
+        sig[k : k + n] = d_hat
+        k += n
     sig_tau = sig[k : k + n]
     z1 = sig[k + n : k + 2 * n]
     sig_u = sig[k + 2 * n : k + 3 * n]
@@ -628,6 +640,9 @@ def backstepping(floats, matrices, blocks_in, ints, masks, X, inp, place, jw, x_
     _gemv(tau_net, K_q, q_t, 1.0, 0.0)
     for i in range(n):
         tau_net[i] += tau_obs[i] - F_w[i]
+    if disturbance:  # the observer's torque less the disturbance estimate
+        for i in range(n):
+            tau_net[i] -= d_hat[i]
 
     # The observer (17), semi-implicit in its stiff terms (section 5).
     if not paper_observer:
@@ -767,6 +782,9 @@ def backstepping(floats, matrices, blocks_in, ints, masks, X, inp, place, jw, x_
     _gemtv(tau_d, J, f_d, 1.0, 0.0)
     for i in range(n):
         tau_d[i] += F_r[i]
+    if disturbance:
+        for i in range(n):
+            tau_d[i] += d_hat[i]
 
     # tau_d_dot, exactly (section 5).
     if rho_measured:
@@ -843,6 +861,15 @@ def backstepping(floats, matrices, blocks_in, ints, masks, X, inp, place, jw, x_
                 + np.tanh(q_dot_r[i] / friction_vc) * theta_f_hat_dot[n + i]
             )
 
+    d_hat_dot = np.empty(n)
+    if disturbance:
+        # -Gamma_d (s_q + q_dot - J+ v_hat): the friction law with the basis 1.
+        for i in range(n):
+            tmp_n[i] = s_q[i] + q_dot[i] - Jp_v_hat[i]
+        _gemv(d_hat_dot, Gamma_d, tmp_n, -1.0, 0.0)
+        for i in range(n):
+            tau_d_dot[i] += d_hat_dot[i]
+
     # The input (23) and the torque observer (18).
     _gemv(h_hat, H_v, q_dot, 1.0, 0.0)
     for i in range(n):
@@ -879,6 +906,8 @@ def backstepping(floats, matrices, blocks_in, ints, masks, X, inp, place, jw, x_
     x_dot[o_theta : o_theta + p] = theta_hat_dot
     if friction_mode == FRICTION_ADAPT:
         x_dot[o_friction : o_friction + 2 * n] = theta_f_hat_dot
+    if disturbance:
+        x_dot[o_disturbance : o_disturbance + n] = d_hat_dot
     if dt > 0.0:
         for k in range(n_state):
             x_out[k] = X[k] + dt * x_dot[k]

@@ -340,6 +340,8 @@ class _BacksteppingBase(Controller):
         sizes.append(("theta_hat", len(self.adapted_index)))
         if self.friction_mode == "adapt":
             sizes.append(("theta_f_hat", 2 * self.n))
+        if self.g.Gamma_d is not None:
+            sizes.append(("d_hat", self.n))
         if self.adapt_actuator:
             sizes.append(("theta_a_hat", self.actuator.n_parameters))
         layout, start = {}, 0
@@ -390,6 +392,8 @@ class _BacksteppingBase(Controller):
                 self.projection_stats.add(t0, distance)
         if self.friction_mode == "adapt":
             parts["theta_f_hat"] = self.friction_nominal.parameters
+        if self.g.Gamma_d is not None:
+            parts["d_hat"] = np.zeros(self.n)
         if self.adapt_actuator:
             parts["theta_a_hat"] = np.array(self.actuator.theta_a, dtype=float)
         return np.concatenate([parts[name] for name in self._layout])
@@ -568,6 +572,12 @@ class _BacksteppingBase(Controller):
         # q_dot would feed every torque error through 1/(M_q) of a light wrist. The friction's
         # slope is implicit in the digital update (it can be 1e5 1/s over a light wrist).
         tau_net = tau_obs + g.K_q @ q_t - friction.torque(w)
+        if g.Gamma_d is not None:
+            # The joint-torque disturbance estimate d_hat: the torque the model misses (friction,
+            # actuator gain and lag, payload, ...), resisting like friction (README, "How robust
+            # is my controller?").
+            d_hat = x_c[L["d_hat"]]
+            tau_net = tau_net - d_hat
         slope = friction.slope(w)
         semi_implicit = dt is not None and self.discretization == "semi-implicit"
         if self.observer == "range":
@@ -633,6 +643,8 @@ class _BacksteppingBase(Controller):
         if self.gyroscopic:
             f_d += Yc_fd @ theta
         tau_d = JT @ f_d + friction.torque(q_dot_r)
+        if g.Gamma_d is not None:
+            tau_d = tau_d + d_hat
 
         # tau_d_dot, exactly (design note, section 5).
         if self.rho_velocity == "observer":
@@ -678,8 +690,17 @@ class _BacksteppingBase(Controller):
             )
             tau_d_dot = tau_d_dot + friction.regressor_product(q_dot_r, theta_f_hat_dot)
             extra_dot["theta_f_hat"] = theta_f_hat_dot
+        if g.Gamma_d is not None:
+            # d_hat adapts as a constant joint torque would (the friction law above with the
+            # basis 1): its terms of V_dot, s_q^T d_t + (J+ v_t)^T d_t, cancel against
+            # d_t^T Gamma_d^-1 d_t_dot.
+            d_hat_dot = -g.Gamma_d @ (s_q + q_dot - Jp_v_hat)
+            tau_d_dot = tau_d_dot + d_hat_dot
+            extra_dot["d_hat"] = d_hat_dot
         observer_dot = w_dot if self.observer == "range" else v_hat_dot
         out = {} if self.friction_mode != "adapt" else {"theta_f_hat": friction.parameters}
+        if g.Gamma_d is not None:
+            out["d_hat"] = d_hat
         return {
             **out,
             "s": s,
@@ -733,6 +754,7 @@ class _BacksteppingBase(Controller):
             "d_rho": c["v_r_dot"] - c["rho"],
             "cross_eq_s": np.array([c["e_q"] @ c["s_q"]]),
             **({"theta_f_hat": c["theta_f_hat"]} if "theta_f_hat" in c else {}),
+            **({"d_hat": c["d_hat"]} if "d_hat" in c else {}),
             **extra,
         }
 

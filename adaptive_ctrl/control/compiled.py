@@ -164,6 +164,7 @@ class CompiledStep:
         header[k.H_SEMI_IMPLICIT] = int(c.discretization == "semi-implicit")
         header[k.H_RHO_MEASURED] = int(c.rho_velocity == "measured")
         header[k.H_SATURATE] = int(act.u_max is not None)
+        header[k.H_DISTURBANCE] = int(g.Gamma_d is not None)
         supports = model._support_mask
         strict = supports & ~np.eye(n, dtype=bool)
         self.I = np.concatenate((header, np.asarray(c.adapted_index, dtype=np.int64)))
@@ -179,7 +180,7 @@ class CompiledStep:
         matrices = [
             levers, g.K_L, g.K_o1, g.K_q, g.P_inv, g.c1, act.A, D, np.linalg.inv(D),
             act.h_velocity if act.h_velocity is not None else np.zeros((n, n)),
-            g.Gamma1, Gamma_f,
+            g.Gamma1, Gamma_f, g.Gamma_d if g.Gamma_d is not None else np.zeros((n, n)),
         ]  # fmt: skip
         size = max(3, 2 * n, p)
         self.M = np.zeros((len(matrices), size, size))
@@ -208,6 +209,8 @@ class CompiledStep:
         ]  # fmt: skip
         if c.friction_mode == "adapt":
             names.append(("theta_f_hat", 2 * n))
+        if g.Gamma_d is not None:
+            names.append(("d_hat", n))
         names += [("tau_m" if header[k.H_SENSING] else "tau_hat", n), ("z1", n), ("u", n)]
         self.row = np.zeros(sum(size for _, size in names))
         self.layout: dict[str, slice] = {}

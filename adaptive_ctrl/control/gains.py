@@ -115,6 +115,7 @@ class ResolvedGains:
         Gamma2: (pa, pa) or None, eq. (21).
         P_inv: inverse of P.
         Gamma_f: (2n, 2n) or None, the friction adaptation gain.
+        Gamma_d: (n, n) or None, the adaptation gain of the joint-torque disturbance estimate.
     """
 
     K_L: np.ndarray
@@ -129,6 +130,7 @@ class ResolvedGains:
     Gamma2: np.ndarray | None
     P_inv: np.ndarray
     Gamma_f: np.ndarray | None = None
+    Gamma_d: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -152,6 +154,8 @@ class BacksteppingGains:
         Gamma2: adaptation gain of the actuator parameters (21).
         Gamma_f: adaptation gain of the joint friction [b_1..b_n, f_c,1..f_c,n] (2n x 2n), used
             with ``friction="adapt"`` only.
+        Gamma_d: adaptation gain of the joint-torque disturbance estimate d_hat (n x n), or
+            ``None`` for no such estimate (the paper's design).
     """
 
     K_L: Any = 150.0
@@ -164,10 +168,13 @@ class BacksteppingGains:
     Gamma1: Any = 1e-3
     Gamma2: Any = None
     Gamma_f: Any = None
+    Gamma_d: Any = None
     _tags: tuple[str, ...] = field(default=(), repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        for name in ("K_L", "K_s", "c1", "K_o1", "K_o2", "K_q", "P", "Gamma1", "Gamma2", "Gamma_f"):
+        for name in (
+            "K_L", "K_s", "c1", "K_o1", "K_o2", "K_q", "P", "Gamma1", "Gamma2", "Gamma_f", "Gamma_d"
+        ):  # fmt: skip
             value = getattr(self, name)
             if value is not None or name in ("K_L", "K_s", "c1", "K_o1", "K_o2", "K_q", "P"):
                 _numeric(value, name)
@@ -209,6 +216,7 @@ class BacksteppingGains:
         observer_coupling: float = 1.0,
         adaptation: float = 0.1,
         friction_adaptation: float = 10.0,
+        disturbance: float | None = None,
     ) -> BacksteppingGains:
         """Gains for any arm, from bandwidths and the arm's nominal inertia.
 
@@ -234,6 +242,10 @@ class BacksteppingGains:
         - Gamma_f = friction_adaptation diag(m_11..m_nn, m_11..m_nn), for ``friction="adapt"``
           (the damping and the Coulomb coefficient of a joint adapt in proportion to its
           inertia).
+        - Gamma_d = disturbance^2 diag(m_ii): the joint-torque disturbance estimate d_hat
+          (friction, actuator and payload errors the model misses) settles at about
+          ``disturbance`` rad/s on every joint; ``None`` (the default) leaves it out, as the
+          paper's design does (README, "How robust is my controller?").
 
         Args:
             model: the arm's :class:`~adaptive_ctrl.model.NonMinimalModel`.
@@ -252,6 +264,7 @@ class BacksteppingGains:
             observer_coupling: natural frequency of the q_tilde coupling [rad/s].
             adaptation: relative adaptation rate (Gamma1 in units of scale_j^2).
             friction_adaptation: friction adaptation gain.
+            disturbance: rate of the joint-torque disturbance estimate [rad/s], or ``None``.
 
         Raises:
             GainError: a rate is not a positive number, or is faster than the control rate
@@ -271,6 +284,8 @@ class BacksteppingGains:
             "torque_observer": torque_observer,
             "observer_coupling": observer_coupling,
         }
+        if disturbance is not None:
+            rates["disturbance"] = disturbance
         others = {"adaptation": adaptation, "friction_adaptation": friction_adaptation}
         for name, value in {**rates, **others}.items():
             if isinstance(value, bool) or not isinstance(value, int | float):
@@ -305,6 +320,7 @@ class BacksteppingGains:
             P=1.0 / (torque_observer**2 * m_q),
             Gamma1=adaptation * scale[index] ** 2,
             Gamma_f=friction_adaptation * np.concatenate((m_q, m_q)),
+            Gamma_d=None if disturbance is None else disturbance**2 * m_q,
             _tags=("for_arm",),
         )
 
@@ -355,6 +371,7 @@ class BacksteppingGains:
         Gamma_f = None
         if self.Gamma_f is not None and n_friction_params:
             Gamma_f = as_gain_matrix(self.Gamma_f, n_friction_params, "Gamma_f")
+        Gamma_d = None if self.Gamma_d is None else as_gain_matrix(self.Gamma_d, n, "Gamma_d")
         A = np.asarray(A, dtype=float)
         Q = -(P @ A + A.T @ P)
         q_low = float(np.linalg.eigvalsh(0.5 * (Q + Q.T)).min())
@@ -368,7 +385,9 @@ class BacksteppingGains:
         Q.setflags(write=False)
         P_inv = scipy.linalg.inv(P)
         P_inv.setflags(write=False)
-        return ResolvedGains(K_L, K_s, c1, K_o1, K_o2, K_q, P, Q, Gamma1, Gamma2, P_inv, Gamma_f)
+        return ResolvedGains(
+            K_L, K_s, c1, K_o1, K_o2, K_q, P, Q, Gamma1, Gamma2, P_inv, Gamma_f, Gamma_d
+        )
 
 
 def _parameter_scales(model: Any, theta: np.ndarray) -> np.ndarray:

@@ -185,11 +185,13 @@ class PhysicalSet:
         adapted_index: indices into the model's theta of the adapted parameters (as
             :meth:`~adaptive_ctrl.model.NonMinimalModel.select` returns them).
         min_mass: the floor of every adapted mass [kg]: a scalar, an array with one value per body
-            of the model, or ``None`` for 1e-3 of the body's nominal mass (at least 1e-6 kg).
+            of the model, or ``None`` for 1e-3 of the body's nominal mass (at least 1e-6 of the
+            largest nominal mass).
         min_moment: the floor of the eigenvalues of Sigma [kg m^2]: a scalar, one value per body,
-            or ``None`` for 1e-3 of the body's nominal smallest Sigma eigenvalue (at least 1e-12).
+            or ``None`` for 1e-3 of the body's nominal smallest Sigma eigenvalue (at least 1e-12 of
+            the largest one).
         min_armature: the floor of every adapted armature [kg m^2]: a scalar, one value per
-            joint, or ``None`` for 1e-3 of the nominal armature (at least 1e-12).
+            joint, or ``None`` for 1e-3 of the nominal armature (at least 1e-12 of the largest).
         lower: lower bounds of the adapted parameters, shape (len(adapted_index),); -inf for none.
         upper: upper bounds, likewise; +inf for none. Bounds on an inertia entry must contain
             the entry's nominal value.
@@ -423,7 +425,11 @@ class PhysicalSet:
     @staticmethod
     def _floors(value: Any, nominal: np.ndarray, floor: float, count: int, what: str) -> np.ndarray:
         if value is None:
-            return np.maximum(1e-3 * np.abs(nominal), floor)
+            # 1e-3 of each nominal value, and at least ``floor`` relative to the largest nominal
+            # value of its kind: a floor in units of the arm, so that an arm with every mass
+            # scaled by a factor gets the same floors scaled by it.
+            largest = float(np.abs(nominal).max()) if nominal.size else 0.0
+            return np.maximum(1e-3 * np.abs(nominal), floor * max(largest, np.finfo(float).tiny))
         arr = np.asarray(value, dtype=float)
         if arr.ndim == 0:
             arr = np.full(count, float(arr))
