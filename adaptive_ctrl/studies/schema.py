@@ -818,6 +818,7 @@ class BacksteppingGainsTable(Table):
     Gamma1: Gain = None
     Gamma2: Gain = None
     Gamma_f: Gain = None
+    Gamma_d: Gain = None
 
 
 class GainRule(Table):
@@ -832,6 +833,7 @@ class GainRule(Table):
     observer_coupling: Positive | None = None
     adaptation: Positive | None = None
     friction_adaptation: Positive | None = None
+    disturbance: Positive | None = None
 
 
 class ObserverInitial(Table):
