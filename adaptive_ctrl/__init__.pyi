@@ -58,6 +58,7 @@ from .sim import (
     MujocoPlant as MujocoPlant,
     PaperTrajectory as PaperTrajectory,
     Payload as Payload,
+    Perturbation as Perturbation,
     Plant as Plant,
     PlantProtocol as PlantProtocol,
     Result as Result,
@@ -65,6 +66,7 @@ from .sim import (
     Sinusoids as Sinusoids,
     SplineTrajectory as SplineTrajectory,
     Trajectory as Trajectory,
+    Uncertainty as Uncertainty,
     exciting_trajectory as exciting_trajectory,
     fourier_candidates as fourier_candidates,
     identifiable as identifiable,
@@ -77,6 +79,7 @@ from .sim import (
 from .studies import (
     Study as Study,
     Sweep as Sweep,
+    margins as margins,
     noise_sensitivity as noise_sensitivity,
     paper_study as paper_study,
     run_studies as run_studies,

@@ -28,3 +28,4 @@ from .trajectories import (
     Trajectory as Trajectory,
     random_spline as random_spline,
 )
+from .uncertainty import Perturbation as Perturbation, Uncertainty as Uncertainty

@@ -32,3 +32,9 @@ from .tables import (
     parameter_metrics as parameter_metrics,
     summary_metrics as summary_metrics,
 )
+from .robustness import (
+    MarginsReport as MarginsReport,
+    bisect_margin as bisect_margin,
+    linear_estimate as linear_estimate,
+    margins as margins,
+)
