@@ -166,8 +166,8 @@ class Perturbation:
             sensors: sensors to combine with (a study's own): the perturbation's noise is added
                 in quadrature to theirs, its delay to theirs, and the coarser of the two
                 resolutions is kept; ``None``: exact sensors otherwise.
-            damping, friction: the nominal damping and Coulomb friction to scale (``None``: the
-                URDF's, ``arm.damping`` and ``arm.friction``).
+            damping: the nominal viscous damping to scale (``None``: the URDF's, ``arm.damping``).
+            friction: the nominal Coulomb friction to scale (``None``: ``arm.friction``).
             coulomb_velocity: the Plant's smooth-Coulomb velocity scale (``None``: its default).
 
         Returns:

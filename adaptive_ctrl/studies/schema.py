@@ -1284,6 +1284,77 @@ PlantSpec.kinds = Plants
 
 
 # ---------------------------------------------------------------------------------------------
+# uncertainty
+# ---------------------------------------------------------------------------------------------
+
+
+def _scale_range(value: Any) -> tuple[float, float]:
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if not isinstance(value, list | tuple) or len(value) != 2:
+        _refuse(f"expected a range [low, high] of two numbers, got {value!r}.")
+    return (_element(value[0], "[0]"), _element(value[1], "[1]"))
+
+
+ScaleRange = Annotated[
+    tuple[float, float],
+    PlainValidator(_scale_range),
+    WithJsonSchema(
+        {
+            "type": "array",
+            "items": {"type": "number", "minimum": 0},
+            "minItems": 2,
+            "maxItems": 2,
+        }
+    ),
+]
+
+
+class UncertaintySpec(Section):
+    """How the true system may differ from the model (see :class:`~adaptive_ctrl.sim.Uncertainty`).
+
+    Not simulated by a run: ``adaptive-ctrl margins`` explores it. An empty table is the typical
+    real arm (the defaults).
+
+    Attributes:
+        friction: [low, high] scale of the URDF's damping and Coulomb friction (contains 1).
+        bandwidth: [low, high] scale of the actuator's bandwidth (contains 1, low > 0).
+        gain: [low, high] scale of the actuator's input gain (contains 1, low > 0).
+        delay: the largest delay of q and q_dot [samples].
+        resolution: quantisation step of q [rad].
+        velocity_noise: noise standard deviation on q_dot [rad/s].
+        torque_noise: noise standard deviation on the torque sensor [N m].
+        payload: an unknown payload as a fraction of the arm's mass (at the last body's CoM).
+    """
+
+    section: ClassVar[str] = "uncertainty"
+
+    friction: ScaleRange = (0.0, 2.0)
+    bandwidth: ScaleRange = (0.7, 1.3)
+    gain: ScaleRange = (0.8, 1.2)
+    delay: Annotated[Int, Field(ge=0)] = 1
+    resolution: NonNegative = 2.0 * math.pi / 2**16
+    velocity_noise: NonNegative = 0.01
+    torque_noise: NonNegative = 0.0
+    payload: NonNegative = 0.1
+
+    @model_validator(mode="after")
+    def _a_set(self) -> UncertaintySpec:
+        try:
+            self.to_uncertainty()
+        except StudyError as err:
+            key, _, message = str(err).partition(": ")
+            _refuse(message, key)
+        return self
+
+    def to_uncertainty(self) -> Any:
+        """The :class:`~adaptive_ctrl.sim.Uncertainty` this table describes."""
+        from ..sim.uncertainty import Uncertainty
+
+        return Uncertainty.from_dict(self.to_dict())
+
+
+# ---------------------------------------------------------------------------------------------
 # outputs
 # ---------------------------------------------------------------------------------------------
 
@@ -1347,6 +1418,7 @@ class StudyModel(_Model):
     initial: InitialSpec = Field(default_factory=InitialSpec)
     plant: Plants = Field(default_factory=PinocchioPlantSpec)
     outputs: OutputsSpec = Field(default_factory=OutputsSpec)
+    uncertainty: UncertaintySpec | None = None
 
     @model_validator(mode="after")
     def _consistent(self) -> StudyModel:
@@ -1419,6 +1491,14 @@ class StudyModel(_Model):
                     "delays count control periods (2 = 2 ms at 1 kHz).",
                     f"sensors.{name}.delay",
                 )
+        u = self.uncertainty
+        if u is not None and u.delay * (1.0 / self.rate) >= self.duration:
+            _refuse(
+                f"{u.delay} samples ({u.delay / self.rate:g} s at {self.rate:g} Hz) is not "
+                f"shorter than the run ({self.duration:g} s); the largest delay to explore "
+                "counts control periods and must leave the controller some of the run.",
+                "uncertainty.delay",
+            )
         return self
 
 

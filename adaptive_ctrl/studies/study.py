@@ -43,6 +43,9 @@ turned into objects by :meth:`Study.build`. A study file looks like::
     [plant]                  # optional: the true plant
     kind = "pinocchio"       # or "mujoco" (the optional extra; digital mode only)
 
+    [uncertainty]            # optional: what adaptive-ctrl margins explores (not simulated
+    bandwidth = [0.7, 1.3]   # by a run); an empty table is a typical real arm
+
 Every key is checked (the sections are the pydantic models of :mod:`adaptive_ctrl.studies.schema`):
 an unknown key or a bad value raises :class:`~adaptive_ctrl.exceptions.StudyError` naming its
 dotted path (``controller.gains.K_s``) and what is allowed. :func:`study_json_schema` is the JSON
@@ -80,6 +83,7 @@ from .schema import (
     StudyModel,
     Table,
     TrajectorySpec,
+    UncertaintySpec,
     plain,
     study_json_schema,
 )
@@ -91,6 +95,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from ..sim.results import Result
     from ..sim.sensors import Sensors
     from ..sim.trajectories import Trajectory
+    from ..sim.uncertainty import Perturbation
 
 __all__ = [
     "ActuatorSpec",
@@ -105,6 +110,7 @@ __all__ = [
     "SensorsSpec",
     "Study",
     "TrajectorySpec",
+    "UncertaintySpec",
     "study_json_schema",
     "write_atomic",
 ]
@@ -178,6 +184,7 @@ class Study(StudyModel):
         name: a label (file names, plots).
         description: free text.
         robot, actuator, controller, trajectory, sensors, initial, plant, outputs: the sections.
+        uncertainty: the uncertainty set ``adaptive-ctrl margins`` explores, or ``None``.
         duration: length of the run [s].
         rate: control rate 1 / T [Hz].
         seed: the sensor-noise seed (and the random-spline seed unless it has its own).
@@ -258,6 +265,8 @@ class Study(StudyModel):
                 out[key] = getattr(self, key)
         for key in _SECTIONS:
             out[key] = getattr(self, key).to_dict()
+        if self.uncertainty is not None:  # absent: no uncertainty set (an empty one: typical)
+            out["uncertainty"] = self.uncertainty.to_dict()
         return out
 
     def to_toml(self) -> str:
@@ -322,8 +331,17 @@ class Study(StudyModel):
         return ((0.0, self.duration), (0.5 * self.duration, self.duration))
 
     # -- objects --------------------------------------------------------------------------------
-    def build(self) -> BuiltStudy:
+    def build(self, *, perturbation: Perturbation | None = None) -> BuiltStudy:
         """Make the objects: ``arm, actuator, controller, trajectory, sensors, kwargs``.
+
+        Args:
+            perturbation: a true system that differs from the study's (see
+                :class:`~adaptive_ctrl.sim.Perturbation`): the plant and the sensors become
+                ``perturbation.apply(...)`` of the study's own (its plant's damping, friction
+                and URDF scaled, its sensors' noise and delay added to), and the returned
+                ``actuator`` is the plant's (the true one: ``controller.actuator`` keeps the
+                believed one); the controller and the reference stay the study's. ``None``:
+                the study as given.
 
         Raises:
             StudyError: a value that only the arm can check is wrong (a size, a gain that is not
@@ -374,6 +392,8 @@ class Study(StudyModel):
                     payload=payload,
                     **extra,
                 )
+        if perturbation is not None:
+            plant, sensors = self._perturbed(perturbation, true_arm, actuator, sensors)
         initial = {k: list(v) for k, v in self.initial.to_dict().items()}
         for key, value in initial.items():
             if len(value) != arm.n:
@@ -394,7 +414,51 @@ class Study(StudyModel):
         }
         if self.max_periods is not None:
             kwargs["max_periods"] = self.max_periods
+        if perturbation is not None:  # simulate's actuator is the plant's: the true one
+            actuator = plant.actuator
         return BuiltStudy(arm, actuator, controller, trajectory, sensors, kwargs)
+
+    def _perturbed(
+        self, perturbation: Perturbation, arm: Arm, actuator: Actuator, sensors: Sensors
+    ) -> tuple[Any, Sensors]:
+        """The plant and sensors of :meth:`build` under a perturbation."""
+        p = self.plant
+        if not isinstance(p, PinocchioPlantSpec):
+            raise StudyError(
+                f"plant.kind: a perturbation is applied to the built-in plant ('pinocchio'); "
+                f"this study's plant is {p.kind!r}."
+            )
+        if self.mode != "digital":
+            raise StudyError(
+                "mode: a perturbation (sensor noise, quantisation, delay) needs mode 'digital'."
+            )
+        if p.payload is not None and perturbation.payload > 0.0:
+            raise StudyError(
+                "plant.payload: the study has a payload of its own and the perturbation adds "
+                "another; the plant takes one (set the perturbation's payload to 0)."
+            )
+        with _at("plant"):
+            plant, perturbed = perturbation.apply(
+                arm,
+                actuator,
+                seed=self.seed,
+                sensors=sensors,
+                damping=plain(p.damping),
+                friction=plain(p.friction),
+                coulomb_velocity=p.coulomb_velocity,
+            )
+            if p.payload is not None:  # the study's own payload stays
+                from ..sim.plant import Payload, Plant
+
+                plant = Plant(
+                    arm,
+                    plant.actuator,
+                    damping=plant.damping,
+                    friction=plant.friction,
+                    coulomb_velocity=plant.coulomb_velocity,
+                    payload=Payload(**plain(p.payload)),
+                )
+        return plant, perturbed
 
     def _plant_arm(self, arm: Arm) -> Arm:
         """The true arm: ``arm`` itself, or the one of ``plant.urdf`` with the same joints."""
@@ -451,11 +515,15 @@ class Study(StudyModel):
                 **options,
             )
 
-    def run(self, *, progress: bool | None = False) -> Result:
+    def run(
+        self, *, progress: bool | None = False, perturbation: Perturbation | None = None
+    ) -> Result:
         """Build and simulate the study; the Result's settings get ``study`` = :meth:`to_dict`.
 
         Args:
             progress: a progress bar (see :func:`~adaptive_ctrl.sim.simulate`).
+            perturbation: simulate a true system that differs from the study's (see
+                :meth:`build`); the Result's settings get ``perturbation`` too.
 
         Raises:
             SimulationDiverged: the run diverged; its ``.result`` (the partial run) carries the
@@ -464,19 +532,22 @@ class Study(StudyModel):
         from ..exceptions import SimulationDiverged
         from ..sim.simulator import simulate
 
-        arm, actuator, controller, trajectory, _, kwargs = self.build()
+        arm, actuator, controller, trajectory, _, kwargs = self.build(perturbation=perturbation)
         truth = self._true_adapted(controller, kwargs["plant"])
+        extra = {} if perturbation is None else {"perturbation": perturbation.to_dict()}
         try:
             result = simulate(arm, actuator, controller, trajectory, progress=progress, **kwargs)
         except SimulationDiverged as err:
             if err.result is not None:
                 err.result.settings["study"] = self.to_dict()
+                err.result.settings.update(extra)
                 if truth is not None:
                     err.result.settings["theta_true"] = truth
             raise
         if truth is not None:
             result.settings["theta_true"] = truth
         result.settings["study"] = json.loads(json.dumps(self.to_dict()))
+        result.settings.update(extra)
         return result
 
     @staticmethod
