@@ -7,6 +7,12 @@ from .presets import (
     any_arm_study as any_arm_study,
     paper_study as paper_study,
 )
+from .robustness import (
+    MarginsReport as MarginsReport,
+    bisect_margin as bisect_margin,
+    linear_estimate as linear_estimate,
+    margins as margins,
+)
 from .schema import (
     study_json_schema as study_json_schema,
 )
@@ -31,10 +37,4 @@ from .tables import (
     paper_table_markdown as paper_table_markdown,
     parameter_metrics as parameter_metrics,
     summary_metrics as summary_metrics,
-)
-from .robustness import (
-    MarginsReport as MarginsReport,
-    bisect_margin as bisect_margin,
-    linear_estimate as linear_estimate,
-    margins as margins,
 )

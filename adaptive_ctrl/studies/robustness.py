@@ -304,12 +304,17 @@ def linear_estimate(
         radius = 0.0
         for t, x0, xc0, ref in samples:
 
-            def step(z: np.ndarray) -> np.ndarray:
+            def step(
+                z: np.ndarray,
+                t: float = t,
+                ref: Reference = ref,
+                p: Any = p_plant,
+                m: int = p_steps,
+            ) -> np.ndarray:
                 xs = z[: 3 * n]
                 controller.state = z[3 * n :].copy()
-                u = p_plant.actuator.saturate(controller.step(t, measurement(xs), ref, T))
-                x1 = p_plant.advance(t, xs, u, T, p_steps)
-                return np.concatenate((x1, controller.state))
+                u = p.actuator.saturate(controller.step(t, measurement(xs), ref, T))
+                return np.concatenate((p.advance(t, xs, u, T, m), controller.state))
 
             z0 = np.concatenate((x0, xc0))
             J = np.empty((z0.size, z0.size))
