@@ -8,6 +8,8 @@ Subcommands:
 * ``run STUDY.toml``: any study file (see :mod:`adaptive_ctrl.studies.study`);
 * ``sweep noise``: the noise-sensitivity sweep on a process pool or a Dask cluster, resumable;
   ``sweep study STUDY.toml --vary PATH=V1,V2,...``: any grid over a study file;
+* ``margins STUDY.toml``: the controller's margins along each axis of an uncertainty set, its
+  corners, and a linear estimate of stability (see :mod:`adaptive_ctrl.studies.robustness`);
 * ``check-urdf PATH``: the inertia audit and the model checks of a robot;
 * ``schema``: the JSON Schema of a study file, for editors that complete and check TOML.
 * ``modify-urdf SOURCE --out FILE``: a copy of a robot's URDF with scaled link masses or a
@@ -512,6 +514,41 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- margins ------------------------------------------------------------------------------------
+def _margins(args: argparse.Namespace) -> int:
+    from .studies import Study
+    from .studies.robustness import margins
+
+    study = Study.from_toml(args.study)
+    out = _out_dir(args.out if args.out else Path("results") / f"{study.name}_margins")
+    steps = 3 if args.quick else 5
+    print(f"Margins of {study!r} ({steps} bisection steps per axis) ...", flush=True)
+    report = margins(
+        study,
+        bound=args.bound,
+        steps=steps,
+        workers=args.workers,
+        executor=_executor(args),
+        scheduler=args.scheduler,
+        progress=not args.no_progress,
+    )
+    written = report.write(out)
+    print(
+        f"Nominal RMS ||e_q|| {report.nominal_rms:.3e} rad; bound {report.bound:.3e} rad; "
+        f"{report.simulations} simulations in {report.elapsed_s:.1f} s."
+    )
+    for axis in report.axes:
+        at = ">= " if axis["at_cap"] else ""
+        print(f"  {axis['name']:>15}: margin {at}{axis['margin']:.4g} (cap {axis['cap']:.4g})")
+    failed = [c["label"] for c in report.corners if not c["passed"]]
+    print(
+        f"  corners: {len(report.corners) - len(failed)} of {len(report.corners)} pass"
+        + (f"; failing: {', '.join(failed)}" if failed else "")
+    )
+    print(f"Wrote to {out}/: {_relative(written, out)}")
+    return 0
+
+
 # -- sweep --------------------------------------------------------------------------------------
 def _executor(args: argparse.Namespace) -> str:
     if args.executor is not None:
@@ -705,7 +742,7 @@ def _sweep_study(args: argparse.Namespace) -> int:
 
 
 # -- the parser ---------------------------------------------------------------------------------
-def _add_sweep_options(p: argparse.ArgumentParser) -> None:
+def _add_sweep_options(p: argparse.ArgumentParser, *, keep_results: bool = True) -> None:
     def workers(text: str) -> int:
         try:
             value = int(text)
@@ -731,7 +768,8 @@ def _add_sweep_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--workers", type=workers, default=None, help="worker processes (default: the CPU count)"
     )
-    p.add_argument("--keep-results", action="store_true", help="store every run's Result too")
+    if keep_results:
+        p.add_argument("--keep-results", action="store_true", help="store every run's Result too")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -848,6 +886,31 @@ def _parser() -> argparse.ArgumentParser:
     grid.add_argument("--rate", type=float, default=None, help="override the control rate [Hz]")
     _add_sweep_options(grid)
     grid.set_defaults(func=_sweep_study)
+
+    marg = sub.add_parser(
+        "margins",
+        help="how robust is the controller: margins per axis, the uncertainty set's corners",
+        description="Bisect, for each way the true system may differ from the model (friction, "
+        "actuator bandwidth and gain, delay, encoder resolution, velocity noise, payload), the "
+        "largest difference the study's controller takes before it diverges or its RMS "
+        "tracking error exceeds the bound; run every corner of the study's [uncertainty] set "
+        "(default: a typical real arm); and estimate stability from the linearised one-period "
+        "map. Writes margins.md, margins.json and margins.png/.svg to --out.",
+    )
+    marg.add_argument("study", help="the study file (.toml)")
+    marg.add_argument("--out", default=None, help="output folder (default: results/<name>_margins)")
+    marg.add_argument(
+        "--bound",
+        type=float,
+        default=None,
+        help="the RMS tracking error [rad] a case must meet (default: max(2 x nominal, 5e-3))",
+    )
+    marg.add_argument(
+        "--quick", action="store_true", help="3 bisection steps per axis instead of 5"
+    )
+    marg.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_sweep_options(marg, keep_results=False)
+    marg.set_defaults(func=_margins)
 
     warm = sub.add_parser(
         "warmup",

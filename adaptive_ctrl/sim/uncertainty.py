@@ -185,7 +185,7 @@ class Perturbation:
         if self.payload > 0.0:
             last = arm.model.njoints - 1
             com = np.array(arm.model.inertias[last].lever, dtype=float)
-            payload = Payload(self.payload * arm_mass(arm), com)
+            payload = Payload(self.payload * arm_mass(arm), tuple(float(c) for c in com))
         extra = {} if coulomb_velocity is None else {"coulomb_velocity": coulomb_velocity}
         plant = Plant(
             arm,
@@ -344,7 +344,7 @@ class Uncertainty:
         for key in d:
             if key not in names:
                 raise StudyError(f"{key}: unknown key; an uncertainty set has: {', '.join(names)}.")
-        values = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
         return cls(**values)
 
 

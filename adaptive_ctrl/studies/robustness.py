@@ -204,7 +204,8 @@ def _task(
     cases: dict[float, dict[str, Any]] = {}
 
     def passes(value: float) -> bool:
-        case = _case(study, Perturbation(**{axis.field: value}), window, bound)
+        values: dict[str, Any] = {axis.field: value}
+        case = _case(study, Perturbation(**values), window, bound)
         cases[value] = case
         return bool(case["passed"])
 
@@ -272,8 +273,8 @@ def linear_estimate(
     marks = sorted({max(1, round(K * (i + 1) / (points + 1))) for i in range(points)})
 
     def reference(t: float) -> Reference:
-        values = trajectory.sample(np.array([t]), order)
-        return Reference(*(v[0] for v in values[:3]), values[3][0] if order >= 3 else None)
+        v = trajectory.sample(np.array([t]), order)
+        return Reference(v[0][0], v[1][0], v[2][0], v[3][0] if order >= 3 else None)
 
     def measurement(x: np.ndarray) -> Measurement:
         x = x.copy()
