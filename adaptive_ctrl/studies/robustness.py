@@ -407,7 +407,7 @@ class MarginsReport:
         lines = [
             f"# Margins of {self.study}",
             "",
-            f"Nominal RMS ||e_q|| over [{w0:g}, {w1:g}] s: {self.nominal_rms:.4g} rad. A case "
+            f"Nominal RMS ‖e_q‖ over [{w0:g}, {w1:g}] s: {self.nominal_rms:.4g} rad. A case "
             f"passes if it does not diverge and its RMS is at most {self.bound:.4g} rad.",
             "",
             "| axis | nominal | cap | margin (last pass) | first failure found | runs |",
@@ -432,7 +432,7 @@ class MarginsReport:
             "",
             "## Corners of the uncertainty set",
             "",
-            "| corner | perturbation | RMS ||e_q|| [rad] | passes | linear estimate ρ |",
+            "| corner | perturbation | RMS ‖e_q‖ [rad] | passes | linear estimate ρ |",
             "| --- | --- | ---: | :---: | ---: |",
         ]
         for c in self.corners:
