@@ -1,4 +1,4 @@
-"""Properties of the actuator model tau_dot = A tau + D u + h (derivation, section 3)."""
+"""Properties of the actuator model tau_dot = A tau + D u + h (docs/theory.md, section 3)."""
 
 import numpy as np
 import pytest

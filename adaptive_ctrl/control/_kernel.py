@@ -249,7 +249,7 @@ def _jdot(J, W, supp, strict, x, n, out, omega):
 
 @jit
 def _second_order(J, Jy, W, supp, strict, x, w, y, n, out, scratch):
-    """[d/dq (J_dot(q, x) w)] y into out (dim,), with Jy = J_dot(q, y) (design note, section 5).
+    """[d/dq (J_dot(q, x) w)] y into out (dim,), with Jy = J_dot(q, y) (docs/theory.md, section 5).
 
     ``scratch`` (4, n, 3) is scratch space.
     """
@@ -369,7 +369,7 @@ def _regressor_t(a, y, g0, n, nr, out):
 
 @jit
 def _gyroscopic(theta, v, v_r, n, out):
-    """Out = C(v) v_r = col[0, w_r,i x (I_i w_i), 0] (design note, section 7)."""
+    """Out = C(v) v_r = col[0, w_r,i x (I_i w_i), 0] (docs/theory.md, section 7)."""
     out[:] = 0.0
     for i in range(n):
         o, t = 3 * n + 3 * i, 7 * i + 1

@@ -3,8 +3,9 @@ r"""The paper's controllers: adaptive backstepping through the actuator dynamics
 Controller (a), :class:`ObserverBacksteppingController`, estimates the joint torque with an
 adaptive observer and never reads a torque sensor. Controller (b),
 :class:`TorqueSensingBacksteppingController`, is the paper's comparison: the same structure with
-the measured torque in place of the estimate. Both follow the design note
-(``derivation.md``, sections 4 to 7), which restates the paper's equations with its typos fixed.
+the measured torque in place of the estimate. Both follow
+``docs/theory.md`` (sections 4 to 7), which restates the paper's equations with its typos
+fixed and cites them by number.
 
 Notation (all computed from the measured q, q_dot and the desired q_d and its derivatives)::
 
@@ -24,7 +25,7 @@ Controller (a) has the state (q_hat, v_hat, tau_hat, theta_hat) and evaluates, i
     u  = D_hat^-1 (-A tau_hat - h_hat - P^-1 J+ (s + v_t) - J+ s + tau_d_dot - c1 z1)   (23)
     tau_hat_dot = A tau_hat + D_hat u + h_hat + P^-1 J+ (s + v_t)                       (18)
 
-with the exact tau_d_dot of the design note (section 5), which needs the third derivative of q_d
+with the exact tau_d_dot of docs/theory.md (section 5), which needs the third derivative of q_d
 and no acceleration measurement. F_hat is the joint friction the controller believes (the URDF's
 damping and Coulomb friction by default; :class:`~adaptive_ctrl.model.JointFriction`); the
 paper has none.
@@ -86,7 +87,7 @@ def _cholesky(gram: np.ndarray) -> tuple[np.ndarray, bool]:  # (factor, lower), 
 def gyroscopic_acts(
     model: NonMinimalModel, theta_nominal: np.ndarray, adapted_index: np.ndarray
 ) -> bool:
-    """Whether the gyroscopic term can be non-zero on this arm (design note, section 7).
+    """Whether the gyroscopic term can be non-zero on this arm (docs/theory.md, section 7).
 
     It is C(v) v_r = col[0, w_r,i x (I_i w_i), 0] with I_i the nominal inertia plus any adapted
     entries: checked at a few seeded random configurations and velocities, the nominal term and
@@ -522,7 +523,7 @@ class _BacksteppingBase(Controller):
         """Everything up to tau_d and tau_d_dot; ``tau_obs`` is tau_hat (a) or tau_m (b).
 
         With ``dt`` given (and ``discretization="semi-implicit"``), v_hat_dot is the increment of
-        the semi-implicit update of the design note's section 5.
+        the semi-implicit update of section 5 of docs/theory.md.
         """
         model, g, L = self.model, self.g, self._layout
         q, q_dot = meas.q, meas.q_dot
@@ -617,15 +618,16 @@ class _BacksteppingBase(Controller):
         q_hat_dot = Jp_v_hat + g.K_o1 @ q_t  # (19)
         q_hat_ddot = Jp_v_hat_dot + g.K_o1 @ (q_dot - q_hat_dot)
 
-        # rho: v_r_dot with q_dot replaced by q_hat_dot where it multiplies d/dq (design note,
-        # section 5; the paper's (16) prints q_dot there, but its (30), (31), (36) need q_hat_dot).
+        # rho: v_r_dot with q_dot replaced by q_hat_dot where it multiplies d/dq (docs/theory.md,
+        # section 5; the paper's (16) prints q_dot there, but its (30), (31), (36) need
+        # q_hat_dot).
         x_rho = q_hat_dot if self.rho_velocity == "observer" else q_dot
         Jd_rho = model.jacobian_derivative(q, x_rho)
         rho_tail = q_ddot_d - g.K_L @ (x_rho - q_dot_d)
         rho = Jd_rho @ q_dot_r + J @ rho_tail
 
         # Adaptation (20): Y(v_r_dot)^T s, the paper's rho defined under (22) with the measured
-        # q_dot (design note, section 5), and Y(v_hat_dot)^T v_t (the paper prints Y(v_hat)).
+        # q_dot (docs/theory.md, section 5), and Y(v_hat_dot)^T v_t (the paper prints Y(v_hat)).
         idx = self.adapted_index
         Y_s = model.regressor(v_r_dot)
         Y_v = model.regressor(v_hat_dot)
@@ -646,12 +648,12 @@ class _BacksteppingBase(Controller):
         if g.Gamma_d is not None:
             tau_d = tau_d + d_hat
 
-        # tau_d_dot, exactly (design note, section 5).
+        # tau_d_dot, exactly (docs/theory.md, section 5).
         if self.rho_velocity == "observer":
             x_rho_dot = q_hat_ddot
         else:
             # q_ddot is not measured: estimate it as J+ (v_hat_dot - J_dot q_dot). The resulting
-            # tau_d_dot is approximate (design note, section 5).
+            # tau_d_dot is approximate (docs/theory.md, section 5).
             x_rho_dot = scipy.linalg.cho_solve(chol, JT @ (v_hat_dot - Jd @ q_dot))
         rho_dot = (
             model.jacobian_derivative(q, x_rho_dot) @ q_dot_r
@@ -750,7 +752,7 @@ class _BacksteppingBase(Controller):
             "tau_d_dot": c["tau_d_dot"],
             "v_hat_dot": c["v_hat_dot"],
             # d/dq(v_d - Lambda e_q) q_t_dot = v_r_dot - rho: it enters the Lyapunov derivative
-            # as the cross term -s^T M_hat (v_r_dot - rho) (design note, section 7).
+            # as the cross term -s^T M_hat (v_r_dot - rho) (docs/theory.md, section 7).
             "d_rho": c["v_r_dot"] - c["rho"],
             "cross_eq_s": np.array([c["e_q"] @ c["s_q"]]),
             **({"theta_f_hat": c["theta_f_hat"]} if "theta_f_hat" in c else {}),
@@ -817,7 +819,7 @@ class ObserverBacksteppingController(_BacksteppingBase):
             and Coulomb friction (:meth:`JointFriction.of_arm`).
         rho_velocity: ``"observer"`` (the design: q_hat_dot in rho, exact tau_d_dot) or
             ``"measured"`` (q_dot in rho; tau_d_dot then uses an estimated q_ddot).
-        gyroscopic: include the gyroscopic term w x (I w) (design note, section 7). ``None``
+        gyroscopic: include the gyroscopic term w x (I w) (docs/theory.md, section 7). ``None``
             (the default) includes it wherever it can act: on every arm except one on which it
             vanishes identically for the nominal and every adapted inertia (a planar arm whose
             bodies have the joint axis as a principal axis, such as the paper's), where
@@ -828,7 +830,7 @@ class ObserverBacksteppingController(_BacksteppingBase):
         adapt_actuator: adapt the actuator parameters theta_a (D_hat, h_hat) by (21). The
             adaptation needs the torque error tau - tau_hat, so this option reads a torque
             sensor (``needs_torque`` becomes true) and needs ``gains.Gamma2``. Off by default:
-            without a torque signal the actuator is known nominally (design note, section 5).
+            without a torque signal the actuator is known nominally (docs/theory.md, section 5).
         kernel: ``"auto"`` (default: the compiled step where it covers the options, else
             numpy), ``"numba"`` (the compiled step, :mod:`~adaptive_ctrl.control.compiled`;
             compiled on first use, then cached) or ``"numpy"`` (this module's statement of the
@@ -879,7 +881,8 @@ class ObserverBacksteppingController(_BacksteppingBase):
         tau_hat_dot = act.tau_dot(tau_hat, u_applied, meas.q, meas.q_dot, t) + injection  # (18)
         if self.adapt_actuator:
             # (21): theta_a_hat_dot = Gamma2 Y_a^T P tau_tilde, tau_tilde = tau_m - tau_hat (the
-            # paper's tau_tilde is not measurable without a torque signal; design note, section 5).
+            # paper's tau_tilde is not measurable without a torque signal; docs/theory.md,
+            # section 5).
             if meas.tau is None:
                 raise SensorError(
                     f"{self.name} with adapt_actuator=True needs a torque measurement for (21): "
@@ -895,7 +898,7 @@ class ObserverBacksteppingController(_BacksteppingBase):
 
 
 class TorqueSensingBacksteppingController(_BacksteppingBase):
-    """Controller (b): the same structure with the measured torque tau_m (design note, section 6).
+    """Controller (b): the same structure on the measured torque (docs/theory.md, section 6).
 
     The observer (17) uses tau_m in place of tau_hat, there is no torque observer (18), and
 

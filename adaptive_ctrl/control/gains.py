@@ -181,7 +181,7 @@ class BacksteppingGains:
 
     @classmethod
     def paper(cls) -> BacksteppingGains:
-        """The gains of the paper's Section V, with the sizes fixed (design note, section 8).
+        """The gains of the paper's Section V, with the sizes fixed (docs/theory.md, section 8).
 
         K_L = 150 I2, K_s = 5 I12, c1 = I2 (the paper prints I12), K_o1 = 0.1 I2,
         K_o2 = 100 I12 (the paper prints I2), K_q = 0.1 I2, P = 0.1 I2, Gamma1 = 1e-3 diag(10, 5).

@@ -1,6 +1,6 @@
 r"""The Lyapunov function of the paper's design along a simulated run, and its gain condition.
 
-In simulation the truth is known, so the Lyapunov function (33) (design note, section 7)
+In simulation the truth is known, so the Lyapunov function (33) (docs/theory.md, section 7)
 
 .. math::
 
@@ -67,7 +67,7 @@ def lyapunov_terms(
     q_ddot: np.ndarray | None = None,
     plant_friction: JointFriction | None = None,
 ) -> dict:
-    """V(t) and every term of V_dot(t) of the design note's section 7, from a run.
+    """V(t) and every term of V_dot(t) of section 7 of docs/theory.md, from a run.
 
     Args:
         result: a Result of a run of controller (a) (signals s, z1, q_t, v_t, e_q, tau_hat,

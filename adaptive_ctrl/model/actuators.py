@@ -1,6 +1,6 @@
 """Actuator dynamics between the control input u and the joint torque tau.
 
-The model (derivation, section 3) is
+The model (docs/theory.md, section 3) is
 
     tau_dot = A tau + D(q, q_dot, t) u + h(q, q_dot, t),
 
@@ -193,7 +193,7 @@ class Actuator:
 
     @classmethod
     def paper(cls, n: int = 2) -> Actuator:
-        """Build the paper's actuator (derivation, section 8): A = -20 pi I, D = 100 I, h = 0.
+        """Build the paper's actuator (docs/theory.md, section 8): A = -20 pi I, D = 100 I, h = 0.
 
         Args:
             n: number of joints.
@@ -215,7 +215,7 @@ class Actuator:
         n: int | None = None,
         name: str = "dc_motor",
     ) -> Actuator:
-        """Armature-controlled DC motors behind gearboxes, one per joint (derivation, section 3).
+        """Armature-controlled DC motors with gears, one per joint (docs/theory.md, section 3).
 
         The state is the joint torque tau = G K_t i and the input the armature voltage u:
 

@@ -1,6 +1,6 @@
 """Consistency checks of the non-minimal model against Pinocchio, for any arm.
 
-These are the checks of the design note's section 1, run on seeded random configurations:
+These are the checks of section 1 of docs/theory.md, run on seeded random configurations:
 J^T M J against CRBA, J^T g against the generalized gravity, the stacked inverse dynamics
 against RNEA, and J_dot against central differences of J.
 """

@@ -7,8 +7,8 @@ Per joint i, the friction torque at joint velocity x is
 the law the plant applies (:class:`~adaptive_ctrl.sim.Plant`) with the URDF's
 ``<dynamics damping friction>`` as b and f_c. It is linear in theta_f = [b_1..b_n, f_c,1..f_c,n]:
 F(x) = Y_f(x) theta_f with Y_f(x) = [diag(x), diag(tanh(x / v_c))], and monotone in each x_i,
-which is what makes the controllers' friction compensation dissipative (design note,
-"friction" in the README): (x - y)^T (F(x) - F(y)) >= 0 for b, f_c >= 0.
+which is what makes the controllers' friction compensation dissipative
+(docs/theory.md, section 10): (x - y)^T (F(x) - F(y)) >= 0 for b, f_c >= 0.
 """
 
 from __future__ import annotations

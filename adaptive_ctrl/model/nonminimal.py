@@ -2,7 +2,7 @@ r"""The paper's non-minimal model of a serial arm: stacked body velocities and a
 
 For an arm of n joints, "body i" is what joint i carries (links welded by fixed joints merged in).
 With p_i the CoM of body i in the world and w_i^i its angular velocity in its own frame, the
-stacked velocity is (paper, eqs. (5)-(6); design note, section 1)
+stacked velocity is (paper, eqs. (5)-(6); docs/theory.md, section 1)
 
 .. math::
 
@@ -655,7 +655,7 @@ class NonMinimalModel:
     ) -> np.ndarray:
         """The second-order piece [d/dq (J_dot(q, x) w)] q_dot, shape (dim,).
 
-        It is the part of d/dt [J_dot(q, x) w] that comes from q moving (design note, section 5:
+        It is the part of d/dt [J_dot(q, x) w] that comes from q moving (docs/theory.md, section 5:
         d/dt[J_dot(q, x)] w = J_dot(q, x_dot) w + [d/dq (J_dot(q, x) w)] q_dot). Computed exactly:
         the entries of dJ/dq are cross products of columns of J and of the world joint axes W,
         and their derivatives along q_dot are the columns of J_dot(q, q_dot) and of dW(q_dot).
@@ -726,7 +726,7 @@ class NonMinimalModel:
     def gyroscopic(
         self, theta: np.ndarray, v: np.ndarray, v_r: np.ndarray | None = None
     ) -> np.ndarray:
-        """c(v) = col[0, w_i x (I_i w_i), 0] (design note, sections 1 and 7), shape (dim,).
+        """c(v) = col[0, w_i x (I_i w_i), 0] (docs/theory.md, sections 1 and 7), shape (dim,).
 
         With ``v_r`` it is the bilinear form C(v) v_r := col[0, w_r,i x (I_i w_i), 0], which
         equals c(v) at v_r = v and is skew-symmetric in v_r (section 7's C(w) y := y x (I w)).

@@ -266,8 +266,8 @@ class Sensors:
     def paper_torque_fault(cls, n: int = 2, seed: int | None = 0) -> Sensors:
         """Build the paper's sensors (Section V): exact q and q_dot, a noisy, faulty torque sensor.
 
-        The torque noise has variance 0.05 (N m)^2 (the paper's "0.05 Nm", derivation section
-        6), i.e. std sqrt(0.05) N m, and a 0.5 N m bias step from t = 3 s.
+        The torque noise has variance 0.05 (N m)^2 (the paper's "0.05 Nm",
+        docs/theory.md, section 6), i.e. std sqrt(0.05) N m, and a 0.5 N m bias step from t = 3 s.
 
         Args:
             n: number of joints.

@@ -1,9 +1,9 @@
 """Reference trajectories q_d(t) with their time derivatives.
 
-The controllers need q_d, q_d_dot, q_d_ddot and, to compute tau_d_dot exactly (derivation,
-section 5), the third derivative q_d_dddot. Every shipped trajectory provides all four
-analytically; :class:`FunctionTrajectory` wraps user callables and provides as many as it is
-given, so a controller that needs a missing derivative refuses it with a clear error.
+The controllers need q_d, q_d_dot, q_d_ddot and, to compute tau_d_dot exactly
+(docs/theory.md, section 5), the third derivative q_d_dddot. Every shipped trajectory provides
+all four analytically; :class:`FunctionTrajectory` wraps user callables and provides as many as
+it is given, so a controller that needs a missing derivative refuses it with a clear error.
 
 All trajectories share :meth:`Trajectory.evaluate` (one time, cheap enough for every control
 step) and :meth:`Trajectory.sample` (a time grid, time-major (N, n) arrays).

@@ -28,7 +28,7 @@ def paper_study(
     duration: float = 10.0,
     rate: float = 1000.0,
 ) -> Study:
-    """The paper's Section V as a study (design note, section 8).
+    """The paper's Section V as a study (docs/theory.md, section 8).
 
     The 2-DOF arm ``paper_2dof``, the actuator A = -20 pi I, D = 100 I, the reference (51), the
     gains :meth:`~adaptive_ctrl.control.BacksteppingGains.paper`, the initial estimates

@@ -146,7 +146,7 @@ _TERM_LABELS = {
 def fig_lyapunov(
     terms: Mapping[str, np.ndarray], t: np.ndarray, *, title: str | None = None
 ) -> Figure:
-    """V(t) and the terms of V_dot along a run (design note, section 7).
+    """V(t) and the terms of V_dot along a run (docs/theory.md, section 7).
 
     Args:
         terms: the output of :func:`adaptive_ctrl.control.lyapunov_terms`.
