@@ -575,7 +575,7 @@ def backstepping(floats, matrices, blocks_in, ints, masks, X, inp, place, jw, x_
     q_hat_dot, q_hat_ddot, rho_tail = Wn[11], Wn[12], Wn[13]
     F_r, slope_r, x_rho_dot, h_hat = Wn[14], Wn[15], Wn[16], Wn[17]
     Jp_v_t, injection, rate, u_applied = Wn[18], Wn[19], Wn[20], Wn[21]
-    tau_hat_dot, tmp_n, tmp_n2 = Wn[22], Wn[23], Wn[24]
+    tau_hat_dot, tmp_n, tmp_n2, d_hat_dot = Wn[22], Wn[23], Wn[24], Wn[25]
     v, v_r, v_r_dot, g_hat = Wd[0], Wd[1], Wd[2], Wd[3]
     force, Yc_obs_theta, Yc_fd_theta, tmp = Wd[4], Wd[5], Wd[6], Wd[7]
     tmp2, rho, f_d, second = Wd[8], Wd[9], Wd[10], Wd[11]
@@ -861,7 +861,6 @@ def backstepping(floats, matrices, blocks_in, ints, masks, X, inp, place, jw, x_
                 + np.tanh(q_dot_r[i] / friction_vc) * theta_f_hat_dot[n + i]
             )
 
-    d_hat_dot = np.empty(n)
     if disturbance:
         # -Gamma_d (s_q + q_dot - J+ v_hat): the friction law with the basis 1.
         for i in range(n):
@@ -925,4 +924,4 @@ def backstepping(floats, matrices, blocks_in, ints, masks, X, inp, place, jw, x_
 
 
 # Rows of the n- and dim-sized workspaces of :func:`backstepping`.
-_N_ROWS, _D_ROWS = 25, 15
+_N_ROWS, _D_ROWS = 26, 15
