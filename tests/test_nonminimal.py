@@ -493,3 +493,28 @@ def test_pickle_round_trip():
         np.testing.assert_array_equal(
             other.second_order(q, x, w, x), model.second_order(q, x, w, x)
         )
+
+
+@pytest.mark.parametrize(
+    ("method", "bad", "message"),
+    [
+        ("jacobian", "q", r"q has shape \(3,\); .* needs shape \(2,\): 2 entries, one per joint"),
+        ("jacobian_derivative", "q", r"q has shape \(3,\); .* needs shape \(2,\)"),
+        ("jacobian_derivative", "x", r"x \(the velocity argument of J_dot\) has shape \(3,\)"),
+        ("gravity_vector", "theta", r"theta has shape \(13,\); .* 14 parameters \(7 per body\)"),
+        ("regressor", "a", r"a has shape \(5,\); .* needs shape \(12,\): 12 stacked entries"),
+        ("jacobian", "text", r"q has entries that are not numbers"),
+    ],
+)
+def test_model_methods_refuse_vectors_of_the_wrong_size(method, bad, message):
+    """Each method names the argument, its shape and the shape it needs, as mass_matrix does."""
+    model = NonMinimalModel(load_arm("paper_2dof"))
+    theta = model.true_parameters()
+    args = {
+        "jacobian": {"q": (np.zeros(3),), "text": ("ab",)},
+        "jacobian_derivative": {"q": (np.zeros(3), np.zeros(2)), "x": (np.zeros(2), np.zeros(3))},
+        "gravity_vector": {"theta": (theta[:-1],)},
+        "regressor": {"a": (np.zeros(5),)},
+    }[method][bad]
+    with pytest.raises(ShapeError, match=message):
+        getattr(model, method)(*args)

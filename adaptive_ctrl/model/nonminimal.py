@@ -64,6 +64,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -76,6 +77,24 @@ __all__ = ["BlockDiagonal", "NonMinimalModel", "kinematic_model"]
 
 _INERTIA_FIELDS = ("Ixx", "Ixy", "Ixz", "Iyy", "Iyz", "Izz")
 _dposv = lapack.dposv
+
+
+def _vector(value: Any, size: int, what: str, model: NonMinimalModel, kind: str) -> np.ndarray:
+    """``value`` as a float array of shape (size,), or a ShapeError saying what it should hold.
+
+    Cheap when the value is right (one conversion, one shape test): the model's methods call it
+    on every evaluation.
+    """
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is not None and arr.shape == (size,):
+        return arr
+    shape = "entries that are not numbers" if arr is None else f"shape {arr.shape}"
+    raise ShapeError(
+        f"{what} has {shape}; {model!r} needs shape ({size},): {size} {model._meaning(kind)}."
+    )
 
 
 def _inertia_action(a: np.ndarray) -> np.ndarray:
@@ -334,13 +353,22 @@ class NonMinimalModel:
 
     def check_parameters(self, theta: np.ndarray, what: str = "theta") -> np.ndarray:
         """Return ``theta`` as an array of shape (n_parameters,) or raise ShapeError."""
-        arr = np.asarray(theta, dtype=float)
-        if arr.shape != (self.n_parameters,):
-            raise ShapeError(
-                f"{what} has shape {arr.shape}; this model has {self.n_parameters} parameters "
-                f"(7 per body{', 1 per rotor' if self.has_rotors else ''})."
-            )
-        return arr
+        return _vector(theta, self.n_parameters, what, self, "parameters")
+
+    def _joint_vector(self, value: Any, what: str) -> np.ndarray:
+        return _vector(value, self.n, what, self, "joints")
+
+    def _stacked_vector(self, value: Any, what: str) -> np.ndarray:
+        return _vector(value, self.dim, what, self, "stacked")
+
+    def _meaning(self, kind: str) -> str:
+        """What the entries of a vector of this kind are (for a ShapeError)."""
+        rotors = ", 1 per rotor" if self.has_rotors else ""
+        if kind == "parameters":
+            return f"parameters (7 per body{rotors})"
+        if kind == "stacked":
+            return f"stacked entries (6 per body{rotors})"
+        return f"entries, one per joint {list(self.arm.joint_names)} [rad or m]"
 
     # -- kinematics: index tables -----------------------------------------------------------------
     def _build_kinematics_index(self) -> None:
@@ -555,7 +583,7 @@ class NonMinimalModel:
     # -- kinematics -----------------------------------------------------------------------------
     def _update(self, q: np.ndarray) -> None:
         """Bring J6 and W to configuration q (nothing to do if q is the last one, by value)."""
-        q = np.asarray(q, dtype=float)
+        q = self._joint_vector(q, "q")
         key = q.tobytes()
         if key == self._key:
             return
@@ -583,7 +611,8 @@ class NonMinimalModel:
         return self._G
 
     def _jdot(self, x: np.ndarray) -> np.ndarray:
-        np.dot(self._tensor(), np.asarray(x, dtype=float), out=self._Y)
+        x = self._joint_vector(x, "x (the velocity argument of J_dot)")
+        np.dot(self._tensor(), x, out=self._Y)
         return self._Y_ext.take(self._jdot_take).reshape(self.dim, self.n)
 
     def _jacobian_copy(self) -> np.ndarray:
@@ -667,11 +696,11 @@ class NonMinimalModel:
             w: the vector J_dot multiplies (n,).
         """
         self._update(q)
-        np.dot(self._tensor(), np.asarray(q_dot, dtype=float), out=self._Y)
+        np.dot(self._tensor(), self._joint_vector(q_dot, "q_dot"), out=self._Y)
         factors = self._buf.take(self._dpair_index, mode="wrap")
         derivs = self._signs.dot((factors[0] * factors[1]).reshape(4, -1))
-        w = np.asarray(w, dtype=float)
-        coef = self._coef_map.dot((w[:, None] * np.asarray(x, dtype=float)).reshape(-1))
+        w = self._joint_vector(w, "w")
+        coef = self._coef_map.dot((w[:, None] * self._joint_vector(x, "x")).reshape(-1))
         rows6 = self._block_sum.dot((derivs * coef).reshape(-1, 3)).reshape(-1)
         if not self.n_rotors:
             return rows6
@@ -713,7 +742,7 @@ class NonMinimalModel:
 
     def gravity_vector(self, theta: np.ndarray) -> np.ndarray:
         """g(theta) = col[-m_i g0, 0] (eq. (4)), shape (dim,)."""
-        masses, _, _ = self._split(theta)
+        masses, _, _ = self._split(self.check_parameters(theta))
         out = np.zeros(self.dim)
         out[: 3 * self.n] = (-masses[:, None] * self._g0).reshape(-1)
         return out
@@ -768,7 +797,7 @@ class NonMinimalModel:
             a: a stacked acceleration-like vector (dim,).
         """
         n = self.n
-        a = np.asarray(a, dtype=float)
+        a = self._stacked_vector(a, "a")
         Y = np.zeros((self.dim, self.n_parameters))
         bodies = np.arange(n)
         linear = (a[: 3 * n].reshape(n, 3) - self._g0).reshape(-1)
