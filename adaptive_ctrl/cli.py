@@ -10,7 +10,8 @@ Subcommands:
   ``sweep study STUDY.toml --vary PATH=V1,V2,...``: any grid over a study file;
 * ``margins STUDY.toml``: the controller's margins along each axis of an uncertainty set, its
   corners, and a linear estimate of stability (see :mod:`adaptive_ctrl.studies.robustness`);
-* ``check-urdf PATH``: the inertia audit and the model checks of a robot;
+* ``check-urdf PATH``: the inertia audit and the model checks of a robot (with joints locked,
+  inertias repaired into the physical set);
 * ``schema``: the JSON Schema of a study file, for editors that complete and check TOML.
 * ``modify-urdf SOURCE --out FILE``: a copy of a robot's URDF with scaled link masses or a
   payload link, for a plant that differs from the controller's model.
@@ -49,31 +50,74 @@ class _OutputError(AdaptiveCtrlError, ValueError):
     """The output folder cannot be used."""
 
 
+def _locks(items: Sequence[str]) -> dict[str, float | None]:
+    """``--lock JOINT[=VALUE] ...`` as a mapping joint -> value (None: 0 or the nearest limit)."""
+    out: dict[str, float | None] = {}
+    for item in items:
+        joint, sep, value = item.partition("=")
+        if not joint.strip():
+            raise _OutputError(f"--lock {item!r}: expected JOINT or JOINT=VALUE, e.g. j2=0.5.")
+        try:
+            out[joint.strip()] = float(value) if sep else None
+        except ValueError:
+            raise _OutputError(
+                f"--lock {item!r}: the value after '=' must be a number [rad or m]."
+            ) from None
+    return out
+
+
 def _check_urdf(args: argparse.Namespace) -> int:
-    from .model.arm import audit_inertia, load_arm
+    from .model.arm import (
+        audit_inertia,
+        inertia_misses,
+        load_arm,
+        repair_hint,
+        write_repaired_urdf,
+    )
     from .model.checks import model_checks
     from .model.nonminimal import NonMinimalModel
     from .model.urdf import lenient_info
 
-    arm = load_arm(args.source, check_inertia=False)
+    if args.out is not None and args.repair is None:
+        raise _OutputError("--out writes the repaired URDF: it needs --repair [TOL].")
+    arm = load_arm(
+        args.source,
+        check_inertia=False,
+        locked_joints=_locks(args.lock) if args.lock else None,
+        lock_gripper=args.lock_gripper,
+        tip=args.tip,
+        repair_inertia=args.repair,
+    )
     print(f"{arm!r}")
     print(f"  gravity {arm.gravity} m/s^2, armature {arm.armature}")
     if arm.locked_joints:
         print(f"  locked joints (merged into their parent bodies): {arm.locked_joints}")
+    if args.repair is not None:
+        print(f"Inertia repairs (repair_inertia={args.repair:g}): {len(arm.inertia_repairs)}")
+        for repair in arm.inertia_repairs:
+            print(f"  {repair.describe()}")
     print("Inertia audit:")
     reports = audit_inertia(arm.model)
     lines = lenient_info(arm.urdf_path).link_lines if arm.urdf_path else {}
     for report in reports:
         where = f"line {lines[report.link]}: " if report.link in lines else ""
         print(f"  {where}{report.describe()}")
-    if not all(r.ok for r in reports):
+    bad = [r for r in reports if not r.ok]
+    if bad:
+        hint = repair_hint(inertia_misses(arm.model, bad), args.repair).strip()
         print(
             "The inertia audit failed: every moving body needs mass > 0 and a positive-definite "
             "rotational inertia whose principal moments satisfy the triangle inequality; fix the "
             "URDF's <inertial> tags. The model checks need a physical arm and were skipped."
         )
+        if hint:
+            print(hint)
         print("Some checks FAILED.")
         return 1
+    if args.out is not None:
+        path = write_repaired_urdf(arm, args.out)
+        locks = f" with locked_joints={list(arm.locked_joints)}" if arm.locked_joints else ""
+        print(f"Wrote the repaired URDF {path} (load it{locks}).")
     try:
         model = NonMinimalModel(arm)
         print(f"Non-minimal model: {model!r}, {model.n_parameters} parameters")
@@ -131,6 +175,19 @@ def _modify_urdf(args: argparse.Namespace) -> int:
     for name, mass in masses.items():
         print(f"  {name}: {mass:.6g} kg")
     return 0
+
+
+def _tolerance(text: str) -> float:
+    """The argparse type of ``check-urdf --repair``: a relative tolerance >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0.0):
+        raise argparse.ArgumentTypeError(
+            f"must be a relative tolerance >= 0, e.g. 0.01 for 1 %; got {text!r}"
+        )
+    return value
 
 
 def _sample_count(text: str) -> int:
@@ -927,8 +984,10 @@ def _parser() -> argparse.ArgumentParser:
         "floating, planar or mimic joint, a zero axis or no moving joint), audit the inertia of "
         "every moving body (mass > 0, positive-definite inertia, triangle inequality) and, if "
         "the audit passes, compare the non-minimal model with Pinocchio (CRBA, gravity, RNEA, "
-        "J_dot, J+ J) at random configurations. Exits 0 if every check passes, 1 if one fails, "
-        "2 if the robot cannot be loaded.",
+        "J_dot, J+ J) at random configurations. --lock, --lock-gripper and --tip lock joints "
+        "(a gripper, the rest of a tree); --repair moves inertias within a tolerance of the "
+        "physical set into it and --out writes the repaired URDF. Exits 0 if every check "
+        "passes, 1 if one fails, 2 if the robot cannot be loaded.",
     )
     check.add_argument("source", help="URDF path, bundled robot or example-robot-data name")
     check.add_argument(
@@ -941,6 +1000,30 @@ def _parser() -> argparse.ArgumentParser:
     check.add_argument(
         "--show-jacobian", action="store_true",
         help="print J at the neutral configuration (default: %(default)s)",
+    )  # fmt: skip
+    check.add_argument(
+        "--lock", nargs="+", action="extend", default=[], metavar="JOINT[=VALUE]",
+        help="lock joints (at VALUE [rad or m], default 0 or the nearest limit); replaces the "
+        "robot's default locks (default: the robot's, e.g. the Panda's fingers)",
+    )  # fmt: skip
+    check.add_argument(
+        "--lock-gripper", action="store_true",
+        help="lock every gripper: each chain of mimic joints and the joints of the bodies it "
+        "carries (default: %(default)s)",
+    )  # fmt: skip
+    check.add_argument(
+        "--tip", default=None, metavar="LINK",
+        help="keep the one chain of a tree that ends at LINK; lock every other joint "
+        "(default: the whole tree)",
+    )  # fmt: skip
+    check.add_argument(
+        "--repair", nargs="?", type=_tolerance, const=0.01, default=None, metavar="TOL",
+        help="move every body within TOL (relative, Frobenius norm; 0.01 if no TOL is given) "
+        "of the physical inertias to the nearest one, and report how far (default: off)",
+    )  # fmt: skip
+    check.add_argument(
+        "--out", default=None, metavar="FIXED.urdf",
+        help="with --repair: write the repaired URDF there (default: none)",
     )  # fmt: skip
     check.set_defaults(func=_check_urdf)
 

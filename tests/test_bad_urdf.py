@@ -56,7 +56,7 @@ def check_urdf(path: Path, capsys: pytest.CaptureFixture[str]) -> tuple[int, str
 
 # -- 1. mimic joints ---------------------------------------------------------------------------
 def test_mimic_joint_is_refused(tmp_path, capsys):
-    """A mimic joint names itself and its leader, and says to lock it or drop the tag."""
+    """A mimic joint names itself and its leader, and says to lock its chain or drop the tag."""
     mimic = '<mimic joint="j1" multiplier="1"/>'
     path = write(
         tmp_path, link("base"), link("l1"), link("l2"),
@@ -64,7 +64,9 @@ def test_mimic_joint_is_refused(tmp_path, capsys):
     )  # fmt: skip
     with pytest.raises(UnsupportedJointError, match="joint 'j2'.*mimics joint 'j1'") as err:
         load_arm(path)
-    assert "locked_joints=['j2']" in str(err.value)
+    assert "its chain ['j1', 'j2']" in str(err.value)
+    assert "locked_joints=['j1', 'j2']" in str(err.value)
+    assert "lock_gripper=True" in str(err.value) and "--lock-gripper" in str(err.value)
     assert "remove the <mimic> tag" in str(err.value)
     assert load_arm(path, locked_joints=["j2"]).joint_names == ("j1",)
     status, _, stderr = check_urdf(path, capsys)

@@ -12,6 +12,7 @@ the same n components in both conventions.
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import tempfile
@@ -29,8 +30,17 @@ import pinocchio as pin
 
 from ..exceptions import InertiaError, RobotLoadError, ShapeError, UnsupportedJointError
 from . import urdf as _urdf
+from .inertia import InertiaRepair, describe_miss, inside, nearest_physical, tolerance_for
 
-__all__ = ["Arm", "InertiaReport", "audit_inertia", "bundled_robots", "load_arm", "modified_urdf"]
+__all__ = [
+    "Arm",
+    "InertiaRepair",
+    "InertiaReport",
+    "audit_inertia",
+    "bundled_robots",
+    "load_arm",
+    "modified_urdf",
+]
 
 #: Joints locked by default when an example-robot-data arm is loaded for an arm study. Locking a
 #: joint welds the bodies it carries to its parent at the reference value, so Pinocchio merges
@@ -126,13 +136,21 @@ def _audit_body(link: str, joint: str, inertia: pin.Inertia) -> InertiaReport:
     if not mass > 0.0:
         problems.append("mass must be > 0")
     scale = max(float(np.max(np.abs(moments))), 1e-300)
-    if np.any(moments <= 1e-12 * scale) or not np.all(np.isfinite(moments)):
-        problems.append("rotational inertia must be positive definite")
+    if not np.all(np.isfinite(moments)):
+        problems.append("rotational inertia must be positive definite (it is not finite)")
+    elif np.any(moments <= 1e-12 * scale):
+        problems.append(
+            "rotational inertia must be positive definite: "
+            + describe_miss(np.asarray(inertia.inertia))
+        )
     else:
         total = float(np.sum(moments))
         # Triangle inequality of principal moments: each is at most the sum of the other two.
         if np.any(2.0 * moments > total * (1.0 + 1e-9)):
-            problems.append("principal moments violate the triangle inequality (I_a <= I_b + I_c)")
+            problems.append(
+                "principal moments violate the triangle inequality (I_a <= I_b + I_c): "
+                + describe_miss(np.asarray(inertia.inertia))
+            )
     m0, m1, m2 = (float(x) for x in moments)
     return InertiaReport(link, joint, mass, (m0, m1, m2), tuple(problems))
 
@@ -262,6 +280,8 @@ class Arm:
         urdf_path: the URDF the arm came from, if any.
         package_dirs: folders where mesh paths of the URDF are resolved.
         locked_joints: the joints that were locked, with their values.
+        inertia_repairs: the bodies whose rotational inertia ``repair_inertia`` moved into the
+            physical set, and by how much (empty when none was moved).
     """
 
     def __init__(
@@ -273,6 +293,7 @@ class Arm:
         package_dirs: Sequence[Path] = (),
         end_frame: str | None = None,
         locked_joints: Mapping[str, float] | None = None,
+        inertia_repairs: Sequence[InertiaRepair] = (),
     ) -> None:
         _check_joints(model, f"robot '{name}'")
         self.model = model
@@ -283,6 +304,7 @@ class Arm:
         self.urdf_path = urdf_path
         self.package_dirs: tuple[Path, ...] = tuple(package_dirs)
         self.locked_joints: dict[str, float] = dict(locked_joints or {})
+        self.inertia_repairs: tuple[InertiaRepair, ...] = tuple(inertia_repairs)
         self.end_frame = end_frame or self._default_end_frame()
         if not model.existFrame(self.end_frame):
             names = sorted({f.name for f in model.frames})
@@ -467,6 +489,9 @@ def load_arm(
     gravity: Sequence[float] | None = None,
     armature: float | Sequence[float] | None = None,
     check_inertia: bool = True,
+    repair_inertia: float | None = None,
+    lock_gripper: bool = False,
+    tip: str | None = None,
 ) -> Arm:
     """Load a fixed-base serial arm.
 
@@ -476,8 +501,9 @@ def load_arm(
             path of a URDF file (mesh paths are resolved relative to it).
         locked_joints: joints to weld at a value (a list of names, locked at 0 or the nearest
             limit, or a mapping name -> value [rad or m]). Their bodies are merged into the parent
-            body. ``None`` uses the robot's default: for ``"panda"`` the two finger joints, so the
-            hand and fingers become part of link 7; no joint otherwise. Pass ``[]`` to lock none.
+            body. ``None`` uses the robot's default: for ``"panda"`` the two finger joints (where
+            the file has them), so the hand and fingers become part of link 7; no joint
+            otherwise. Pass ``[]`` to lock none.
         gravity: gravity acceleration in the world frame [m/s^2]. ``None`` uses the bundled
             robot's own vector (``robot.toml``) or (0, 0, -9.81).
         armature: rotor inertia reflected to each joint [kg m^2], a scalar or (n,). ``None`` keeps
@@ -485,6 +511,18 @@ def load_arm(
         check_inertia: audit the inertia of every moving body (mass > 0, positive-definite
             inertia obeying the triangle inequality). ``False`` skips the audit: the model checks
             may then fail and controllers may divide by zero.
+        lock_gripper: also lock every gripper: each chain of ``<mimic>`` joints (the joint they
+            follow and all that follow it) and every joint of the bodies the chain carries.
+        tip: take one chain of a tree: the link at its end (e.g. ``"left_hand"``); every joint
+            not on the path from the root to that link is locked, and the link is the arm's
+            end frame. ``None`` keeps the whole tree (every joint that is not locked moves).
+        repair_inertia: a relative tolerance, e.g. ``0.01``: every moving body whose rotational
+            inertia lies outside the physical set, or on its edge (a flat body, I_a = I_b + I_c),
+            by at most this much is moved to the nearest inertia inside it (in the Frobenius norm,
+            ||I_new - I||_F <= repair_inertia ||I||_F; the principal axes, the mass and the CoM
+            stay); ``arm.inertia_repairs`` says how far each moved. ``None`` (default) moves
+            nothing. A body beyond the tolerance is refused by the audit, which says by how much
+            it misses.
 
     Returns:
         The :class:`Arm`.
@@ -498,14 +536,28 @@ def load_arm(
         UnsupportedJointError: a joint that stays is not a 1-DOF joint (floating, planar,
             spherical, ...) or is a mimic joint; the message names the joint and its type (and
             the joint a mimic joint follows).
-        InertiaError: a moving body fails the audit; the message names the link, its mass and its
-            principal moments.
+        InertiaError: a moving body fails the audit; the message names the link, its mass, its
+            principal moments, by how much they miss the physical set and the ``repair_inertia``
+            that would move it.
     """
     model, meta = _resolve(source)
     name = meta["name"]
     if locked_joints is None:
-        locked_joints = _DEFAULT_LOCKED.get(name, ())
-    locked = _lock_values(model, locked_joints, name)
+        # The robot's default locks, where its file has those joints.
+        locked_joints = [j for j in _DEFAULT_LOCKED.get(name, ()) if model.existJointName(j)]
+    requested: dict[str, float | None] = dict(
+        locked_joints.items()
+        if isinstance(locked_joints, Mapping)
+        else ((j, None) for j in locked_joints)
+    )
+    if lock_gripper:
+        for joint_name in _gripper_joints(model, meta["info"].mimics):
+            requested.setdefault(joint_name, None)
+    if tip is not None:
+        for joint_name in _off_path(model, tip, name):
+            requested.setdefault(joint_name, None)
+        meta["end_frame"] = tip
+    locked = _lock_values(model, requested, name)
     if locked:
         ids = [model.getJointId(j) for j in locked]
         q_ref = pin.neutral(model)
@@ -540,10 +592,11 @@ def load_arm(
         if np.any(arm_arr < 0) or not np.all(np.isfinite(arm_arr)):
             raise ShapeError(f"armature must be finite and >= 0; got {armature!r}.")
         model.armature = arm_arr
+    repairs = [] if repair_inertia is None else _repair(model, _tolerance(repair_inertia))
     if check_inertia:
         bad = [r for r in audit_inertia(model) if not r.ok]
         if bad:
-            raise InertiaError(_inertia_message(model, bad, name, meta))
+            raise InertiaError(_inertia_message(model, bad, name, meta, repair_inertia))
     return Arm(
         model,
         name=name,
@@ -551,7 +604,50 @@ def load_arm(
         package_dirs=meta["package_dirs"],
         end_frame=meta["end_frame"],
         locked_joints=locked,
+        inertia_repairs=repairs,
     )
+
+
+def _tolerance(value: Any) -> float:
+    try:
+        tol = float(value)
+    except (TypeError, ValueError):
+        tol = math.nan
+    if isinstance(value, bool) or not (math.isfinite(tol) and tol >= 0.0):
+        raise RobotLoadError(
+            f"repair_inertia must be a relative tolerance >= 0 (e.g. 0.01 for 1 %), or None to "
+            f"repair nothing; got {value!r}."
+        )
+    return tol
+
+
+def _repair(model: pin.Model, tolerance: float) -> list[InertiaRepair]:
+    """Move every body within ``tolerance`` of the physical set inside it, in place."""
+    names = _body_names(model)
+    out = []
+    for j in range(1, model.njoints):
+        inertia = model.inertias[j]
+        tensor = np.asarray(inertia.inertia, dtype=float)
+        if not (inertia.mass > 0.0 and np.all(np.isfinite(tensor))) or inside(tensor):
+            continue
+        nearest = nearest_physical(tensor)
+        if nearest is None or nearest[1] > tolerance:
+            continue  # the audit refuses it, with its miss
+        repaired, distance = nearest
+        model.inertias[j] = pin.Inertia(float(inertia.mass), np.array(inertia.lever), repaired)
+        before = np.linalg.eigvalsh(tensor)
+        after = np.linalg.eigvalsh(repaired)
+        out.append(
+            InertiaRepair(
+                names[j - 1],
+                model.names[j],
+                (float(before[0]), float(before[1]), float(before[2])),
+                (float(after[0]), float(after[1]), float(after[2])),
+                distance,
+                repaired - tensor,
+            )
+        )
+    return out
 
 
 def modified_urdf(
@@ -639,6 +735,52 @@ def modified_urdf(
     return target
 
 
+def write_repaired_urdf(arm: Arm, out: str | Path) -> Path:
+    """Write a copy of the arm's URDF with the inertia repairs of ``load_arm(repair_inertia=...)``.
+
+    Each repair (the change of a body's rotational inertia about its CoM, which keeps its mass and
+    CoM) is added to the ``<inertia>`` of the link that the moving joint carries, turned into
+    that link's inertial frame; so the copy, loaded with the same locked joints, gives the
+    repaired bodies. Mesh paths are made absolute; everything else is kept.
+
+    Raises:
+        RobotLoadError: the arm has no URDF file, ``out`` is that file, a folder or in a missing
+            folder, or a repaired link has no ``<inertial>`` to change.
+    """
+    if arm.urdf_path is None:
+        raise RobotLoadError(f"robot '{arm.name}' has no URDF file to copy.")
+    source = Path(arm.urdf_path)
+    target = Path(out).expanduser().resolve()
+    if target == source.resolve():
+        raise RobotLoadError(
+            f"out '{target}' is the source URDF itself; write the repaired copy to another file."
+        )
+    root = _urdf.parse(source)
+    links = {str(e.get("name")): e for e in root.findall("link")}
+    model = arm.model
+    for repair in arm.inertia_repairs:
+        element = links.get(repair.link)
+        inertial = element.find("inertial") if element is not None else None
+        tag = inertial.find("inertia") if inertial is not None else None
+        if tag is None:
+            raise RobotLoadError(
+                f"link '{repair.link}' of '{source}' has no <inertial><inertia> to repair; the "
+                "body's inertia comes from the links welded to it: give it an <inertial>."
+            )
+        origin = inertial.find("origin")
+        rpy = [
+            float(x)
+            for x in (origin.get("rpy", "0 0 0") if origin is not None else "0 0 0").split()
+        ]
+        frame = model.frames[model.getFrameId(repair.link, pin.FrameType.BODY)]
+        rotation = np.asarray(frame.placement.rotation) @ pin.rpy.rpyToMatrix(*rpy)
+        delta = rotation.T @ repair.delta @ rotation
+        _urdf.add_inertia(tag, delta)
+    _urdf.modify(root, source=source, package_dirs=arm.package_dirs)
+    _urdf.write_atomic(root, target)
+    return target
+
+
 def _check_mimics(model: pin.Model, info: _urdf.UrdfInfo, name: str, urdf: Path | None) -> None:
     """Refuse the mimic joints that are still joints of the model (i.e. were not locked)."""
     mimics = info.mimics
@@ -647,16 +789,64 @@ def _check_mimics(model: pin.Model, info: _urdf.UrdfInfo, name: str, urdf: Path 
         joint_name, leader = left[0], mimics[left[0]]
         where = info.where("joint", joint_name, urdf)
         others = f" (mimic joints left: {left})" if len(left) > 1 else ""
+        chain = [j for j in _mimic_chain(mimics, joint_name) if model.existJointName(j)]
+        own = {j: mimics[j] for j in chain if j in mimics}
+        carried = [j for j in _gripper_joints(model, own) if j not in chain]
+        below = f" and the joints of the bodies it carries {carried}" if carried else ""
+        every = _gripper_joints(model, mimics)
+        grippers = " (every gripper's)" if len(every) > len(chain) + len(carried) else ""
         raise UnsupportedJointError(
             f"joint '{joint_name}' of robot '{name}'{where} mimics joint '{leader}' (a <mimic> "
             f"tag){others}: a mimic joint is not an independent degree of freedom and is not "
-            f"supported. Lock it (and '{leader}' if it should not move either) with "
-            f"locked_joints={left}, or remove the <mimic> tag to make it an independent joint."
+            f"supported. Lock the whole gripper, its chain {chain}{below}: with "
+            f"lock_gripper=True (adaptive-ctrl check-urdf --lock-gripper), or "
+            f"locked_joints={every}{grippers} (check-urdf --lock JOINT ...). Locking only the "
+            f"mimic joints leaves the gripper's own joint free. Or remove the <mimic> tag to "
+            f"make it an independent joint."
         )
 
 
+def inertia_misses(model: pin.Model, bad: Sequence[InertiaReport]) -> dict[str, float]:
+    """The relative Frobenius distance of each bad body to the physical set, by link."""
+    out = {}
+    for report in bad:
+        nearest = nearest_physical(
+            np.asarray(model.inertias[model.getJointId(report.joint)].inertia)
+        )
+        if report.mass > 0.0 and nearest is not None:
+            out[report.link] = nearest[1]
+    return out
+
+
+def repair_hint(misses: Mapping[str, float], tolerance: float | None) -> str:
+    """What to do about bodies that miss the physical set by ``misses``."""
+    if not misses:
+        return ""
+    worst = max(misses.values())
+    shown = ", ".join(f"'{link}' {100.0 * d:.3g} %" for link, d in misses.items())
+    beyond = "" if tolerance is None else f", beyond repair_inertia={tolerance:g}"
+    suggest = tolerance_for(worst)
+    fix = (
+        f"repair_inertia={suggest:g} (adaptive-ctrl check-urdf --repair {suggest:g} --out "
+        "FIXED.urdf)"
+    )
+    advice = (
+        f"If these are rounding errors of the vendor's file, {fix} moves them there."
+        if worst <= 0.05
+        else f"A miss this large is not rounding: fix the <inertial> tags ({fix} would force it)."
+    )
+    return (
+        f"\nThe nearest physical inertia is, relative to each body's (Frobenius norm): {shown}"
+        f"{beyond}. {advice}"
+    )
+
+
 def _inertia_message(
-    model: pin.Model, bad: Sequence[InertiaReport], name: str, meta: Mapping[str, Any]
+    model: pin.Model,
+    bad: Sequence[InertiaReport],
+    name: str,
+    meta: Mapping[str, Any],
+    tolerance: float | None = None,
 ) -> str:
     """The InertiaError message: the bad bodies, the file, links without <inertial>, the fix."""
     info: _urdf.UrdfInfo = meta["info"]
@@ -681,6 +871,7 @@ def _inertia_message(
         if missing
         else ""
     )
+    hint += repair_hint(inertia_misses(model, bad), tolerance)
     return (
         f"robot '{name}'{where} has non-physical inertia:\n  {lines}{hint}\nEvery moving body "
         "needs mass > 0 and a positive-definite rotational inertia whose principal moments "
@@ -689,8 +880,54 @@ def _inertia_message(
     )
 
 
+def _gripper_joints(model: pin.Model, mimics: Mapping[str, str]) -> list[str]:
+    """Every joint of the model's mimic chains and every joint of the bodies they carry."""
+    ids: set[int] = set()
+    for follower, leader in mimics.items():
+        for joint_name in (follower, leader):
+            if model.existJointName(joint_name):
+                ids.update(model.subtrees[model.getJointId(joint_name)])
+    return [model.names[j] for j in sorted(ids)]
+
+
+def _mimic_chain(mimics: Mapping[str, str], joint_name: str) -> list[str]:
+    """The joint that ``joint_name`` follows (through any chain of mimics) and all its followers."""
+    leader, seen = joint_name, {joint_name}
+    while leader in mimics and mimics[leader] not in seen:
+        leader = mimics[leader]
+        seen.add(leader)
+    chain = {leader}
+    grown = True
+    while grown:
+        extra = {f for f, lead in mimics.items() if lead in chain} - chain
+        chain |= extra
+        grown = bool(extra)
+    return [leader, *sorted(chain - {leader})]
+
+
+def _off_path(model: pin.Model, tip: str, name: str) -> list[str]:
+    """The joints that are not on the path from the root to the link ``tip``."""
+    if not isinstance(tip, str) or not model.existFrame(tip, pin.FrameType.BODY):
+        links = sorted({f.name for f in model.frames if f.type == pin.FrameType.BODY})
+        raise RobotLoadError(
+            f"tip {tip!r} is not a link of robot '{name}'; give the link at the end of the chain "
+            f"to keep, one of {links}."
+        )
+    joint = model.frames[model.getFrameId(tip, pin.FrameType.BODY)].parentJoint
+    path = set()
+    while joint > 0:
+        path.add(joint)
+        joint = model.parents[joint]
+    if not path:
+        raise RobotLoadError(
+            f"tip '{tip}' of robot '{name}' is welded to the root (no moving joint between "
+            "them): give a link at the end of a chain of moving joints."
+        )
+    return [model.names[j] for j in range(1, model.njoints) if j not in path]
+
+
 def _lock_values(
-    model: pin.Model, locked: Sequence[str] | Mapping[str, float], name: str
+    model: pin.Model, locked: Sequence[str] | Mapping[str, float | None], name: str
 ) -> dict[str, float]:
     items = locked.items() if isinstance(locked, Mapping) else ((j, None) for j in locked)
     out: dict[str, float] = {}

@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from ..exceptions import GainError, ParameterError, ShapeError
+from .inertia import describe_miss, nearest_physical, tolerance_for
 from .nonminimal import NonMinimalModel
 
 __all__ = ["PhysicalSet", "natural_rate", "natural_step"]
@@ -60,6 +61,11 @@ _SYM = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])
 # Index into the row-major 3 x 3 matrix of each of the six entries.
 _FLAT = np.array([0, 1, 2, 4, 5, 8])
 _DIAG = np.array([0, 3, 5])
+
+
+def _symmetric_of(entries: np.ndarray) -> np.ndarray:
+    """The 3 x 3 matrix I of inertia entries [Ixx, Ixy, Ixz, Iyy, Iyz, Izz]."""
+    return np.asarray(entries, dtype=float)[_SYM].reshape(3, 3)
 
 
 def _sigma_of(entries: np.ndarray) -> np.ndarray:
@@ -309,11 +315,7 @@ class PhysicalSet:
         self._nominal_eig_max = nominal_eigs[bodies, 2] if bodies.size else np.zeros(0)
         too_high = np.flatnonzero(self.min_moment >= nominal_eigs[bodies, 0])
         if too_high.size:
-            names = [model.arm.body_names[bodies[i]] for i in too_high]
-            raise ParameterError(
-                f"min_moment must be below the nominal smallest eigenvalue of Sigma; not so for "
-                f"the bodies {names} (nominal {nominal_eigs[bodies[too_high], 0].tolist()})."
-            )
+            raise ParameterError(self._flat_bodies_message(model, bodies[too_high], nominal_eigs))
         in_lo, in_hi = self.lower[inertia_pos], self.upper[inertia_pos]
         in_nom = self.nominal[inertia_pos]
         outside = np.flatnonzero((in_nom < in_lo) | (in_nom > in_hi))
@@ -378,6 +380,47 @@ class PhysicalSet:
         self._mass_pos = self._mass_pos.astype(np.int64)
 
     # -- construction helpers -------------------------------------------------------------------
+    def _flat_bodies_message(
+        self, model: NonMinimalModel, bodies: np.ndarray, nominal_eigs: np.ndarray
+    ) -> str:
+        """Why the moment floor cannot be met: the URDF links that are flat, and what to do."""
+        rows = np.searchsorted(self._in_body, bodies)
+        theta = model.true_parameters()
+        lines, distances = [], []
+        for body, row in zip(bodies, rows, strict=True):
+            eigs = nominal_eigs[body]
+            inertia = _symmetric_of(theta[7 * body + 1 : 7 * body + 7])
+            nearest = nearest_physical(inertia)
+            distances.append(nearest[1] if nearest is not None else math.inf)
+            shape = (
+                "flat (I_a = I_b + I_c: on the edge of the triangle inequality)"
+                if eigs[0] >= -1e-9 * max(eigs[2], 1e-300)
+                else f"outside the physical set ({describe_miss(inertia)})"
+            )
+            lines.append(
+                f"link '{model.arm.body_names[body]}' is {shape}: smallest second moment "
+                f"{eigs[0]:.3g} kg m^2 ({eigs[0] / max(eigs[2], 1e-300):.2g} of its largest), "
+                f"floor min_moment {self.min_moment[row]:.3g} kg m^2"
+            )
+        shown = "\n  ".join(lines)
+        worst = max(distances)
+        repair = (
+            f"load the arm with load_arm(..., repair_inertia={tolerance_for(worst):g}) (or "
+            f"adaptive-ctrl check-urdf --repair {tolerance_for(worst):g} --out FIXED.urdf) to "
+            "move them just inside (the nearest physical inertia is "
+            f"{100.0 * worst:.2g} % away), "
+            if math.isfinite(worst)
+            else ""
+        )
+        return (
+            "the adapted inertias cannot be kept physical around the URDF's values: the floor "
+            "min_moment of each body's second moments of mass about its CoM (the eigenvalues of "
+            "Sigma = tr(I)/2 1 - I, (I_b + I_c - I_a) / 2 for principal moments I_a, I_b, I_c) "
+            f"must lie below the smallest of them, and these links of robot '{model.arm.name}' "
+            f"are not strictly inside the physical set:\n  {shown}\nTo go on, {repair}adapt "
+            "only their masses (adapted='masses'), or give a smaller min_moment."
+        )
+
     @classmethod
     def relative(
         cls,

@@ -343,6 +343,22 @@ def _scale_link(link: Element, factor: float, scale_inertia: bool) -> None:
             element.set(key, _fmt(value * factor))
 
 
+def add_inertia(tag: Element, delta: np.ndarray) -> None:
+    """Add a symmetric 3 x 3 change [kg m^2] to an ``<inertia>`` element's six entries."""
+    rows = (0, 0, 0, 1, 1, 2)
+    cols = (0, 1, 2, 1, 2, 2)
+    for key, i, j in zip(_INERTIA_KEYS, rows, cols, strict=True):
+        try:
+            value = float(tag.get(key, "0"))
+        except ValueError:
+            raise RobotLoadError(
+                f'<inertia {key}="{tag.get(key)}"> (line {_line(tag)}) is not a number.'
+            ) from None
+        change = 0.5 * (delta[i, j] + delta[j, i])
+        if change != 0.0:
+            tag.set(key, _fmt(value + change))
+
+
 def _payload_values(payload: Sequence[Any]) -> tuple[str, float, np.ndarray, np.ndarray]:
     """(link, mass, com, inertia) from (link, mass[, com[, inertia]]), checked."""
     if isinstance(payload, str | bytes) or not isinstance(payload, Sequence):

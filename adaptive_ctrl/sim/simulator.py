@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 import numbers
 import sys
+import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,6 +43,7 @@ import numpy as np
 
 from ..control.base import Controller, Measurement, Reference
 from ..exceptions import (
+    ParameterError,
     SensorError,
     ShapeError,
     SimulationDiverged,
@@ -235,8 +237,20 @@ def _add_adaptation(result: Result, controller: Controller) -> None:
     if theta is not None and len(theta) and model is not None and index is not None:
         from ..model.physical import PhysicalSet
 
-        k = PhysicalSet(model, index).first_outside(theta)
-        out["first_nonphysical_time"] = None if k is None else float(result.t[k])
+        try:
+            physical = PhysicalSet(model, index)
+        except ParameterError as err:
+            # The nominal parameters are not inside the set (an arm loaded with
+            # check_inertia=False): the run stands, this one metric is left out.
+            warnings.warn(
+                f"the run is complete, but first_nonphysical_time is left out of its "
+                f"settings['adaptation']: {err}",
+                UserWarning,
+                stacklevel=3,
+            )
+        else:
+            k = physical.first_outside(theta)
+            out["first_nonphysical_time"] = None if k is None else float(result.t[k])
     result.settings["adaptation"] = out
 
 

@@ -683,6 +683,12 @@ class RobotSpec(Section):
         gravity: gravity in the world frame (3,) [m/s^2]; ``None`` for the robot's own.
         armature: rotor inertia per joint [kg m^2], a scalar or (n,); ``None`` keeps the
             model's.
+        lock_gripper: also lock every gripper (each chain of mimic joints and the joints of the
+            bodies it carries).
+        tip: the link at the end of the one chain of a tree to keep (every other joint is
+            locked); ``None`` for the whole tree.
+        repair_inertia: move the bodies within this relative distance of the physical inertias
+            into them (e.g. 0.01); ``None`` moves none.
     """
 
     section: ClassVar[str] = "robot"
@@ -691,6 +697,18 @@ class RobotSpec(Section):
     locked_joints: Locked = None
     gravity: Gravity | None = None
     armature: NonNegativePerJoint = None
+    lock_gripper: Bool = False
+    tip: Str | None = None
+    repair_inertia: NonNegative | None = None
+
+    def load_options(self) -> dict[str, Any]:
+        """The arguments of :func:`~adaptive_ctrl.model.load_arm` that pick joints and repair."""
+        return {
+            "locked_joints": plain(self.locked_joints),
+            "lock_gripper": self.lock_gripper,
+            "tip": self.tip,
+            "repair_inertia": self.repair_inertia,
+        }
 
 
 # ---------------------------------------------------------------------------------------------

@@ -355,10 +355,7 @@ class Study(StudyModel):
         r = self.robot
         with _at("robot"):
             arm = load_arm(
-                r.source,
-                locked_joints=plain(r.locked_joints),
-                gravity=r.gravity,
-                armature=plain(r.armature),
+                r.source, gravity=r.gravity, armature=plain(r.armature), **r.load_options()
             )
         with _at("actuator"):
             actuator = self._build_actuator(arm.n)
@@ -468,7 +465,10 @@ class Study(StudyModel):
 
         with _at("plant.urdf"):  # a URDF holds no gravity, armature or locks: the robot's
             true_arm = load_arm(
-                self.plant.urdf, locked_joints=dict(arm.locked_joints), gravity=arm.gravity.tolist()
+                self.plant.urdf,
+                locked_joints=dict(arm.locked_joints),
+                gravity=arm.gravity.tolist(),
+                repair_inertia=self.robot.repair_inertia,
             )
         if list(true_arm.joint_names) != list(arm.joint_names):
             raise StudyError(
@@ -484,6 +484,7 @@ class Study(StudyModel):
                     locked_joints=dict(arm.locked_joints),
                     gravity=arm.gravity.tolist(),
                     armature=arm.armature.tolist(),
+                    repair_inertia=self.robot.repair_inertia,
                 )
         return true_arm
 

@@ -196,7 +196,7 @@ def _theta_true(result: Result) -> list[float] | None:
         from ..model.nonminimal import NonMinimalModel
 
         s = Study.from_dict(study)
-        arm = load_arm(s.robot.source, locked_joints=plain(s.robot.locked_joints))
+        arm = load_arm(s.robot.source, **s.robot.load_options())
         model = NonMinimalModel(arm)
         adapted = "masses" if s.controller.adapted is None else plain(s.controller.adapted)
         return model.true_parameters()[model.select(adapted)].tolist()
