@@ -793,7 +793,8 @@ def _check_mimics(model: pin.Model, info: _urdf.UrdfInfo, name: str, urdf: Path 
         own = {j: mimics[j] for j in chain if j in mimics}
         carried = [j for j in _gripper_joints(model, own) if j not in chain]
         below = f" and the joints of the bodies it carries {carried}" if carried else ""
-        every = _gripper_joints(model, mimics)
+        every = chain + carried
+        every += [j for j in _gripper_joints(model, mimics) if j not in every]
         grippers = " (every gripper's)" if len(every) > len(chain) + len(carried) else ""
         raise UnsupportedJointError(
             f"joint '{joint_name}' of robot '{name}'{where} mimics joint '{leader}' (a <mimic> "
