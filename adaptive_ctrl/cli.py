@@ -464,17 +464,33 @@ def _metrics_markdown(study: Study, metrics: dict[str, dict[str, Any]]) -> str:
         f"{study.robot.source}, {study.controller.kind}, {study.trajectory.kind} trajectory, "
         f"{study.duration:g} s at {study.rate:g} Hz, seed {study.seed}.",
         "",
-        "| window | RMS ‖e_q‖ [rad] | max ‖e_q‖ [rad] | RMS torque error [N m] | RMS ‖u‖ | "
+    ]
+    first = next(iter(metrics.values()), {})
+    units = list(first.get("e_q_by_unit") or [first.get("e_q_unit", "rad")])
+    error_columns = [f"RMS ‖e_q‖ [{u}]" for u in units] + [f"max ‖e_q‖ [{u}]" for u in units]
+    lines += [
+        f"| window | {' | '.join(error_columns)} | RMS torque error [N m] | RMS ‖u‖ | "
         "chatter [u/s] |",
-        "| --- | ---: | ---: | ---: | ---: | ---: |",
+        "| --- |" + " ---: |" * (len(error_columns) + 3),
     ]
     for label, m in metrics.items():
+        parts = m.get("e_q_by_unit") or {units[0]: m}
+        errors = [_fmt(parts[u]["rms_e_q_norm"]) for u in units]
+        errors += [_fmt(parts[u]["max_e_q_norm"]) for u in units]
         lines.append(
-            f"| {label} | {_fmt(m['rms_e_q_norm'])} | {_fmt(m['max_e_q_norm'])} | "
+            f"| {label} | {' | '.join(errors)} | "
             f"{_fmt(m['rms_torque_error_norm'])} | {_fmt(m['rms_u_norm'])} | "
             f"{_fmt(m['chatter_total'])} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _tracking(metrics: dict[str, Any], key: str) -> str:
+    """A tracking-error figure with its unit; per unit for an arm with rad and m joints."""
+    parts = metrics.get("e_q_by_unit")
+    if parts:
+        return ", ".join(f"{_fmt(v[key], '.3e')} {unit}" for unit, v in parts.items())
+    return f"{_fmt(metrics[key], '.3e')} {metrics.get('e_q_unit', 'rad')}"
 
 
 def _parameters_markdown(parameters: dict[str, Any] | None) -> str:
@@ -484,12 +500,13 @@ def _parameters_markdown(parameters: dict[str, Any] | None) -> str:
         "",
         "Adapted parameters at the end of the run (true values from the URDF):",
         "",
-        "| parameter | true | final | relative error |",
-        "| --- | ---: | ---: | ---: |",
+        "| parameter | true | final | relative error | relative to |",
+        "| --- | ---: | ---: | ---: | --- |",
     ]
     for name, p in parameters["parameters"].items():
         lines.append(
-            f"| {name} | {_fmt(p['true'])} | {_fmt(p['final'])} | {_fmt(p['relative_error'])} |"
+            f"| {name} | {_fmt(p['true'])} | {_fmt(p['final'])} | {_fmt(p['relative_error'])} "
+            f"| {p.get('relative_to', 'true value')} |"
         )
     law = parameters.get("adaptation") or {}
     if law:
@@ -557,15 +574,23 @@ def _run(args: argparse.Namespace) -> int:
     print(f"Done in {elapsed:.1f} s ({len(result)} samples).")
     for label, m in metrics.items():
         print(
-            f"  {label}: RMS tracking error {_fmt(m['rms_e_q_norm'], '.3e')} rad, max "
-            f"{_fmt(m['max_e_q_norm'], '.3e')} rad, RMS torque error "
+            f"  {label}: RMS tracking error {_tracking(m, 'rms_e_q_norm')}, max "
+            f"{_tracking(m, 'max_e_q_norm')}, RMS torque error "
             f"{_fmt(m['rms_torque_error_norm'], '.3g')} N m, chatter "
             f"{_fmt(m['chatter_total'], '.3g')} u/s"
         )
     if parameters is not None:
+        entries = parameters["parameters"]
+        worst = max(entries, key=lambda name: entries[name]["relative_error"])
+        products = any(p.get("relative_to", "true value") != "true value" for p in entries.values())
         print(
-            f"  parameters: largest relative error {parameters['max_relative_error']:.3g}, RMS "
-            f"{parameters['rms_relative_error']:.3g} (of {len(parameters['parameters'])})"
+            f"  parameters: largest relative error {parameters['max_relative_error']:.3g} "
+            f"({worst}), RMS {parameters['rms_relative_error']:.3g} (of {len(entries)}"
+            + (
+                "; products of inertia relative to their body's largest moment)"
+                if products
+                else ")"
+            )
         )
     print(f"Wrote to {out}/: {_relative(written, out)}")
     return 0
@@ -1094,10 +1119,19 @@ def _warmup(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit status."""
+    """Run the command line; returns the exit status.
+
+    0: done (every check passed); 1: the command ran, but a run diverged or a check failed;
+    2: an error (bad input: the message says what); 130: interrupted.
+    """
+    from .exceptions import SimulationDiverged
+
     args = _parser().parse_args(argv)
     try:
         return int(args.func(args))
+    except SimulationDiverged as err:
+        print(f"adaptive-ctrl: the run diverged: {err}", file=sys.stderr)
+        return 1
     except AdaptiveCtrlError as err:
         print(f"adaptive-ctrl: error: {err}", file=sys.stderr)
         return 2

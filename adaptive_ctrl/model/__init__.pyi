@@ -19,6 +19,7 @@ from .friction import (
 from .nonminimal import (
     BlockDiagonal as BlockDiagonal,
     NonMinimalModel as NonMinimalModel,
+    error_scales as error_scales,
     kinematic_model as kinematic_model,
 )
 from .physical import (

@@ -280,6 +280,8 @@ class Arm:
         urdf_path: the URDF the arm came from, if any.
         package_dirs: folders where mesh paths of the URDF are resolved.
         locked_joints: the joints that were locked, with their values.
+        joint_units: the unit of each joint coordinate: ``"rad"`` (revolute, continuous) or
+            ``"m"`` (prismatic).
         inertia_repairs: the bodies whose rotational inertia ``repair_inertia`` moved into the
             physical set, and by how much (empty when none was moved).
     """
@@ -337,6 +339,10 @@ class Arm:
         self.velocity_limit = _frozen(np.asarray(model.velocityLimit, dtype=float))
         self.effort_limit = _frozen(np.asarray(model.effortLimit, dtype=float))
         self.continuous = _frozen(continuous)
+        self.joint_units: tuple[str, ...] = tuple(
+            "m" if _prismatic(model.joints[j].shortname()) else "rad"
+            for j in range(1, model.njoints)
+        )
 
     # -- properties -------------------------------------------------------------------------
     @property
@@ -422,6 +428,11 @@ class Arm:
 
     def __repr__(self) -> str:
         return f"Arm({self.name!r}, n={self.n}, joints={list(self.joint_names)})"
+
+
+def _prismatic(shortname: str) -> bool:
+    """Whether a Pinocchio joint model slides (PX, PY, PZ, PrismaticUnaligned)."""
+    return shortname.startswith("JointModelP") and shortname != "JointModelPlanar"
 
 
 def _frozen(arr: np.ndarray) -> np.ndarray:

@@ -73,10 +73,49 @@ from scipy.linalg import lapack
 from ..exceptions import ParameterError, ShapeError
 from .arm import Arm
 
-__all__ = ["BlockDiagonal", "NonMinimalModel", "kinematic_model"]
+__all__ = ["BlockDiagonal", "NonMinimalModel", "error_scales", "kinematic_model"]
 
 _INERTIA_FIELDS = ("Ixx", "Ixy", "Ixz", "Iyy", "Iyz", "Izz")
 _dposv = lapack.dposv
+
+
+_PRODUCTS = frozenset({"Ixy", "Ixz", "Iyz"})
+_MOMENTS = ("Ixx", "Iyy", "Izz")
+
+
+def error_scales(names: Sequence[str], true: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """The scale each parameter's error is divided by, and what it is, for named parameters.
+
+    A mass, a moment of inertia (Ixx, Iyy, Izz) or an armature is compared with its own true
+    value. A product of inertia (Ixy, Ixz, Iyz) is often 0, so it is compared with its body's
+    largest true moment among the named parameters (``"<body>.Izz"``, say); if none of its
+    body's moments is named, its error is absolute (scale 1, in kg m^2).
+
+    Args:
+        names: parameter names ``"<body>.<field>"`` (as :attr:`NonMinimalModel.parameter_names`).
+        true: their true values.
+
+    Returns:
+        (scales, bases): the scales (> 0) and, per parameter, ``"true value"``, the name of the
+        moment used, or ``"absolute [kg m^2]"``.
+    """
+    true = np.asarray(true, dtype=float)
+    index = {name: i for i, name in enumerate(names)}
+    scales = np.maximum(np.abs(true), 1e-12)
+    bases = ["true value"] * len(names)
+    for i, name in enumerate(names):
+        body, _, field = name.rpartition(".")
+        if field not in _PRODUCTS:
+            continue
+        moments = [
+            (abs(true[index[m]]), m) for m in (f"{body}.{f}" for f in _MOMENTS) if m in index
+        ]
+        largest = max(moments, default=(0.0, ""))
+        if largest[0] > 0.0:
+            scales[i], bases[i] = largest[0], largest[1]
+        else:
+            scales[i], bases[i] = 1.0, "absolute [kg m^2]"
+    return scales, bases
 
 
 def _vector(value: Any, size: int, what: str, model: NonMinimalModel, kind: str) -> np.ndarray:

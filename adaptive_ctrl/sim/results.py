@@ -190,8 +190,12 @@ class Result:
 
         With e = q - q_d over the samples t0 <= t_k <= t1 (K of them):
 
-        * ``rms_e_q`` (n,) = sqrt(mean_k e_k^2) and ``max_e_q`` (n,) = max_k |e_k| [rad], per joint;
-          ``rms_e_q_norm`` = sqrt(mean_k ||e_k||^2) and ``max_e_q_norm`` = max_k ||e_k||, overall;
+        * ``rms_e_q`` (n,) = sqrt(mean_k e_k^2) and ``max_e_q`` (n,) = max_k |e_k| [rad, or m on a
+          prismatic joint], per joint; ``rms_e_q_norm`` = sqrt(mean_k ||e_k||^2) and
+          ``max_e_q_norm`` = max_k ||e_k||, overall (in rad when every joint turns);
+        * ``e_q_by_unit``, when the arm's joints have more than one unit (settings
+          ``joint_units``): the two norms over the joints of each unit, ``{"rad": {...}, "m":
+          {...}}``;
         * ``rms_tau_error`` (n,) and ``rms_tau_error_norm``: the same RMS for tau_hat - tau
           [N m], present when the controller logs ``"tau_hat"``;
         * ``rms_u`` (n,): RMS of the input [unit of u];
@@ -232,6 +236,16 @@ class Result:
             "rms_u": np.sqrt(np.mean(u**2, axis=0)),
             "chatter": np.sum(np.abs(np.diff(u, axis=0)), axis=0) / span,
         }
+        units = self.settings.get("joint_units")
+        if isinstance(units, list | tuple) and len(units) == e.shape[1] and len(set(units)) > 1:
+            out["e_q_by_unit"] = {
+                unit: {
+                    "rms_e_q_norm": float(np.sqrt(np.mean(np.sum(part**2, axis=1)))),
+                    "max_e_q_norm": float(np.max(np.linalg.norm(part, axis=1))),
+                }
+                for unit in dict.fromkeys(units)
+                for part in [e[:, [u_ == unit for u_ in units]]]
+            }
         tau_hat = self.signals.get("tau_hat")
         if tau_hat is not None and tau_hat.shape == self.tau.shape:
             err = tau_hat[mask] - self.tau[mask]

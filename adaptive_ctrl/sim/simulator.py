@@ -920,6 +920,7 @@ def _settings(
         "urdf": None if arm.urdf_path is None else str(Path(arm.urdf_path).resolve()),
         "locked_joints": dict(arm.locked_joints),
         "n": arm.n,
+        "joint_units": list(arm.joint_units),
         "controller": controller.name,
         "controller_repr": repr(controller),
         "actuator": repr(actuator),

@@ -54,7 +54,9 @@ def summary_metrics(result: Result, window: tuple[float | None, float | None]) -
     tau for (a), the sensor's tau_m - tau for (b), ``None`` for controllers that use neither)
     [N m]; ``rms_u_norm``, ``rms_u``; ``chatter_total`` and ``chatter`` (total variation of u
     per second) [unit of u / s]; ``max_abs_u``, the peak input max_t max_i |u_i| [unit of u];
-    the ``window`` actually covered [s].
+    the ``window`` actually covered [s]. ``e_q_unit`` is the unit of the e_q figures: ``"rad"``,
+    ``"m"`` (every joint prismatic) or ``"rad and m"``, in which case ``e_q_by_unit`` holds the
+    two norms over the revolute and over the prismatic joints.
     """
     m = result.metrics(window=window)
     lo, hi = m["window"]
@@ -78,7 +80,16 @@ def summary_metrics(result: Result, window: tuple[float | None, float | None]) -
         "chatter": np.asarray(m["chatter"]).tolist(),
         "max_abs_u": float(np.max(np.abs(result.u[mask]))) if np.any(mask) else float("nan"),
         "window": list(m["window"]),
+        **({"e_q_by_unit": m["e_q_by_unit"]} if "e_q_by_unit" in m else {}),
+        "e_q_unit": _e_q_unit(result),
     }
+
+
+def _e_q_unit(result: Result) -> str:
+    """The unit of ||e_q||: rad, m, or "rad and m" for an arm with both kinds of joints."""
+    units = result.settings.get("joint_units") or ["rad"]
+    kinds = list(dict.fromkeys(units))
+    return kinds[0] if len(kinds) == 1 else " and ".join(kinds)
 
 
 def parameter_metrics(result: Result) -> dict[str, Any] | None:
@@ -86,10 +97,15 @@ def parameter_metrics(result: Result) -> dict[str, Any] | None:
 
     Needs a run of :meth:`Study.run` with an adaptive controller (its settings hold
     ``theta_true``, the plant's URDF values of the adapted parameters) and the logged
-    ``theta_hat``. Per parameter: ``true``, ``final`` and ``relative_error`` = |final - true| /
-    |true|; ``max_relative_error`` and ``rms_relative_error`` over them; ``adaptation``: the law
-    and how often and how far the projection acted.
+    ``theta_hat``. Per parameter: ``true``, ``final``, ``relative_error`` = |final - true| /
+    ``scale`` and ``relative_to``, what the scale is (see
+    :func:`~adaptive_ctrl.model.error_scales`): the true value for masses, moments and
+    armatures; for a product of inertia, whose true value is often 0, its body's largest true
+    moment. ``max_relative_error`` and ``rms_relative_error`` over them; ``adaptation``: the
+    law and how often and how far the projection acted.
     """
+    from ..model.nonminimal import error_scales
+
     truth = result.settings.get("theta_true")
     theta = result.signals.get("theta_hat")
     if not truth or theta is None or len(result) == 0:
@@ -98,11 +114,18 @@ def parameter_metrics(result: Result) -> dict[str, Any] | None:
     final = np.asarray(theta[-1], dtype=float)
     if final.shape != true.shape:
         return None
-    rel = np.abs(final - true) / np.maximum(np.abs(true), 1e-12)
+    scales, bases = error_scales(list(truth), true)
+    rel = np.abs(final - true) / scales
     return {
         "parameters": {
-            name: {"true": float(t), "final": float(f), "relative_error": float(r)}
-            for name, t, f, r in zip(truth, true, final, rel, strict=True)
+            name: {
+                "true": float(t),
+                "final": float(f),
+                "relative_error": float(r),
+                "scale": float(c),
+                "relative_to": b,
+            }
+            for name, t, f, r, c, b in zip(truth, true, final, rel, scales, bases, strict=True)
         },
         "max_relative_error": float(rel.max()),
         "rms_relative_error": float(np.sqrt(np.mean(rel**2))),
@@ -263,10 +286,13 @@ def _vec(values: Sequence[float] | None) -> str:
 def iter_flat_metrics(metrics: Mapping[str, Any], prefix: str = "") -> Iterator[tuple[str, Any]]:
     """(name, scalar) pairs of a metrics dict: a vector gives ``name[0]``, ``name[1]``, ...
 
-    ``None`` gives NaN; strings are skipped.
+    ``None`` gives NaN; strings are skipped; a nested dict gives ``name.key``.
     """
     for key, value in metrics.items():
         if isinstance(value, str):
+            continue
+        if isinstance(value, Mapping):
+            yield from iter_flat_metrics(value, prefix=f"{prefix}{key}.")
             continue
         if value is None:
             yield f"{prefix}{key}", math.nan

@@ -504,7 +504,10 @@ def _save_one(fig: Figure, base: Path, fmt: str, dpi: float) -> Path:
 def fig_parameter_error(
     results: Mapping[str, Result] | Result, *, title: str | None = None
 ) -> Figure:
-    """The relative error |theta_hat_j - theta_j| / |theta_j| of each adapted parameter over time.
+    """The relative error |theta_hat_j - theta_j| / scale_j of each adapted parameter over time.
+
+    The scale is the true value, but for a product of inertia (often 0) its body's largest true
+    moment (:func:`~adaptive_ctrl.model.error_scales`).
 
     Args:
         results: one Result or several by label, each from :meth:`~adaptive_ctrl.studies.Study.run`
@@ -514,6 +517,7 @@ def fig_parameter_error(
     Raises:
         ShapeError: a result has no ``theta_hat`` signal or no ``theta_true`` setting.
     """
+    from ..model.nonminimal import error_scales
     from ..sim.results import Result
 
     runs = {"": results} if isinstance(results, Result) else dict(results)
@@ -528,8 +532,8 @@ def fig_parameter_error(
                 "Result of Study.run with an adaptive controller."
             )
         true = np.array(list(truth.values()), dtype=float)
-        rel = np.abs(theta - true) / np.maximum(np.abs(true), 1e-12)
         names = list(truth)
+        rel = np.abs(theta - true) / error_scales(names, true)[0]
         for j in range(rel.shape[1]):
             ax.semilogy(result.t, np.maximum(rel[:, j], 1e-6), lw=0.9,
                         label=names[j] if len(names) <= 10 else None)  # fmt: skip
