@@ -173,3 +173,21 @@ def test_a_fixed_base_tree_tracks_whole_or_by_its_tip(tmp_path, robot, joints):
     n, rms = _tracking(robot)
     assert n == joints
     assert rms < 1e-2
+
+
+def test_the_readme_block_on_grippers_and_trees_runs():
+    """The README's block of 'Grippers, trees and vendor inertias' runs and says what it shows."""
+    import re
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    (code,) = [
+        block
+        for block in re.findall(r"```python\n(.*?)```", readme, flags=re.DOTALL)
+        if "lock_gripper=True" in block
+    ]
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)
+    assert namespace["baxter"].n == 15 and namespace["left"].n == 7
+    assert namespace["tiago"].n == 8
+    assert len(namespace["hand"].inertia_repairs) == 9
+    assert all(r.distance <= 1e-6 for r in namespace["hand"].inertia_repairs)
