@@ -49,6 +49,8 @@ PATHS: dict[str, Any] = {
     "mode": ["digital", "continuous"], "integrator": ["rk4", "solve_ivp"],
     "robot.source": ["paper_2dof", "no_such_robot", "", "x.urdf"], "robot.gravity": VEC,
     "robot.armature": VEC, "robot.locked_joints": [["joint1"], ["nope"], {"joint2": 0.1}],
+    "robot.lock_gripper": [True, False, "yes"], "robot.tip": ["link2", "link1", "nope", ""],
+    "robot.repair_inertia": NUM,
     "actuator.kind": ["paper", "dc_motor", "torque_source", "matrix"],
     "actuator.parameters.bandwidth": NUM, "actuator.parameters.u_max": VEC,
     "actuator.parameters.A": MAT, "actuator.parameters.D": MAT, "actuator.parameters.h": VEC,

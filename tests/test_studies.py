@@ -154,6 +154,9 @@ def _rich() -> dict:
             "locked_joints": [],
             "gravity": [0, -9.81, 0],
             "armature": [0.01, 0.02],
+            "lock_gripper": True,
+            "tip": "link2",
+            "repair_inertia": 0.01,
         },
         "actuator": {
             "kind": "dc_motor",
