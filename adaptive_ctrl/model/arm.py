@@ -496,7 +496,7 @@ def _resolve(source: str | Path) -> tuple[pin.Model, dict[str, Any]]:
 def load_arm(
     source: str | Path,
     *,
-    locked_joints: Sequence[str] | Mapping[str, float] | None = None,
+    locked_joints: Sequence[str] | Mapping[str, float | None] | None = None,
     gravity: Sequence[float] | None = None,
     armature: float | Sequence[float] | None = None,
     check_inertia: bool = True,
@@ -504,17 +504,17 @@ def load_arm(
     lock_gripper: bool = False,
     tip: str | None = None,
 ) -> Arm:
-    """Load a fixed-base serial arm.
+    """Load a fixed-base arm: a serial chain, or a tree (whole, or one chain of it by ``tip``).
 
     Args:
         source: a bundled robot name (``"paper_2dof"``), an example-robot-data name
             (``"panda"``, ``"ur5"``, ``"kinova"``, ``"xarm7"``, ``"double_pendulum"``, ...), or the
             path of a URDF file (mesh paths are resolved relative to it).
         locked_joints: joints to weld at a value (a list of names, locked at 0 or the nearest
-            limit, or a mapping name -> value [rad or m]). Their bodies are merged into the parent
-            body. ``None`` uses the robot's default: for ``"panda"`` the two finger joints (where
-            the file has them), so the hand and fingers become part of link 7; no joint
-            otherwise. Pass ``[]`` to lock none.
+            limit, or a mapping name -> value [rad or m], ``None`` for that default). Their
+            bodies are merged into the parent body. ``None`` uses the robot's default: for
+            ``"panda"`` the two finger joints (where the file has them), so the hand and fingers
+            become part of link 7; no joint otherwise. Pass ``[]`` to lock none.
         gravity: gravity acceleration in the world frame [m/s^2]. ``None`` uses the bundled
             robot's own vector (``robot.toml``) or (0, 0, -9.81).
         armature: rotor inertia reflected to each joint [kg m^2], a scalar or (n,). ``None`` keeps
@@ -773,7 +773,7 @@ def write_repaired_urdf(arm: Arm, out: str | Path) -> Path:
         element = links.get(repair.link)
         inertial = element.find("inertial") if element is not None else None
         tag = inertial.find("inertia") if inertial is not None else None
-        if tag is None:
+        if inertial is None or tag is None:
             raise RobotLoadError(
                 f"link '{repair.link}' of '{source}' has no <inertial><inertia> to repair; the "
                 "body's inertia comes from the links welded to it: give it an <inertial>."
