@@ -383,42 +383,47 @@ class PhysicalSet:
     def _flat_bodies_message(
         self, model: NonMinimalModel, bodies: np.ndarray, nominal_eigs: np.ndarray
     ) -> str:
-        """Why the moment floor cannot be met: the URDF links that are flat, and what to do."""
+        """Why the moment floor cannot be met: the URDF links, how flat they are, what to do."""
         rows = np.searchsorted(self._in_body, bodies)
         theta = model.true_parameters()
         lines, distances = [], []
         for body, row in zip(bodies, rows, strict=True):
             eigs = nominal_eigs[body]
             inertia = _symmetric_of(theta[7 * body + 1 : 7 * body + 7])
-            nearest = nearest_physical(inertia)
-            distances.append(nearest[1] if nearest is not None else math.inf)
-            shape = (
-                "flat (I_a = I_b + I_c: on the edge of the triangle inequality)"
-                if eigs[0] >= -1e-9 * max(eigs[2], 1e-300)
-                else f"outside the physical set ({describe_miss(inertia)})"
-            )
+            shape = ""
+            if eigs[0] <= 1e-9 * max(eigs[2], 1e-300):
+                nearest = nearest_physical(inertia)
+                distances.append(nearest[1] if nearest is not None else math.inf)
+                shape = (
+                    " is flat (I_a = I_b + I_c: on the edge of the triangle inequality)"
+                    if eigs[0] >= -1e-9 * max(eigs[2], 1e-300)
+                    else f" is outside the physical set ({describe_miss(inertia)})"
+                )
             lines.append(
-                f"link '{model.arm.body_names[body]}' is {shape}: smallest second moment "
+                f"link '{model.arm.body_names[body]}'{shape}: smallest second moment "
                 f"{eigs[0]:.3g} kg m^2 ({eigs[0] / max(eigs[2], 1e-300):.2g} of its largest), "
                 f"floor min_moment {self.min_moment[row]:.3g} kg m^2"
             )
         shown = "\n  ".join(lines)
-        worst = max(distances)
-        repair = (
-            f"load the arm with load_arm(..., repair_inertia={tolerance_for(worst):g}) (or "
-            f"adaptive-ctrl check-urdf --repair {tolerance_for(worst):g} --out FIXED.urdf) to "
-            "move them just inside (the nearest physical inertia is "
-            f"{100.0 * worst:.2g} % away), "
-            if math.isfinite(worst)
-            else ""
-        )
+        worst = max(distances, default=math.nan)
+        if math.isfinite(worst):
+            tol = tolerance_for(worst)
+            advice = (
+                f"load the arm with load_arm(..., repair_inertia={tol:g}) (or adaptive-ctrl "
+                f"check-urdf --repair {tol:g} --out FIXED.urdf) to move these links just "
+                f"inside (the nearest physical inertia is {100.0 * worst:.2g} % away), adapt only "
+                "their masses (adapted='masses'), or give a smaller min_moment"
+            )
+        elif distances:
+            advice = "give these links an inertia (the URDF's <inertial>), or adapt only masses"
+        else:
+            advice = "give a smaller min_moment (None: 1e-3 of each body's own)"
         return (
-            "the adapted inertias cannot be kept physical around the URDF's values: the floor "
-            "min_moment of each body's second moments of mass about its CoM (the eigenvalues of "
-            "Sigma = tr(I)/2 1 - I, (I_b + I_c - I_a) / 2 for principal moments I_a, I_b, I_c) "
-            f"must lie below the smallest of them, and these links of robot '{model.arm.name}' "
-            f"are not strictly inside the physical set:\n  {shown}\nTo go on, {repair}adapt "
-            "only their masses (adapted='masses'), or give a smaller min_moment."
+            "min_moment must be below the smallest second moment of mass about the CoM of each "
+            "adapted body (the eigenvalues of Sigma = tr(I)/2 1 - I, (I_b + I_c - I_a) / 2 for "
+            "principal moments I_a, I_b, I_c: how far the body is from breaking the triangle "
+            f"inequality); not so for these links of robot '{model.arm.name}':\n  {shown}\n"
+            f"To go on, {advice}."
         )
 
     @classmethod
