@@ -33,6 +33,7 @@ from .exceptions import (
     SweepTerminated as SweepTerminated,
     TrajectoryError as TrajectoryError,
     UnsupportedJointError as UnsupportedJointError,
+    WatchdogTripped as WatchdogTripped,
 )
 from .model import (
     Actuator as Actuator,

@@ -82,6 +82,14 @@ class SimulationDiverged(AdaptiveCtrlError, RuntimeError):
         self.result = result
 
 
+class WatchdogTripped(AdaptiveCtrlError, RuntimeError):
+    """A :class:`~adaptive_ctrl.sim.ControlLoop` whose watchdog has tripped was stepped.
+
+    ``step()`` refuses to run the controller again until ``loop.reset()``; ``safe_step()``
+    keeps returning the hold command.
+    """
+
+
 class StudyError(AdaptiveCtrlError, ValueError):
     """A study description (e.g. a TOML file) has a bad key or value."""
 

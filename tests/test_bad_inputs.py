@@ -19,6 +19,7 @@ from adaptive_ctrl.exceptions import (
     GainError,
     RobotLoadError,
     SensorError,
+    SimulationDiverged,
     SimulationError,
     StudyError,
     TrajectoryError,
@@ -30,7 +31,7 @@ from adaptive_ctrl.sim.results import Result
 from adaptive_ctrl.sim.sensors import Channel, Sensors
 from adaptive_ctrl.sim.simulator import simulate
 from adaptive_ctrl.sim.trajectories import PaperTrajectory, SplineTrajectory
-from adaptive_ctrl.studies import Study
+from adaptive_ctrl.studies import Study, study_json_schema
 from adaptive_ctrl.viz import viewer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -180,6 +181,23 @@ def test_max_periods_lets_a_longer_run_through(paper_arm):
         _simulate(paper_arm, duration=0.01, control_period=1e-5, max_periods=999)
     result = _simulate(paper_arm, duration=0.01, control_period=1e-5, max_periods=1000)
     assert len(result) == 1001
+
+
+def test_max_state_is_set_from_a_study_file(tmp_path, paper_a):
+    """`max_state = 5.0` at the top of a file: simulate's divergence bound, by that name."""
+    path = _small_study_file(tmp_path, paper_a)
+    Study.from_toml(path).run(progress=False)  # 0.1 s, well within the default 1e6
+    path.write_text("max_state = 5.0\n" + path.read_text())
+    study = Study.from_toml(path)
+    assert study.max_state == 5.0 and study.build().kwargs["max_state"] == 5.0
+    assert Study.from_dict(study.to_dict()) == study and "max_state = 5.0" in study.to_toml()
+    with pytest.raises(SimulationDiverged, match=r">= 5\b"):
+        study.run(progress=False)
+    for value, message in (("-1.0", "must be positive, got -1.0"), ('"big"', "big")):
+        path.write_text(f"max_state = {value}\n" + path.read_text().split("\n", 1)[1])
+        with pytest.raises(StudyError, match=rf"max_state: .*{message}"):
+            Study.from_toml(path)
+    assert "max_state" in study_json_schema()["properties"]
 
 
 # -- 6. arguments of the wrong type in simulate -------------------------------------------------

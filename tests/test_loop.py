@@ -10,7 +10,13 @@ import pytest
 
 import adaptive_ctrl as ac
 from adaptive_ctrl.control.base import Controller
-from adaptive_ctrl.exceptions import SensorError, ShapeError, SimulationDiverged, SimulationError
+from adaptive_ctrl.exceptions import (
+    SensorError,
+    ShapeError,
+    SimulationDiverged,
+    SimulationError,
+    WatchdogTripped,
+)
 from adaptive_ctrl.sim import loop as loop_module
 from adaptive_ctrl.sim.simulator import _stable_substeps
 
@@ -467,7 +473,7 @@ def test_the_watchdog_holds_after_a_bad_reading():
     u0 = loop.safe_step(0.0, q_d, q_d_dot)
     assert loop.fault is None and not np.array_equal(u0, brake)
     assert np.array_equal(loop.safe_step(T, [math.nan, 0.0], q_d_dot), brake)
-    assert re.match(r"t = 0.001 s: SensorError: q has non-finite entries", loop.fault)
+    assert re.match(r"t = 0.001 s \(sample 1\): SensorError: q has non-finite entries", loop.fault)
     assert np.array_equal(loop.safe_step(2 * T, q_d, q_d_dot), brake)  # latched
     assert loop.samples == 1
     assert loop.result().settings["loop"]["fault_sample"] == 1
@@ -492,6 +498,171 @@ def test_the_watchdog_lets_a_wrong_size_raise():
     with pytest.raises(ShapeError):
         loop.safe_step(0.0, [0.0], [0.0, 0.0])
     assert loop.fault is None
+
+
+@pytest.mark.parametrize(
+    "signal, value, message",
+    [
+        ("q_dot", 1e6, r"q_dot\[0\] = 1e\+06 rad/s is beyond its limit \|q_dot\[0\]\| <= 20 rad/s "
+         r"\(2 x the URDF's velocity limit; set q_dot_limit to change it\)"),
+        ("q", 1e8, r"q\[0\] = 1e\+08 rad is beyond its limit \|q\[0\]\| <= 3.76991 rad \(the "
+         r"URDF's position limits widened by 10% of the range; set q_limit to change it\)"),
+    ],
+)  # fmt: skip
+def test_an_absurd_reading_trips_the_watchdog_at_the_urdf_limits(signal, value, message):
+    """q_dot = 1e6 rad/s or q = 1e8 rad on paper_2dof: held, not u = 1e10 or 1e21."""
+    _, _, controller = paper_a()
+    loop = ac.ControlLoop(controller, ac.PaperTrajectory())
+    t, q, q_dot = reading(loop.trajectory, 0)
+    loop.safe_step(t, q, q_dot)
+    bad = {"q": q.copy(), "q_dot": q_dot.copy()}
+    bad[signal][0] = value
+    u = loop.safe_step(T, bad["q"], bad["q_dot"])
+    np.testing.assert_array_equal(u, np.zeros(2))
+    assert re.match(r"t = 0.001 s \(sample 1\): SensorError: " + message, loop.fault)
+    with pytest.raises(SensorError, match=message):  # step() refuses it too
+        ac.ControlLoop(paper_a()[2], ac.PaperTrajectory()).step(0.0, bad["q"], bad["q_dot"])
+
+
+def test_a_torque_reading_beyond_twice_the_effort_limit_trips():
+    """Controller (b) reads tau: 250 N m on a 100 N m joint is past 2 x 100 N m."""
+    _, _, controller = paper_b()
+    loop = ac.ControlLoop(controller, ac.PaperTrajectory())
+    t, q, q_dot = reading(loop.trajectory, 0)
+    loop.safe_step(t, q, q_dot, [0.0, 0.0])
+    assert loop.fault is None
+    loop.safe_step(T, q, q_dot, [0.0, -250.0])
+    assert "tau[1] = -250 N m is beyond its limit |tau[1]| <= 200 N m (2 x the URDF's effort" in (
+        loop.fault
+    )
+
+
+def test_the_default_limits_follow_the_urdf_and_can_be_set_or_lifted():
+    """Panda: its position window widened by 10 % of each range, 2 x its rates.
+
+    None where the URDF has none (double_pendulum: zero limits; its continuous variant: no
+    position limit).
+    """
+    arm = ac.load_arm("panda")
+    controller = ac.PDGravity(ac.NonMinimalModel(arm), ac.Actuator.paper(arm.n), 100.0, 20.0)
+    loop = ac.ControlLoop(controller, ac.Hold(arm.neutral()))
+    low, high, _ = loop.limits["q"]
+    span = arm.upper - arm.lower
+    np.testing.assert_allclose(low, arm.lower - 0.1 * span)
+    np.testing.assert_allclose(high, arm.upper + 0.1 * span)
+    np.testing.assert_allclose(loop.limits["q_dot"][1], 2 * arm.velocity_limit)
+    np.testing.assert_allclose(loop.limits["tau"][1], 2 * arm.effort_limit)
+    assert "u" not in loop.limits  # u is in the actuator's unit: no URDF limit
+    for name in ("double_pendulum", "double_pendulum_continuous"):
+        pendulum = ac.load_arm(name)
+        pd = ac.PDGravity(ac.NonMinimalModel(pendulum), ac.Actuator.paper(), 100.0, 20.0)
+        assert ac.ControlLoop(pd, ac.Hold([0.0, 0.0])).limits == {}, name
+    given = ac.ControlLoop(controller, ac.Hold(arm.neutral()), q_dot_limit=1.0, q_limit=np.inf)
+    assert "q" not in given.limits
+    np.testing.assert_array_equal(given.limits["q_dot"][1], np.ones(arm.n))
+    assert given.limits["q_dot"][2] == "q_dot_limit"
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, message",
+    [
+        (dict(q_limit=-1.0), SimulationError, r"q_limit must be positive \(inf for no limit\)"),
+        (dict(u_limit="big"), SimulationError, r"u_limit must be a positive number or \(2,\)"),
+        (dict(tau_limit=[1.0, 2.0, 3.0]), ShapeError, r"tau_limit has shape \(3,\); expected"),
+        (dict(q_dot_limit=math.nan), SimulationError, r"q_dot_limit must be positive"),
+    ],
+)
+def test_bad_limits_are_refused(kwargs, error, message):
+    _, _, controller = paper_a()
+    with pytest.raises(error, match=message):
+        ac.ControlLoop(controller, ac.PaperTrajectory(), **kwargs)
+
+
+def test_an_input_beyond_u_limit_raises_from_step_and_trips_safe_step():
+    """PD + gravity far from the reference asks more than u_limit = 1: a SimulationDiverged."""
+    loop = _hold_loop(u_limit=1.0)
+    with pytest.raises(SimulationDiverged, match=r"returned an input u\[0\] = .* is beyond its "
+                       r"limit \|u\[0\]\| <= 1 \(unit of u\) \(u_limit\)") as info:  # fmt: skip
+        loop.step(0.0, [2.0, 0.0], [0.0, 0.0])
+    assert info.value.signal == "u" and loop.samples == 0
+    held = _hold_loop(u_limit=1.0)
+    np.testing.assert_array_equal(held.safe_step(0.0, [2.0, 0.0], [0.0, 0.0]), np.zeros(2))
+    assert held.fault.startswith("t = 0 s (sample 0): SimulationDiverged: PD+gravity returned")
+
+
+def test_under_warnings_as_errors_an_overflow_trips_instead_of_escaping():
+    """With -W error, an overflow inside the step (here the numpy controller's) holds."""
+    import warnings
+
+    _, _, controller = paper_a(kernel="numpy")
+    loop = ac.ControlLoop(controller, ac.PaperTrajectory(), q_limit=math.inf, q_dot_limit=math.inf)
+    t, q, q_dot = reading(loop.trajectory, 0)
+    loop.safe_step(t, q, q_dot)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        u = loop.safe_step(T, q, [1e200, 0.0])
+    np.testing.assert_array_equal(u, np.zeros(2))
+    assert re.match(r"t = 0.001 s \(sample 1\): RuntimeWarning: overflow", loop.fault)
+
+
+@pytest.mark.parametrize(
+    "raised, holds",
+    [
+        (np.linalg.LinAlgError("Singular matrix"), True),
+        (FloatingPointError("overflow encountered in multiply"), True),
+        (MemoryError(), True),
+        (TypeError("unsupported operand"), False),
+        (AttributeError("no attribute 'x'"), False),
+    ],
+    ids=["LinAlgError", "FloatingPointError", "MemoryError", "TypeError", "AttributeError"],
+)
+def test_a_fault_inside_the_step_holds_and_a_programming_error_raises(monkeypatch, raised, holds):
+    loop = _hold_loop()
+    q_d, q_d_dot = ac.PaperTrajectory().evaluate(0.0, 1)
+    loop.safe_step(0.0, q_d, q_d_dot)
+
+    def failing(*args, **kwargs):
+        raise raised
+
+    monkeypatch.setattr(loop.controller, "step", failing)
+    if holds:
+        np.testing.assert_array_equal(loop.safe_step(T, q_d, q_d_dot), np.zeros(2))
+        assert loop.fault.startswith(f"t = 0.001 s (sample 1): {type(raised).__name__}")
+    else:
+        with pytest.raises(type(raised)):
+            loop.safe_step(T, q_d, q_d_dot)
+        assert loop.fault is None
+
+
+def test_step_after_a_trip_refuses_until_reset():
+    """A tripped loop does not run the controller from step(); reset() starts a new run."""
+    loop = _hold_loop()
+    q_d, q_d_dot = ac.PaperTrajectory().evaluate(0.0, 1)
+    loop.safe_step(0.0, q_d, q_d_dot)
+    loop.safe_step(T, [math.nan, 0.0], q_d_dot)
+    refused = (
+        r"the watchdog tripped at sample 1 \(t = 0.001 s \(sample 1\): SensorError: q has "
+        r"non-finite .*until loop.reset\(\)"
+    )
+    with pytest.raises(WatchdogTripped, match=refused):
+        loop.step(2 * T, q_d, q_d_dot)
+    assert loop.samples == 1
+    kept = loop.result()
+    loop.reset()
+    assert loop.fault is None and loop.samples == 0
+    u = loop.step(0.0, q_d, q_d_dot)  # a first call again, at any t
+    np.testing.assert_array_equal(u, kept.u[0])
+    assert loop.result().settings["loop"]["fault"] is None
+
+
+def test_a_preallocated_log_larger_than_memory_is_refused_when_built():
+    """max_samples = 1e10 with preallocate: refused at once, 1e10 x (2 + 11 n) x 8 bytes."""
+    _, _, controller = paper_a()
+    with pytest.raises(SimulationError, match=r"preallocate=True with max_samples=10000000000 "
+                       r"needs at least 1.92 TB for the log \(24 numbers of 8 bytes per sample\), "
+                       r"more than this machine's .* of memory"):  # fmt: skip
+        ac.ControlLoop(controller, ac.PaperTrajectory(), max_samples=10**10, preallocate=True)
+    ac.ControlLoop(controller, ac.PaperTrajectory(), max_samples=10**10)  # grows: accepted
 
 
 # -- an external simulator ----------------------------------------------------------------------

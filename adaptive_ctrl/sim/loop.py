@@ -17,15 +17,29 @@ metrics, figures and replay work as on a simulated run. In that Result the measu
 state: q and q_dot are what the caller passed (an external loop knows nothing truer), and tau is
 the torque passed (NaN at calls without one).
 
-:meth:`ControlLoop.safe_step` is the same call behind a watchdog: on a non-finite reading, a
-non-finite input or a step slower than its budget (``max_overrun`` periods), it returns the hold
-command (zero, or a brake command) from then on and says why in :attr:`ControlLoop.fault`.
+:meth:`ControlLoop.safe_step` is the same call behind a watchdog: on a reading or an input that
+``step()`` refuses (non-finite, or beyond the loop's limits on |q|, |q_dot|, |tau| and |u|), on
+anything else raised inside the step but a programming error, or on a step slower than its
+budget (``max_overrun`` periods), it returns the hold command (zero, or a brake command) from
+then on and says why in :attr:`ControlLoop.fault`. ``step()`` then refuses
+(:class:`~adaptive_ctrl.exceptions.WatchdogTripped`) until :meth:`ControlLoop.reset`.
+
+The default limits come from the arm's URDF, widened by a margin so that they catch a reading
+no working robot gives (a sensor fault, a wrong unit) rather than a transient:
+
+* q within the joint's position limits widened by :data:`POSITION_MARGIN` (10 %) of its range
+  at each end (none for a continuous joint or a joint without limits);
+* |q_dot| at most :data:`RATE_MARGIN` (2) times the URDF's velocity limit, |tau| at most 2
+  times its effort limit (none where the URDF gives none, zero or an infinite one);
+* |u| unbounded: u is in the actuator's unit, which the URDF does not know; the actuator's
+  saturation (``u_max``) clips it before the check.
 """
 
 from __future__ import annotations
 
 import math
 import numbers
+import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from time import perf_counter
@@ -35,18 +49,42 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..control.base import Controller, Measurement, Reference
-from ..exceptions import SensorError, ShapeError, SimulationDiverged, SimulationError
+from ..exceptions import (
+    SensorError,
+    ShapeError,
+    SimulationDiverged,
+    SimulationError,
+    WatchdogTripped,
+)
 from ..model.actuators import Actuator
 from ..model.arm import Arm
 from .results import Result
 from .simulator import _add_adaptation, _check_input, _Log, _reference_order
 from .trajectories import Trajectory
 
-__all__ = ["ControlLoop", "LoopTiming"]
+__all__ = ["POSITION_MARGIN", "RATE_MARGIN", "ControlLoop", "LoopTiming"]
 
 _concatenate = np.concatenate
 MAX_SAMPLES = 600_000  # samples the log keeps by default: 10 minutes at 1 kHz
 _FIRST_CAPACITY = 4096  # rows allocated at the first call; doubled as the run grows
+#: The default position window: the URDF's limits widened by this fraction of the range at
+#: each end.
+POSITION_MARGIN = 0.1
+#: The default |q_dot| and |tau| limits: this many times the URDF's velocity and effort limits.
+RATE_MARGIN = 2.0
+#: Raised inside a step, these are bugs of the caller or of the code, not faults of the
+#: system: ``safe_step`` lets them through instead of holding.
+_PROGRAMMING_ERRORS: tuple[type[BaseException], ...] = (
+    ShapeError,
+    WatchdogTripped,
+    TypeError,
+    AttributeError,
+    NameError,
+    AssertionError,
+    NotImplementedError,
+    ImportError,
+)
+_UNITS = {"q": "rad", "q_dot": "rad/s", "tau": "N m", "u": "(unit of u)"}
 
 
 @dataclass(frozen=True)
@@ -120,12 +158,22 @@ class ControlLoop:
             step allocates log memory (for a hardware loop; about 8 bytes per logged number).
         hold: the command :meth:`safe_step` returns once its watchdog has tripped, (n,);
             default zeros (u = 0), or a brake command.
-        arm: the arm, for the Result's robot name and URDF (so that the replay finds it);
-            default ``controller.model.arm`` when the controller has one.
+        arm: the arm, for the Result's robot name and URDF (so that the replay finds it) and
+            for the default limits; default ``controller.model.arm`` when the controller has
+            one.
+        q_limit, q_dot_limit, tau_limit, u_limit: the largest |q| [rad], |q_dot| [rad/s], |tau|
+            [N m] and |u| ``step()`` accepts, a positive number or (n,) array (inf: no limit).
+            ``None`` (the default) takes the arm's URDF limits with the margins of the module
+            docstring for q, q_dot and tau, and no limit for u. A reading beyond its limit is a
+            :class:`~adaptive_ctrl.exceptions.SensorError`, an input beyond it a
+            :class:`~adaptive_ctrl.exceptions.SimulationDiverged`; the watchdog of
+            :meth:`safe_step` trips on either. :attr:`limits` holds the windows in use.
 
     Raises:
-        SimulationError: a bad rate, max_overrun or max_samples.
-        ShapeError: the trajectory, actuator or hold command has another n than the controller.
+        SimulationError: a bad rate, max_overrun, max_samples or limit, or a preallocated log
+            larger than this machine's memory.
+        ShapeError: the trajectory, actuator, hold command or a limit has another n than the
+            controller.
         TrajectoryError: the trajectory lacks a derivative the controller or the log needs.
 
     Example::
@@ -149,6 +197,10 @@ class ControlLoop:
         preallocate: bool = False,
         hold: ArrayLike | None = None,
         arm: Arm | None = None,
+        q_limit: ArrayLike | None = None,
+        q_dot_limit: ArrayLike | None = None,
+        tau_limit: ArrayLike | None = None,
+        u_limit: ArrayLike | None = None,
     ) -> None:
         rate = _positive(rate, "rate", "Hz")
         max_overrun = _positive(max_overrun, "max_overrun", "control periods")
@@ -187,6 +239,25 @@ class ControlLoop:
         self.hold = hold_u
         model = getattr(controller, "model", None)
         self.arm: Arm | None = arm if arm is not None else getattr(model, "arm", None)
+        if self.arm is not None and self.arm.n != n:
+            raise ShapeError(
+                f"the arm ({self.arm.name}) has n = {self.arm.n} joints but the controller "
+                f"({controller.name}) has n = {n}."
+            )
+        given = {"q": q_limit, "q_dot": q_dot_limit, "tau": tau_limit, "u": u_limit}
+        #: The windows step() accepts: signal -> (low (n,), high (n,), where they come from);
+        #: a signal without any finite bound is left out.
+        self.limits: dict[str, tuple[np.ndarray, np.ndarray, str]] = {}
+        for signal, value in given.items():
+            window = _window(signal, value, n, self.arm)
+            if window is not None:
+                self.limits[signal] = window
+        self._q_window = self.limits.get("q")
+        self._q_dot_window = self.limits.get("q_dot")
+        self._tau_window = self.limits.get("tau")
+        self._u_window = self.limits.get("u")
+        if self.preallocate:
+            _check_memory(self.max_samples, n, controller)
         #: Why the watchdog of :meth:`safe_step` tripped (``None`` while it has not).
         self.fault: str | None = None
         #: The time the last ``step()`` took [s] (NaN before the first).
@@ -225,18 +296,28 @@ class ControlLoop:
                 shape.
             SensorError: q, q_dot or tau has a non-finite entry, tau is missing for a
                 controller that reads it, or tau is given at some calls and not at others.
-            SimulationDiverged: the controller returned a non-finite input (``.result`` holds
-                the run up to the previous sample).
+            SensorError: a reading beyond its limit (``q_limit``, ``q_dot_limit``,
+                ``tau_limit``: see :attr:`limits`).
+            SimulationDiverged: the controller returned a non-finite input, or one beyond
+                ``u_limit`` (``.result`` holds the run up to the previous sample).
+            WatchdogTripped: the watchdog of :meth:`safe_step` has tripped (:attr:`fault`); call
+                :meth:`reset` to start again.
 
         A call that raises leaves the loop as it was (nothing logged, the controller not
         stepped), except for a non-finite input, after which the controller's state has
         advanced.
         """
         start = perf_counter()
+        if self.fault is not None:
+            raise WatchdogTripped(
+                f"the watchdog tripped at sample {self._fault_sample} ({self.fault}); step() "
+                "does not run the controller again until loop.reset() (safe_step() returns the "
+                "hold command meanwhile)."
+            )
         n = self.n
         t = self._check_time(t)
-        q = _reading(q, "q", n)
-        q_dot = _reading(q_dot, "q_dot", n)
+        q = _reading(q, "q", n, self._q_window)
+        q_dot = _reading(q_dot, "q_dot", n, self._q_dot_window)
         k = self._k
         if k == 0:
             self._first_call(tau)
@@ -246,7 +327,7 @@ class ControlLoop:
                     "tau was not given at the first call, so the loop logs no torque channel: "
                     "pass tau at every call or at none."
                 )
-            tau = _reading(tau, "tau", n)
+            tau = _reading(tau, "tau", n, self._tau_window)
         elif self._with_torque:
             raise SensorError(
                 f"tau is missing at t = {t:.6g} s, but it was given at the first call"
@@ -276,8 +357,10 @@ class ControlLoop:
         log = self._log
         assert log is not None
         row = self._row(k)
-        if not u.dot(u) < math.inf:
+        if not np.isfinite(u).all():
             self._check_output(row, t, u, q, q_dot, tau)
+        if self._u_window is not None:
+            self._check_limit(row, t, u, self._u_window)
         # The sample is logged once it is known good, so that a raise leaves the log as it was.
         x = log.x[row]
         if tau is None:
@@ -311,16 +394,20 @@ class ControlLoop:
     ) -> np.ndarray:
         """:meth:`step` behind a watchdog that holds :attr:`hold` once something went wrong.
 
-        The watchdog trips on a reading it refuses (a non-finite value, t not increasing, tau
-        missing: :class:`~adaptive_ctrl.exceptions.SensorError`,
-        :class:`~adaptive_ctrl.exceptions.SimulationError`), a non-finite input
-        (:class:`~adaptive_ctrl.exceptions.SimulationDiverged`) or an overrun (a step longer
-        than ``max_overrun`` periods, the first call excepted: it resets the controller and
-        may load its compiled kernel). From then on every call returns the hold command
-        without running the controller, and :attr:`fault` says what happened; the logged u of
-        the sample that overran is the hold command, which is what was applied. A
-        :class:`~adaptive_ctrl.exceptions.ShapeError` (a wrong array size: a bug of the caller,
-        not a fault of the system) still raises.
+        The watchdog trips on a reading ``step()`` refuses (a non-finite value, one beyond its
+        limit, t not increasing, tau missing: :class:`~adaptive_ctrl.exceptions.SensorError`,
+        :class:`~adaptive_ctrl.exceptions.SimulationError`), an input it refuses (non-finite or
+        beyond ``u_limit``: :class:`~adaptive_ctrl.exceptions.SimulationDiverged`), anything
+        else raised inside the step (a floating-point error, a warning turned into an error by
+        ``-W error``, a singular matrix, no memory) or an overrun (a step longer than
+        ``max_overrun`` periods, the first call excepted: it resets the controller and may load
+        its compiled kernel). From then on every call returns the hold command without running
+        the controller, ``step()`` refuses, and :attr:`fault` says what happened and at which
+        sample; the logged u of the sample that overran is the hold command, which is what was
+        applied. A programming error still raises: a
+        :class:`~adaptive_ctrl.exceptions.ShapeError` (a wrong array size, a bug of the caller
+        rather than a fault of the system), a ``TypeError``, ``AttributeError``, ``NameError``,
+        ``AssertionError``, ``NotImplementedError`` or ``ImportError``.
 
         Returns:
             u (n,), or a copy of :attr:`hold` once the watchdog has tripped.
@@ -329,15 +416,16 @@ class ControlLoop:
             return self.hold.copy()
         try:
             u = self.step(t, q, q_dot, tau)
-        except ShapeError:
+        except _PROGRAMMING_ERRORS:
             raise
-        except (SensorError, SimulationError, SimulationDiverged) as err:
-            self._trip(f"t = {_time_text(t)}: {type(err).__name__}: {err}")
+        except Exception as err:  # every fault of the system holds; see the docstring
+            self._trip(f"t = {_time_text(t)} (sample {self._k}): {type(err).__name__}: {err}")
             return self.hold.copy()
         if self._k > 1 and self.last_step_time > self.budget:
             self._trip(
-                f"t = {_time_text(t)}: the step took {self.last_step_time * 1e6:.0f} us, more "
-                f"than its budget of {self.budget * 1e6:.0f} us ({self.max_overrun:g} periods)"
+                f"t = {_time_text(t)} (sample {self._k - 1}): the step took "
+                f"{self.last_step_time * 1e6:.0f} us, more than its budget of "
+                f"{self.budget * 1e6:.0f} us ({self.max_overrun:g} periods)"
             )
             assert self._log is not None
             self._log.u[self._row(self._k - 1)] = self.hold
@@ -347,6 +435,25 @@ class ControlLoop:
     def _trip(self, reason: str) -> None:
         self.fault = reason
         self._fault_sample = self._k
+
+    def reset(self) -> None:
+        """Start a new run: forget the log, the step times and the watchdog's fault.
+
+        The next call is a first call again (it resets the controller at its sample, and its
+        t may be any time). Take ``loop.result()`` first to keep the run so far.
+        """
+        self.fault = None
+        self._fault_sample = None
+        self.last_step_time = math.nan
+        self._log = None
+        self._k = 0
+        self._t_last = -math.inf
+        self._times = np.zeros(0)
+        self._max_step = 0.0
+        self._first_step = math.nan
+        self._overruns = 0
+        self._max_interval = math.nan
+        self._with_torque = False
 
     # -- what the loop kept ---------------------------------------------------------------------
     @property
@@ -462,6 +569,23 @@ class ControlLoop:
                 err.result.settings["diverged"] = {"time": float(t), "signal": err.signal}
             raise
 
+    def _check_limit(
+        self, row: int, t: float, u: np.ndarray, window: tuple[np.ndarray, np.ndarray, str]
+    ) -> None:
+        """Raise SimulationDiverged on an input beyond u_limit, with the run so far."""
+        message = _beyond(u, "u", window)
+        if message is None:
+            return
+        err = SimulationDiverged(
+            f"{self.controller.name} returned an input {message} at t = {t:.6g} s.",
+            time=t,
+            signal="u",
+        )
+        err.result = self.result() if self._k else None
+        if err.result is not None:
+            err.result.settings["diverged"] = {"time": float(t), "signal": "u"}
+        raise err
+
     def _settings(self) -> dict[str, Any]:
         arm, controller, log = self.arm, self.controller, self._log
         assert log is not None
@@ -511,21 +635,131 @@ def _positive(value: Any, name: str, unit: str) -> float:
     return value
 
 
-def _reading(value: Any, name: str, n: int) -> np.ndarray:
-    """A measured vector as a new float array (n,), refused unless finite."""
+def _reading(
+    value: Any, name: str, n: int, window: tuple[np.ndarray, np.ndarray, str] | None
+) -> np.ndarray:
+    """A measured vector as a new float array (n,), refused unless finite and within window."""
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
         raise ShapeError(f"{name} must be an array of {n} numbers; got {value!r}.") from None
     if arr.shape != (n,):
         raise ShapeError(f"{name} has shape {arr.shape}; expected ({n},), one entry per joint.")
-    if not arr.dot(arr) < math.inf and not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         bad = [int(i) for i in np.flatnonzero(~np.isfinite(arr))]
         raise SensorError(
             f"{name} has non-finite entries at joints {bad}: {arr}; every reading must be "
             "finite (a sensor fault? hold the robot, or skip the sample)."
         )
+    if window is not None:
+        message = _beyond(arr, name, window)
+        if message is not None:
+            raise SensorError(f"{message}: a sensor fault? hold the robot.")
     return arr
+
+
+def _beyond(arr: np.ndarray, name: str, window: tuple[np.ndarray, np.ndarray, str]) -> str | None:
+    """None when every entry of arr is within the window, else what is beyond it."""
+    low, high, source = window
+    if (low <= arr).all() and (arr <= high).all():
+        return None
+    j = int(np.flatnonzero((arr < low) | (arr > high))[0])
+    unit = _UNITS[name]
+    bound = (
+        f"|{name}[{j}]| <= {high[j]:.6g} {unit}"
+        if low[j] == -high[j]
+        else f"{low[j]:.6g} <= {name}[{j}] <= {high[j]:.6g} {unit}"
+    )
+    return f"{name}[{j}] = {arr[j]:.6g} {unit} is beyond its limit {bound} ({source})"
+
+
+def _window(
+    signal: str, value: Any, n: int, arm: Arm | None
+) -> tuple[np.ndarray, np.ndarray, str] | None:
+    """The (low, high, source) window of a signal's limit, or None when it has no bound."""
+    option = f"{signal}_limit"
+    if value is not None:
+        if isinstance(value, bool | np.bool_):
+            raise SimulationError(
+                f"{option} must be a positive number or ({n},) array; got {value!r}."
+            )
+        try:
+            high = np.array(value, dtype=float)
+        except (TypeError, ValueError):
+            raise SimulationError(
+                f"{option} must be a positive number or ({n},) array (inf: no limit); got "
+                f"{value!r}."
+            ) from None
+        if high.ndim == 0:
+            high = np.full(n, float(high))
+        if high.shape != (n,):
+            raise ShapeError(f"{option} has shape {high.shape}; expected () or ({n},).")
+        if not np.all(high > 0.0):  # NaN fails too
+            raise SimulationError(
+                f"{option} must be positive (inf for no limit) [{_UNITS[signal]}]; got {high}."
+            )
+        low, source = -high, option
+    elif arm is None or signal == "u":
+        return None
+    elif signal == "q":
+        span = arm.upper - arm.lower  # inf for a continuous or unlimited joint
+        low = np.where(np.isfinite(span), arm.lower - POSITION_MARGIN * span, -np.inf)
+        high = np.where(np.isfinite(span), arm.upper + POSITION_MARGIN * span, np.inf)
+        source = (
+            f"the URDF's position limits widened by {POSITION_MARGIN:.0%} of the range; set "
+            f"{option} to change it"
+        )
+    else:
+        urdf = np.array(arm.velocity_limit if signal == "q_dot" else arm.effort_limit, float)
+        given = np.isfinite(urdf) & (urdf > 0.0) & (urdf < 1e10)
+        high = np.where(given, RATE_MARGIN * urdf, np.inf)
+        low = -high
+        what = "velocity" if signal == "q_dot" else "effort"
+        source = f"{RATE_MARGIN:g} x the URDF's {what} limit; set {option} to change it"
+    if not (np.isfinite(low).any() or np.isfinite(high).any()):
+        return None
+    for arr in (low, high):
+        arr.setflags(write=False)
+    return low, high, source
+
+
+def _check_memory(rows: int, n: int, controller: Controller) -> None:
+    """Refuse a preallocated log that this machine's memory cannot hold."""
+    row = getattr(controller, "signal_row", None)
+    signals = 0 if row is None else int(np.size(row))
+    numbers_per_row = 2 + 11 * n + signals  # t, step time, x, u, reference, measurement
+    need = 8 * numbers_per_row * rows
+    available = _memory()
+    if available is not None and need > available:
+        raise SimulationError(
+            f"preallocate=True with max_samples={rows} needs at least {_bytes(need)} for the log "
+            f"({numbers_per_row} numbers of 8 bytes per sample), more than this machine's "
+            f"{_bytes(available)} of memory: lower max_samples ({MAX_SAMPLES} is 10 minutes at "
+            "1 kHz), or drop preallocate so that the log grows as the run does."
+        )
+
+
+def _memory() -> int | None:
+    """The memory available to this process [bytes] (physical memory where unknown), or None."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def _bytes(count: float) -> str:
+    for unit in ("bytes", "kB", "MB", "GB", "TB"):
+        if count < 1000 or unit == "TB":
+            return f"{count:.3g} {unit}"
+        count /= 1000
+    return f"{count:.3g} TB"  # pragma: no cover
 
 
 def _time_text(t: Any) -> str:

@@ -1412,6 +1412,7 @@ class StudyModel(_Model):
     substeps: Annotated[Int, Field(ge=1)] | None = None
     integrator: Literal["rk4", "solve_ivp"] = "rk4"
     max_periods: Annotated[Int, Field(ge=1)] | None = None
+    max_state: Positive | None = None
     robot: RobotSpec = Field(default_factory=RobotSpec)
     actuator: Actuators = Field(default_factory=PaperActuatorSpec)
     controller: Controllers = Field(default_factory=ObserverBacksteppingSpec)

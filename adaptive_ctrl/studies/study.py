@@ -144,7 +144,7 @@ _SECTIONS = (
 )
 _SCALARS = (
     "name", "description", "duration", "rate", "seed", "mode", "substeps", "integrator",
-    "max_periods",
+    "max_periods", "max_state",
 )  # fmt: skip
 _BACKSTEPPING = ("observer_backstepping", "torque_sensing_backstepping")
 
@@ -195,6 +195,8 @@ class Study(StudyModel):
         max_periods: the largest number of control periods (duration x rate) the study may
             have; ``None`` (the default) is :data:`adaptive_ctrl.sim.simulator.MAX_PERIODS`
             (500 000). A larger study is refused unless it raises this.
+        max_state: the divergence bound of :func:`~adaptive_ctrl.sim.simulate` on every entry
+            of the plant state; ``None`` (the default) is simulate's (1e6).
     """
 
     # -- reading and writing --------------------------------------------------------------------
@@ -414,6 +416,8 @@ class Study(StudyModel):
         }
         if self.max_periods is not None:
             kwargs["max_periods"] = self.max_periods
+        if self.max_state is not None:
+            kwargs["max_state"] = self.max_state
         if perturbation is not None:  # simulate's actuator is the plant's: the true one
             actuator = plant.actuator
         return BuiltStudy(arm, actuator, controller, trajectory, sensors, kwargs)
