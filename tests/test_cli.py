@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 
@@ -314,6 +315,60 @@ def test_sigterm_stops_a_sweep_like_ctrl_c_and_leaves_no_process(tmp_path, capsy
     assert (
         f"16 runs ({stored} read from the store, {16 - stored} executed)" in capsys.readouterr().out
     )
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads processes from /proc")
+def test_kill_9_of_a_sweep_leaves_no_worker_behind(tmp_path):
+    """SIGKILL to `sweep` on 2 workers while it runs: its workers and resource tracker end too.
+
+    Nothing can run in the killed process, so the workers see it go (they would otherwise live
+    on with parent 1, each holding its memory).
+    """
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    argv = [
+        "sweep", "noise", "--out", str(out), "--levels", "0", "0.3", "--faults", "0", "0.5",
+        "--seeds", "0", "1", "--duration", "0.5", "--fault-time", "0.05",
+    ]  # fmt: skip
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
+    }
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "adaptive_ctrl.cli", *argv, "--executor", "process", "--workers",
+         "2"],
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=env,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 240
+        while not list(out.glob("runs/*.json")):
+            assert proc.poll() is None, "the sweep ended before it stored a run"
+            assert time.monotonic() < deadline, "no run was stored in time"
+            time.sleep(0.05)
+        others = [p for p in _session(proc.pid) if p[0] != proc.pid]
+        assert len(others) >= 3, others  # the two workers and the resource tracker
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+        assert len(list(out.glob("runs/*.json"))) < 16  # killed while it ran
+        deadline = time.monotonic() + 10
+        while _session(proc.pid) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _session(proc.pid) == [], f"left running: {_session(proc.pid)}"
+    finally:
+        for pid, _ in _session(proc.pid):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 def test_schema_prints_a_json_schema_that_every_shipped_study_file_meets(capsys):

@@ -35,6 +35,7 @@ import multiprocessing
 import numbers
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Generator, Iterator, Mapping, Sequence
@@ -261,7 +262,12 @@ def _map_unordered(
         if compiled.available():
             compiled.warmup()
         context = multiprocessing.get_context("spawn")
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=context)
+        pool = ProcessPoolExecutor(
+            max_workers=workers,
+            mp_context=context,
+            initializer=_watch_parent,
+            initargs=(os.getpid(),),
+        )
         finished = False
         try:
             futures = {pool.submit(fn, *args): i for i, args in enumerate(jobs)}
@@ -277,6 +283,35 @@ def _map_unordered(
             pool.shutdown(wait=True, cancel_futures=True)
         return
     yield from _map_dask(fn, jobs, scheduler=scheduler, max_workers=max_workers)
+
+
+#: How often [s] a worker checks that the sweep that started it is still alive.
+_PARENT_POLL = 0.5
+
+
+def _watch_parent(parent: int) -> None:
+    """In a worker: end this process when the sweep's process ``parent`` ends.
+
+    A sweep killed with SIGKILL cannot end its workers, which would otherwise run (and hold
+    their memory) for ever. On Linux the kernel sends SIGKILL to the worker when its parent
+    dies (``PR_SET_PDEATHSIG``); elsewhere, and as a fallback, a daemon thread polls the
+    parent's pid every :data:`_PARENT_POLL` s and exits when the worker has been reparented.
+    """
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+    if os.getppid() != parent:  # the parent died before the request above
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(_PARENT_POLL)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="adaptive_ctrl-parent-watch", daemon=True).start()
 
 
 def _end_workers(pool: ProcessPoolExecutor) -> None:
