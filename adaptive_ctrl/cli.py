@@ -531,6 +531,7 @@ def _margins(args: argparse.Namespace) -> int:
         executor=_executor(args),
         scheduler=args.scheduler,
         progress=not args.no_progress,
+        security=args.scheduler_security,
     )
     written = report.write(out)
     print(
@@ -553,7 +554,7 @@ def _margins(args: argparse.Namespace) -> int:
 def _executor(args: argparse.Namespace) -> str:
     if args.executor is not None:
         return str(args.executor)
-    return "dask" if args.scheduler else "process"
+    return "dask" if args.scheduler is not None else "process"
 
 
 def _markdown_table(rows: list[dict[str, Any]], columns: Sequence[tuple[str, str]]) -> str:
@@ -584,7 +585,7 @@ def _run_sweep_command(
     total = len(sweep)
     print(
         f"{sweep!r}: running on {executor}"
-        + (f" at {args.scheduler}" if args.scheduler else "")
+        + (f" at {args.scheduler}" if args.scheduler is not None else "")
         + f"; finished runs are stored in {store}/ (rerun to resume) ...",
         flush=True,
     )
@@ -598,6 +599,7 @@ def _run_sweep_command(
             max_workers=args.workers,
             keep_results=args.keep_results,
             progress=sys.stderr.isatty(),
+            security=args.scheduler_security,
         )
     except KeyboardInterrupt as err:
         stored = count_stored(sweep, store, keep_results=args.keep_results)
@@ -760,10 +762,28 @@ def _add_sweep_options(p: argparse.ArgumentParser, *, keep_results: bool = True)
         default=None,
         help="where the runs execute (default: process, or dask with --scheduler)",
     )
+
+    def address(text: str) -> str:
+        if not text.strip():
+            raise argparse.ArgumentTypeError(
+                f"--scheduler needs a Dask scheduler address such as tcp://10.0.0.5:8786; got "
+                f"{text!r} (leave --scheduler out to run on this machine)"
+            )
+        return text
+
     p.add_argument(
         "--scheduler",
+        type=address,
         default=None,
-        help="a Dask scheduler address, e.g. tcp://10.0.0.5:8786 (it must answer within 5 s)",
+        help="a Dask scheduler address, e.g. tcp://10.0.0.5:8786 or tls://... (it must answer "
+        "within 5 s)",
+    )
+    p.add_argument(
+        "--scheduler-security",
+        default=None,
+        metavar="FILE",
+        help="a TOML file of the scheduler's TLS settings: tls_ca_file, tls_client_cert, "
+        "tls_client_key, require_encryption (default: Dask's configuration)",
     )
     p.add_argument(
         "--workers", type=workers, default=None, help="worker processes (default: the CPU count)"

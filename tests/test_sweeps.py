@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 
@@ -405,3 +406,179 @@ def test_the_sigterm_handler_is_installed_only_while_a_sweep_runs(tmp_path):
         assert seen == [own]
     finally:
         signal.signal(signal.SIGTERM, before)
+
+
+# -- Dask: a peer that is not a scheduler, TLS, bad scheduler values -----------------------------
+@pytest.mark.filterwarnings(*DASK_NOISE)
+def test_a_peer_that_accepts_and_says_nothing_fails_within_the_timeout(tmp_path):
+    """A plain TCP server that never answers Dask's handshake: SchedulerError in about 5 s.
+
+    The server lets its connections go after 30 s, so that a connection without a wall-clock
+    bound fails this test instead of hanging it.
+    """
+    pytest.importorskip("dask.distributed")
+    import socket
+    import threading
+    import time
+
+    from adaptive_ctrl.exceptions import SchedulerError
+
+    server = socket.create_server(("127.0.0.1", 0))
+    accepted: list[socket.socket] = []
+
+    def serve() -> None:
+        server.settimeout(30.0)
+        with contextlib.suppress(OSError):  # the timeout, or the test closed the server
+            while True:
+                accepted.append(server.accept()[0])
+        for conn in accepted:
+            conn.close()
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    address = f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    start = time.perf_counter()
+    try:
+        with _quiet(), pytest.raises(SchedulerError) as info:
+            run_sweep(_one_run_sweep(), tmp_path, executor="dask", scheduler=address)
+        elapsed = time.perf_counter() - start
+    finally:
+        server.close()
+        thread.join()
+    assert accepted, "the sweep never connected"
+    assert elapsed < 8.0, elapsed
+    assert f"cannot reach the Dask scheduler at '{address}' within 5 s" in str(info.value)
+    assert "check that the address is a Dask scheduler's" in str(info.value)
+
+
+@pytest.fixture(scope="module")
+def tls_cluster(tmp_path_factory):
+    """A one-worker Dask cluster (in this process) that speaks TLS only, and a security file."""
+    distributed = pytest.importorskip("dask.distributed")
+    import shutil
+    import subprocess
+
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl makes the test's certificate")
+    folder = tmp_path_factory.mktemp("tls")
+    subprocess.run(
+        ["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "key.pem",
+         "-out", "cert.pem", "-days", "2", "-subj", "/CN=localhost",
+         "-addext", "subjectAltName=IP:127.0.0.1,DNS:localhost"],
+        cwd=folder, check=True, capture_output=True,
+    )  # fmt: skip
+    cert, key = str(folder / "cert.pem"), str(folder / "key.pem")
+    security = distributed.Security(
+        tls_ca_file=cert,
+        tls_scheduler_cert=cert,
+        tls_scheduler_key=key,
+        tls_worker_cert=cert,
+        tls_worker_key=key,
+        tls_client_cert=cert,
+        tls_client_key=key,
+        require_encryption=True,
+    )
+    (folder / "security.toml").write_text(
+        'tls_ca_file = "cert.pem"\ntls_client_cert = "cert.pem"\ntls_client_key = "key.pem"\n'
+        "require_encryption = true\n"
+    )
+    with _quiet():
+        cluster = distributed.LocalCluster(
+            n_workers=1,
+            processes=False,
+            threads_per_worker=1,
+            security=security,
+            protocol="tls://",
+            host="127.0.0.1",
+            dashboard_address=None,
+        )
+    yield cluster.scheduler_address, folder / "security.toml"
+    with _quiet():
+        cluster.close()
+
+
+@pytest.mark.filterwarnings(*DASK_NOISE)
+def test_a_tls_scheduler_runs_the_sweep_with_a_security_file(tmp_path, tls_cluster):
+    """tls:// with the security file: the serial numbers; without certificates: a clear error."""
+    from adaptive_ctrl.exceptions import SchedulerError
+
+    address, security = tls_cluster
+    assert address.startswith("tls://")
+    serial = run_sweep(_one_run_sweep(), tmp_path / "serial", executor="serial")
+    with _quiet():
+        df = run_sweep(
+            _one_run_sweep(), tmp_path / "tls", executor="dask", scheduler=address,
+            security=security,
+        )  # fmt: skip
+    columns = _metric_columns(serial)
+    assert df[columns].equals(serial[columns])
+    with _quiet(), pytest.raises(SchedulerError, match=r"speaks TLS, but no certificates are set"):
+        run_sweep(_one_run_sweep(), tmp_path / "none", executor="dask", scheduler=address)
+
+
+@pytest.mark.filterwarnings(*DASK_NOISE)
+def test_a_tls_scheduler_from_the_command_line(tmp_path, tls_cluster, capsys):
+    """`sweep study ... --scheduler tls://... --scheduler-security FILE` runs on the cluster."""
+    from adaptive_ctrl.cli import main
+
+    address, security = tls_cluster
+    study = tmp_path / "tiny.toml"
+    study.write_text(paper_study("a", duration=DURATION).to_toml())
+    argv = ["sweep", "study", str(study), "--out", str(tmp_path / "out")]
+    with _quiet():
+        code = main([*argv, "--scheduler", address, "--scheduler-security", str(security)])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert f"running on dask at {address}" in out
+    assert "1 runs (0 read from the store, 1 executed)" in out
+    assert len(list((tmp_path / "out" / "runs").glob("*.json"))) == 1
+
+
+@pytest.mark.parametrize(
+    ("scheduler", "executor", "message"),
+    [
+        (42, "dask", r"scheduler: expected a Dask scheduler address .*got 42 \(int\)"),
+        (b"tcp://127.0.0.1:8786", "dask", r"scheduler: expected .* \(bytes\)"),
+        ("", "dask", r"scheduler: '' is not an address"),
+        ("  ", "dask", r"scheduler: '  ' is not an address"),
+        ("tcp://127.0.0.1:8786", "process", r"scheduler: applies to executor 'dask', not 'proc"),
+    ],
+)
+def test_a_bad_scheduler_is_refused_by_type_before_any_run(tmp_path, scheduler, executor, message):
+    with pytest.raises(StudyError, match=message):
+        run_sweep(_one_run_sweep(), tmp_path / "store", executor=executor, scheduler=scheduler)
+    assert not (tmp_path / "store").exists()
+    with pytest.raises(StudyError, match=message):
+        run_studies([paper_study("a", duration=DURATION)], executor=executor, scheduler=scheduler)
+
+
+def test_an_empty_scheduler_on_the_command_line_is_refused(tmp_path, capsys):
+    """`--scheduler ''` is an argparse error, not a silent run on the local pool."""
+    from adaptive_ctrl.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main(["sweep", "noise", "--out", str(tmp_path / "out"), "--scheduler", ""])
+    assert info.value.code == 2
+    assert "--scheduler needs a Dask scheduler address such as tcp://10.0.0.5:8786; got ''" in (
+        capsys.readouterr().err
+    )
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ('tls_ca = "ca.pem"\n', r"tls_ca: unknown key; allowed keys: tls_ca_file, tls_client_cert"),
+        ('tls_ca_file = "missing.pem"\n', r"tls_ca_file: no file '.*missing.pem'"),
+        ("require_encryption = 1\n", r"require_encryption: expected true or false, got 1"),
+        ("tls_ca_file = [\n", r"not a TOML file"),
+    ],
+)
+def test_a_bad_security_file_is_refused_by_key(tmp_path, text, message):
+    pytest.importorskip("dask.distributed")
+    from adaptive_ctrl.studies import load_security
+
+    path = tmp_path / "security.toml"
+    path.write_text(text)
+    with pytest.raises(StudyError, match=message):
+        load_security(path)

@@ -24,6 +24,7 @@ from .sweeps import (
     any_arm_sweep as any_arm_sweep,
     any_arm_table as any_arm_table,
     count_stored as count_stored,
+    load_security as load_security,
     noise_figures as noise_figures,
     noise_sensitivity as noise_sensitivity,
     noise_summary as noise_summary,

@@ -560,6 +560,7 @@ def margins(
     executor: str = "process",
     scheduler: Any = None,
     progress: bool = True,
+    security: Any = None,
 ) -> MarginsReport:
     """The margins of a study's controller, the corners of its uncertainty set, a linear estimate.
 
@@ -578,16 +579,18 @@ def margins(
         executor: ``"process"``, ``"dask"`` or ``"serial"`` (as :func:`run_sweep`).
         scheduler: for ``"dask"``: see :func:`run_sweep`.
         progress: a progress bar over the axes and corners.
+        security: for a Dask scheduler address: see :func:`run_sweep`.
 
     Raises:
         StudyError: the study is not in digital mode on the built-in plant, ``bound`` is not a
             positive number, an unknown executor, or ``workers`` < 1.
         SimulationDiverged: the nominal run (the study as given) diverged.
     """
-    from .sweeps import _check_executor, _check_workers, _map_unordered
+    from .sweeps import _check_executor, _check_scheduler, _check_workers, _map_unordered
 
     _check_executor(executor)
     _check_workers(workers)
+    _check_scheduler(executor, scheduler, security)
     if study.mode != "digital" or study.plant.kind != "pinocchio":
         raise StudyError(
             "mode: margins perturb the built-in plant in digital mode; this study has mode "
@@ -620,7 +623,12 @@ def margins(
 
         bar = tqdm(total=len(jobs), unit="task", desc="margins")
     stream = _map_unordered(
-        _task, jobs, executor=executor, scheduler=scheduler, max_workers=workers
+        _task,
+        jobs,
+        executor=executor,
+        scheduler=scheduler,
+        max_workers=workers,
+        security=security,
     )
     try:
         for i, record in stream:

@@ -13,12 +13,16 @@ SIGTERM stops a sweep as Ctrl-C does (:class:`~adaptive_ctrl.exceptions.SweepTer
 
 Executors: ``"serial"`` (in this process), ``"process"`` (a local
 ``concurrent.futures.ProcessPoolExecutor`` with the spawn start method, so it is safe from
-threads, notebooks and macOS alike) and ``"dask"`` (``dask.distributed.Client(scheduler)``, or a
-local cluster when no scheduler is given; a scheduler that does not answer within
-:data:`DASK_CONNECT_TIMEOUT` = 5 s is a :class:`~adaptive_ctrl.exceptions.SchedulerError`). The
-runs are deterministic: the three executors give the same numbers for the same seeds. A script
-that uses the process pool needs the usual ``if __name__ == "__main__":`` guard (spawned workers
-import the main module).
+threads, notebooks and macOS alike; its workers end when the sweep's process does, even when it is
+killed with SIGKILL) and ``"dask"`` (``dask.distributed.Client(scheduler)``, or a local cluster
+when no scheduler is given). A scheduler that does not complete Dask's handshake within
+:data:`DASK_CONNECT_TIMEOUT` = 5 s of wall-clock time (nobody listening, or a peer that is not a
+Dask scheduler) is a :class:`~adaptive_ctrl.exceptions.SchedulerError`. A ``tls://`` scheduler
+takes its certificates from ``security`` (a :class:`distributed.security.Security`, or a TOML
+file of its keywords: :func:`load_security`) or from Dask's own configuration
+(``distributed.comm.tls.*``). The runs are deterministic: the three executors give the same
+numbers for the same seeds. A script that uses the process pool needs the usual
+``if __name__ == "__main__":`` guard (spawned workers import the main module).
 
 :func:`noise_sensitivity` is the paper's question as a sweep: the tracking error and chatter of
 controllers (a) and (b) against the torque sensor's noise level and fault size.
@@ -72,6 +76,7 @@ __all__ = [
     "noise_figures",
     "noise_sensitivity",
     "noise_summary",
+    "load_security",
     "run_studies",
     "run_sweep",
 ]
@@ -239,6 +244,7 @@ def _map_unordered(
     executor: str,
     scheduler: Any,
     max_workers: int | None,
+    security: Any = None,
 ) -> Generator[tuple[int, Any], None, None]:
     """Yield (job index, fn(*job)) as the jobs finish; closing the generator cancels the rest.
 
@@ -247,6 +253,7 @@ def _map_unordered(
     """
     _check_executor(executor)
     _check_workers(max_workers)
+    _check_scheduler(executor, scheduler, security)
     if not jobs:
         return
     if executor == "serial":
@@ -282,7 +289,7 @@ def _map_unordered(
                 _end_workers(pool)
             pool.shutdown(wait=True, cancel_futures=True)
         return
-    yield from _map_dask(fn, jobs, scheduler=scheduler, max_workers=max_workers)
+    yield from _map_dask(fn, jobs, scheduler=scheduler, max_workers=max_workers, security=security)
 
 
 #: How often [s] a worker checks that the sweep that started it is still alive.
@@ -329,20 +336,181 @@ def _end_workers(pool: ProcessPoolExecutor) -> None:
             process.join()
 
 
+def _check_scheduler(executor: str, scheduler: Any, security: Any) -> None:
+    """Refuse a scheduler of the wrong type, an empty address, or one given to another executor."""
+    if scheduler is None:
+        if security is not None:
+            raise StudyError(
+                "security: applies to a Dask scheduler given by its address (scheduler="
+                "'tls://host:8786', --scheduler); a local cluster needs none."
+            )
+        return
+    if executor != "dask":
+        raise StudyError(
+            f"scheduler: applies to executor 'dask', not {executor!r}; drop the scheduler or "
+            "choose executor 'dask' (on the command line: --executor dask, or no --executor)."
+        )
+    if isinstance(scheduler, str):
+        if not scheduler.strip():
+            raise StudyError(
+                f"scheduler: {scheduler!r} is not an address; give a Dask scheduler address such "
+                "as 'tcp://10.0.0.5:8786', or None to start a local cluster."
+            )
+        return
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        Client = None  # noqa: N806 - without distributed nothing is a Client
+    if Client is None or not isinstance(scheduler, Client):
+        raise StudyError(
+            f"scheduler: expected a Dask scheduler address (a string such as "
+            f"'tcp://10.0.0.5:8786'), a dask.distributed.Client, or None for a local cluster; got "
+            f"{scheduler!r} ({type(scheduler).__name__})."
+        )
+    if security is not None:
+        raise StudyError(
+            "security: the Client given as scheduler is already connected with its own "
+            "security; drop security, or give the scheduler's address instead."
+        )
+
+
+#: The keys of a security file (:func:`load_security`): ``Security``'s own keywords.
+_SECURITY_KEYS = {
+    "tls_ca_file": "file",
+    "tls_client_cert": "file",
+    "tls_client_key": "file",
+    "require_encryption": "bool",
+}
+
+
+def load_security(path: str | os.PathLike[str]) -> Any:
+    """A :class:`distributed.security.Security` from a TOML file of its keyword arguments.
+
+    The keys are ``tls_ca_file`` (the certificate authority that signed the scheduler's
+    certificate), ``tls_client_cert``, ``tls_client_key`` (this client's certificate and key;
+    the key may be in the certificate file) and ``require_encryption`` (true: refuse a
+    ``tcp://`` address). A relative path is taken relative to the file's folder. Keys the file
+    does not set come from Dask's configuration (``distributed.comm.tls.*``).
+
+    Raises:
+        StudyError: the file cannot be read or parsed, has an unknown key or a value of the
+            wrong type, or names a file that does not exist.
+        MissingExtraError: dask.distributed is not installed.
+    """
+    import tomllib
+
+    security_class = _dask_module().Security
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+    except OSError as err:
+        raise StudyError(f"cannot read the security file '{path}': {err.strerror}.") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise StudyError(f"{path}: not a TOML file ({err}).") from None
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        kind = _SECURITY_KEYS.get(key)
+        if kind is None:
+            raise StudyError(
+                f"{path}: {key}: unknown key; allowed keys: {', '.join(_SECURITY_KEYS)}."
+            )
+        if kind == "bool":
+            if not isinstance(value, bool):
+                raise StudyError(f"{path}: {key}: expected true or false, got {value!r}.")
+            kwargs[key] = value
+            continue
+        if not isinstance(value, str) or not value:
+            raise StudyError(f"{path}: {key}: expected the path of a file, got {value!r}.")
+        file = Path(value).expanduser()
+        file = file if file.is_absolute() else path.parent / file
+        if not file.is_file():
+            raise StudyError(f"{path}: {key}: no file '{file}'.")
+        kwargs[key] = str(file)
+    return security_class(**kwargs)
+
+
+def _dask_module() -> Any:
+    try:
+        import distributed
+    except ImportError as err:
+        raise MissingExtraError(
+            f"the Dask executor needs dask.distributed ({err}); install it with "
+            "pip install 'adaptive-ctrl[dask]'."
+        ) from err
+    return distributed
+
+
+def _connect(scheduler: str, security: Any) -> Any:
+    """A Client of the scheduler at the address, or SchedulerError within the timeout.
+
+    ``Client(address, timeout=...)`` bounds the TCP connection but not Dask's handshake, which
+    waits for ever on a peer that accepts and says nothing; the start-up is bounded here as a
+    whole (the handshake, the identity exchange, the registration).
+    """
+    distributed = _dask_module()
+    if security is None:
+        security = distributed.Security()  # Dask's configuration: distributed.comm.tls.*
+    elif isinstance(security, str | os.PathLike):
+        security = load_security(security)
+    elif not isinstance(security, distributed.Security):
+        raise StudyError(
+            "security: expected a distributed.security.Security or the path of a security file "
+            f"(TOML), got {security!r} ({type(security).__name__})."
+        )
+    if scheduler.startswith("tls://"):
+        if security.get_connection_args("client").get("ssl_context") is None:
+            raise SchedulerError(
+                f"the scheduler {scheduler!r} speaks TLS, but no certificates are set: pass "
+                "--scheduler-security FILE (security= in Python; a TOML file with tls_ca_file, "
+                "tls_client_cert, tls_client_key), or set Dask's configuration "
+                "distributed.comm.tls.ca-file, .client.cert and .client.key."
+            )
+    timeout = DASK_CONNECT_TIMEOUT
+    try:
+        return _bounded_client()(scheduler, timeout=timeout, security=security)
+    except (OSError, ValueError) as err:  # TimeoutError and ssl.SSLError are OSErrors
+        raise SchedulerError(
+            f"cannot reach the Dask scheduler at {scheduler!r} within {timeout:g} s "
+            f"({type(err).__name__}: {err}); start a scheduler there (dask scheduler), check "
+            "that the address is a Dask scheduler's, or drop --scheduler (scheduler=None) to run "
+            "on this machine."
+        ) from err
+
+
+_BOUNDED_CLIENT: Any = None
+
+
+def _bounded_client() -> Any:
+    """The class of :func:`_connect`'s Client: its start bounded by its timeout, wall-clock."""
+    global _BOUNDED_CLIENT
+    if _BOUNDED_CLIENT is None:
+        from dask.distributed import Client
+
+        class BoundedClient(Client):  # type: ignore[misc]
+            def start(self, **kwargs: Any) -> None:
+                # distributed.utils.sync bounds the whole start with callback_timeout.
+                try:
+                    super().start(callback_timeout=self._timeout, **kwargs)
+                except BaseException:
+                    with contextlib.suppress(Exception):
+                        self.close(timeout=1.0)
+                    raise
+
+        _BOUNDED_CLIENT = BoundedClient
+    return _BOUNDED_CLIENT
+
+
 def _map_dask(
     fn: Callable[..., Any],
     jobs: Sequence[tuple[Any, ...]],
     *,
     scheduler: Any,
     max_workers: int | None,
+    security: Any = None,
 ) -> Generator[tuple[int, Any], None, None]:
-    try:
-        from dask.distributed import Client, LocalCluster, as_completed
-    except ImportError as err:
-        raise MissingExtraError(
-            f"the Dask executor needs dask.distributed ({err}); install it with "
-            "pip install 'adaptive-ctrl[dask]'."
-        ) from err
+    distributed = _dask_module()
+    Client, LocalCluster = distributed.Client, distributed.LocalCluster  # noqa: N806
     cluster = None
     if scheduler is None:
         cluster = LocalCluster(
@@ -354,16 +522,7 @@ def _map_dask(
         client = Client(cluster)
         own = True
     elif isinstance(scheduler, str):
-        try:
-            client = Client(scheduler, timeout=DASK_CONNECT_TIMEOUT)
-        except (OSError, ValueError) as err:  # TimeoutError is an OSError
-            raise SchedulerError(
-                f"cannot reach the Dask scheduler at {scheduler!r} within "
-                f"{DASK_CONNECT_TIMEOUT:g} s ({type(err).__name__}: {err}); start a scheduler "
-                "there (dask scheduler), or drop --scheduler (scheduler=None) to run on this "
-                "machine."
-            ) from err
-        own = True
+        client, own = _connect(scheduler, security), True
     else:
         client, own = scheduler, False  # an existing Client
     futures = []
@@ -373,7 +532,7 @@ def _map_dask(
             future = client.submit(fn, *args, pure=False)
             index[future.key] = i
             futures.append(future)
-        for future in as_completed(futures):
+        for future in distributed.as_completed(futures):
             i = index[future.key]
             yield i, _result(future, jobs[i])
     finally:
@@ -559,6 +718,7 @@ def run_sweep(
     keep_results: bool = False,
     on_result: Callable[[dict[str, Any]], None] | None = None,
     progress: bool = False,
+    security: Any = None,
 ) -> pd.DataFrame:
     """Run the sweep's runs that are not in the store yet; return every run's metrics.
 
@@ -592,6 +752,10 @@ def run_sweep(
             ``key``, ``values``, ``status``, ``metrics``, ...), after it is written; an exception
             raised there stops the sweep.
         progress: show a tqdm progress bar.
+        security: for a scheduler address: a ``distributed.security.Security``, or the path of
+            a security file (:func:`load_security`); default Dask's configuration
+            (``distributed.comm.tls.*``). A ``tls://`` address needs certificates from one or
+            the other.
 
     Returns:
         A DataFrame, one row per run in sweep order: ``index``, ``key``, one column per grid
@@ -602,14 +766,18 @@ def run_sweep(
         metrics as ``"<window>.<name>"`` (e.g. ``"late.rms_e_q_norm"``, ``"late.chatter[0]"``).
 
     Raises:
-        StudyError: an unknown executor, ``max_workers`` < 1, or the store path is a file.
+        StudyError: an unknown executor, ``max_workers`` < 1, the store path is a file, a
+            scheduler that is neither an address, a Client nor None (or an empty address, or
+            one given to another executor than ``"dask"``), or a bad security file.
         MissingExtraError: the Dask executor without dask.distributed.
-        SchedulerError: the Dask scheduler at ``scheduler`` cannot be reached within
-            :data:`DASK_CONNECT_TIMEOUT` (5 s).
+        SchedulerError: the Dask scheduler at ``scheduler`` does not complete Dask's handshake
+            within :data:`DASK_CONNECT_TIMEOUT` (5 s, wall-clock), or a ``tls://`` address has
+            no certificates.
         SweepTerminated: SIGTERM arrived (the finished runs stay stored).
     """
     _check_executor(executor)
     _check_workers(max_workers)
+    _check_scheduler(executor, scheduler, security)
     with _sigterm_as_interrupt():
         return _run_sweep(
             sweep,
@@ -620,6 +788,7 @@ def run_sweep(
             keep_results=keep_results,
             on_result=on_result,
             progress=progress,
+            security=security,
         )
 
 
@@ -633,6 +802,7 @@ def _run_sweep(
     keep_results: bool,
     on_result: Callable[[dict[str, Any]], None] | None,
     progress: bool,
+    security: Any,
 ) -> pd.DataFrame:
     import pandas as pd
 
@@ -671,7 +841,12 @@ def _run_sweep(
 
         bar = tqdm(total=len(runs), initial=len(records), unit="run", desc="sweep")
     stream = _map_unordered(
-        _execute, jobs, executor=executor, scheduler=scheduler, max_workers=max_workers
+        _execute,
+        jobs,
+        executor=executor,
+        scheduler=scheduler,
+        max_workers=max_workers,
+        security=security,
     )
     try:
         for j, (record, result) in stream:
@@ -716,6 +891,7 @@ def run_studies(
     executor: str = "process",
     scheduler: Any = None,
     max_workers: int | None = None,
+    security: Any = None,
 ) -> list[Result]:
     """Run several studies side by side and return their Results, in order (nothing stored).
 
@@ -724,14 +900,21 @@ def run_studies(
         executor: ``"process"``, ``"dask"`` or ``"serial"``.
         scheduler: see :func:`run_sweep`.
         max_workers: worker processes; default the CPU count.
+        security: see :func:`run_sweep`.
 
     Raises:
         SimulationDiverged: a run diverged.
     """
+    _check_scheduler(executor, scheduler, security)
     jobs = [(s.to_dict(),) for s in studies]
     out: dict[int, Result] = {}
     stream = _map_unordered(
-        _run_one, jobs, executor=executor, scheduler=scheduler, max_workers=max_workers
+        _run_one,
+        jobs,
+        executor=executor,
+        scheduler=scheduler,
+        max_workers=max_workers,
+        security=security,
     )
     try:
         for i, result in stream:
