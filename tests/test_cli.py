@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -249,6 +250,54 @@ def _session(sid: int) -> list[tuple[int, str]]:
     return found
 
 
+def _noise_sweep(out: Path, duration: str) -> tuple[list[str], Any]:
+    """`sweep noise` (16 runs) on 2 worker processes, started in its own session: argv, process."""
+    import os
+    import subprocess
+    import sys
+
+    argv = [
+        "sweep", "noise", "--out", str(out), "--levels", "0", "0.3", "--faults", "0", "0.5",
+        "--seeds", "0", "1", "--duration", duration, "--fault-time", "0.05",
+    ]  # fmt: skip
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
+    }
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "adaptive_ctrl.cli", *argv, "--executor", "process",
+         "--workers", "2"],
+        start_new_session=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )  # fmt: skip
+    return argv, proc
+
+
+def _when_a_run_is_stored(proc: Any, out: Path) -> list[tuple[int, str]]:
+    """Wait until the sweep has stored a run; the other processes of its session then."""
+    import time
+
+    deadline = time.monotonic() + 240
+    while not list(out.glob("runs/*.json")):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "no run was stored in time"
+        time.sleep(0.05)
+    return [p for p in _session(proc.pid) if p[0] != proc.pid]
+
+
+def _until_gone(sid: int, seconds: float = 10.0) -> list[tuple[int, str]]:
+    """The live processes of session ``sid`` once they are gone or ``seconds`` have passed."""
+    import time
+
+    deadline = time.monotonic() + seconds
+    while _session(sid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return _session(sid)
+
+
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads processes from /proc")
 def test_sigterm_stops_a_sweep_like_ctrl_c_and_leaves_no_process(tmp_path, capsys):
     """SIGTERM to `sweep` on 2 workers: the Ctrl-C message, status 143, no process left.
@@ -257,43 +306,11 @@ def test_sigterm_stops_a_sweep_like_ctrl_c_and_leaves_no_process(tmp_path, capsy
     """
     import os
     import signal
-    import subprocess
-    import sys
-    import time
 
     out = tmp_path / "out"
-    argv = [
-        "sweep", "noise", "--out", str(out), "--levels", "0", "0.3", "--faults", "0", "0.5",
-        "--seeds", "0", "1", "--duration", "0.3", "--fault-time", "0.05",
-    ]  # fmt: skip
-    env = {
-        **os.environ,
-        "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
-    }
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "adaptive_ctrl.cli",
-            *argv,
-            "--executor",
-            "process",
-            "--workers",
-            "2",
-        ],
-        start_new_session=True,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
+    argv, proc = _noise_sweep(out, "0.3")
     try:
-        deadline = time.monotonic() + 240
-        while not list(out.glob("runs/*.json")):
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "no run was stored in time"
-            time.sleep(0.05)
-        workers = [p for p in _session(proc.pid) if p[0] != proc.pid]
+        workers = _when_a_run_is_stored(proc, out)
         assert len(workers) >= 2, workers  # the two workers (and the resource tracker)
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=60)
@@ -306,10 +323,7 @@ def test_sigterm_stops_a_sweep_like_ctrl_c_and_leaves_no_process(tmp_path, capsy
     assert 1 <= stored < 16
     assert f"Interrupted: {stored} of 16 runs are stored in {out / 'runs'}/; run the same" in err
     assert "adaptive-ctrl: terminated (SIGTERM)." in err
-    deadline = time.monotonic() + 10
-    while _session(proc.pid) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert _session(proc.pid) == []
+    assert _until_gone(proc.pid) == []
     capsys.readouterr()
     assert main([*argv, "--executor", "serial"]) == 0
     assert (
@@ -326,42 +340,17 @@ def test_kill_9_of_a_sweep_leaves_no_worker_behind(tmp_path):
     """
     import os
     import signal
-    import subprocess
-    import sys
-    import time
 
     out = tmp_path / "out"
-    argv = [
-        "sweep", "noise", "--out", str(out), "--levels", "0", "0.3", "--faults", "0", "0.5",
-        "--seeds", "0", "1", "--duration", "0.5", "--fault-time", "0.05",
-    ]  # fmt: skip
-    env = {
-        **os.environ,
-        "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
-    }
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "adaptive_ctrl.cli", *argv, "--executor", "process", "--workers",
-         "2"],
-        start_new_session=True,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        env=env,
-    )  # fmt: skip
+    _, proc = _noise_sweep(out, "0.5")
     try:
-        deadline = time.monotonic() + 240
-        while not list(out.glob("runs/*.json")):
-            assert proc.poll() is None, "the sweep ended before it stored a run"
-            assert time.monotonic() < deadline, "no run was stored in time"
-            time.sleep(0.05)
-        others = [p for p in _session(proc.pid) if p[0] != proc.pid]
+        others = _when_a_run_is_stored(proc, out)
         assert len(others) >= 3, others  # the two workers and the resource tracker
         os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=10)
+        proc.communicate(timeout=10)
         assert len(list(out.glob("runs/*.json"))) < 16  # killed while it ran
-        deadline = time.monotonic() + 10
-        while _session(proc.pid) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert _session(proc.pid) == [], f"left running: {_session(proc.pid)}"
+        left = _until_gone(proc.pid)
+        assert left == [], f"left running: {left}"
     finally:
         for pid, _ in _session(proc.pid):
             with contextlib.suppress(ProcessLookupError):

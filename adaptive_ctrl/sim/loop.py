@@ -679,17 +679,15 @@ def _window(
     """The (low, high, source) window of a signal's limit, or None when it has no bound."""
     option = f"{signal}_limit"
     if value is not None:
-        if isinstance(value, bool | np.bool_):
-            raise SimulationError(
-                f"{option} must be a positive number or ({n},) array; got {value!r}."
-            )
+        wrong = (
+            f"{option} must be a positive number or ({n},) array (inf: no limit); got {value!r}."
+        )
+        if isinstance(value, str | bytes | bool | np.bool_):
+            raise SimulationError(wrong)
         try:
             high = np.array(value, dtype=float)
         except (TypeError, ValueError):
-            raise SimulationError(
-                f"{option} must be a positive number or ({n},) array (inf: no limit); got "
-                f"{value!r}."
-            ) from None
+            raise SimulationError(wrong) from None
         if high.ndim == 0:
             high = np.full(n, float(high))
         if high.shape != (n,):
