@@ -359,9 +359,11 @@ def _check_scheduler(executor: str, scheduler: Any, security: Any) -> None:
         return
     try:
         from dask.distributed import Client
-    except ImportError:
-        Client = None  # noqa: N806 - without distributed nothing is a Client
-    if Client is None or not isinstance(scheduler, Client):
+
+        is_client = isinstance(scheduler, Client)
+    except ImportError:  # without distributed nothing is a Client
+        is_client = False
+    if not is_client:
         raise StudyError(
             f"scheduler: expected a Dask scheduler address (a string such as "
             f"'tcp://10.0.0.5:8786'), a dask.distributed.Client, or None for a local cluster; got "
@@ -487,7 +489,7 @@ def _bounded_client() -> Any:
     if _BOUNDED_CLIENT is None:
         from dask.distributed import Client
 
-        class BoundedClient(Client):  # type: ignore[misc]
+        class BoundedClient(Client):
             def start(self, **kwargs: Any) -> None:
                 # distributed.utils.sync bounds the whole start with callback_timeout.
                 try:
