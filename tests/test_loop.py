@@ -641,7 +641,7 @@ def test_step_after_a_trip_refuses_until_reset():
     loop.safe_step(0.0, q_d, q_d_dot)
     loop.safe_step(T, [math.nan, 0.0], q_d_dot)
     refused = (
-        r"the watchdog tripped at sample 1 \(t = 0.001 s \(sample 1\): SensorError: q has "
+        r"the watchdog has tripped \(t = 0.001 s \(sample 1\): SensorError: q has "
         r"non-finite .*until loop.reset\(\)"
     )
     with pytest.raises(WatchdogTripped, match=refused):

@@ -28,7 +28,8 @@ The default limits come from the arm's URDF, widened by a margin so that they ca
 no working robot gives (a sensor fault, a wrong unit) rather than a transient:
 
 * q within the joint's position limits widened by :data:`POSITION_MARGIN` (10 %) of its range
-  at each end (none for a continuous joint or a joint without limits);
+  at each end (none for a continuous joint or a joint without limits; a joint with one limit
+  keeps it unwidened);
 * |q_dot| at most :data:`RATE_MARGIN` (2) times the URDF's velocity limit, |tau| at most 2
   times its effort limit (none where the URDF gives none, zero or an infinite one);
 * |u| unbounded: u is in the actuator's unit, which the URDF does not know; the actuator's
@@ -294,10 +295,10 @@ class ControlLoop:
             SimulationError: t is not a finite number, or not later than the last call's.
             ShapeError: q, q_dot or tau is not (n,), or the controller returned u of another
                 shape.
-            SensorError: q, q_dot or tau has a non-finite entry, tau is missing for a
-                controller that reads it, or tau is given at some calls and not at others.
-            SensorError: a reading beyond its limit (``q_limit``, ``q_dot_limit``,
-                ``tau_limit``: see :attr:`limits`).
+            SensorError: q, q_dot or tau has a non-finite entry or one beyond its limit
+                (``q_limit``, ``q_dot_limit``, ``tau_limit``: see :attr:`limits`), tau is
+                missing for a controller that reads it, or tau is given at some calls and not
+                at others.
             SimulationDiverged: the controller returned a non-finite input, or one beyond
                 ``u_limit`` (``.result`` holds the run up to the previous sample).
             WatchdogTripped: the watchdog of :meth:`safe_step` has tripped (:attr:`fault`); call
@@ -310,9 +311,8 @@ class ControlLoop:
         start = perf_counter()
         if self.fault is not None:
             raise WatchdogTripped(
-                f"the watchdog tripped at sample {self._fault_sample} ({self.fault}); step() "
-                "does not run the controller again until loop.reset() (safe_step() returns the "
-                "hold command meanwhile)."
+                f"the watchdog has tripped ({self.fault}); step() does not run the controller "
+                "again until loop.reset() (safe_step() returns the hold command meanwhile)."
             )
         n = self.n
         t = self._check_time(t)
@@ -564,10 +564,14 @@ class ControlLoop:
         try:
             _check_input(self._log, self.controller, row, t, u, x)
         except SimulationDiverged as err:
-            err.result = self.result() if self._k else None
-            if err.result is not None:
-                err.result.settings["diverged"] = {"time": float(t), "signal": err.signal}
+            self._with_run(err)
             raise
+
+    def _with_run(self, err: SimulationDiverged) -> None:
+        """Attach the run so far (up to the previous sample) to err, as simulate() does."""
+        err.result = self.result() if self._k else None
+        if err.result is not None:
+            err.result.settings["diverged"] = {"time": float(err.time), "signal": err.signal}
 
     def _check_limit(
         self, row: int, t: float, u: np.ndarray, window: tuple[np.ndarray, np.ndarray, str]
@@ -581,9 +585,7 @@ class ControlLoop:
             time=t,
             signal="u",
         )
-        err.result = self.result() if self._k else None
-        if err.result is not None:
-            err.result.settings["diverged"] = {"time": float(t), "signal": "u"}
+        self._with_run(err)
         raise err
 
     def _settings(self) -> dict[str, Any]:
@@ -700,9 +702,11 @@ def _window(
     elif arm is None or signal == "u":
         return None
     elif signal == "q":
-        span = arm.upper - arm.lower  # inf for a continuous or unlimited joint
-        low = np.where(np.isfinite(span), arm.lower - POSITION_MARGIN * span, -np.inf)
-        high = np.where(np.isfinite(span), arm.upper + POSITION_MARGIN * span, np.inf)
+        # No widening where the range is infinite (a continuous joint, a missing bound): a
+        # joint with one bound keeps it as it is.
+        span = arm.upper - arm.lower
+        margin = POSITION_MARGIN * np.where(np.isfinite(span), span, 0.0)
+        low, high = arm.lower - margin, arm.upper + margin
         source = (
             f"the URDF's position limits widened by {POSITION_MARGIN:.0%} of the range; set "
             f"{option} to change it"
