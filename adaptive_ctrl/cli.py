@@ -579,8 +579,10 @@ def _run_sweep_command(
     """
     from .exceptions import SweepTerminated
     from .studies import count_stored, run_sweep
+    from .studies.sweeps import _check_scheduler
 
     executor = _executor(args)
+    _check_scheduler(executor, args.scheduler, args.scheduler_security)
     store = out / "runs"
     total = len(sweep)
     print(

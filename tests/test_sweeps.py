@@ -448,7 +448,7 @@ def test_a_peer_that_accepts_and_says_nothing_fails_within_the_timeout(tmp_path)
     assert accepted, "the sweep never connected"
     assert elapsed < 8.0, elapsed
     assert f"cannot reach the Dask scheduler at '{address}' within 5 s" in str(info.value)
-    assert "check that the address is a Dask scheduler's" in str(info.value)
+    assert "connected, but the peer did not complete Dask's handshake" in str(info.value)
 
 
 @pytest.fixture(scope="module")

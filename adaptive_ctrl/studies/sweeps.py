@@ -471,13 +471,16 @@ def _connect(scheduler: str, security: Any) -> Any:
     timeout = DASK_CONNECT_TIMEOUT
     try:
         return _bounded_client()(scheduler, timeout=timeout, security=security)
-    except (OSError, ValueError) as err:  # TimeoutError and ssl.SSLError are OSErrors
-        raise SchedulerError(
-            f"cannot reach the Dask scheduler at {scheduler!r} within {timeout:g} s "
-            f"({type(err).__name__}: {err}); start a scheduler there (dask scheduler), check "
-            "that the address is a Dask scheduler's, or drop --scheduler (scheduler=None) to run "
-            "on this machine."
-        ) from err
+    except TimeoutError as err:  # the bound on the whole start-up
+        reason = "connected, but the peer did not complete Dask's handshake"
+        error: Exception = err
+    except (OSError, ValueError) as err:  # Dask's own errors; ssl.SSLError is an OSError
+        reason, error = f"{type(err).__name__}: {err}", err
+    raise SchedulerError(
+        f"cannot reach the Dask scheduler at {scheduler!r} within {timeout:g} s ({reason}); "
+        "start a scheduler there (dask scheduler), check that the address is a Dask "
+        "scheduler's, or drop --scheduler (scheduler=None) to run on this machine."
+    ) from error
 
 
 _BOUNDED_CLIENT: Any = None
@@ -491,9 +494,11 @@ def _bounded_client() -> Any:
 
         class BoundedClient(Client):
             def start(self, **kwargs: Any) -> None:
-                # distributed.utils.sync bounds the whole start with callback_timeout.
+                # distributed.utils.sync bounds the whole start with callback_timeout; a little
+                # more than the connection's own timeout, so that Dask's errors (refused,
+                # unreachable, timed out) come first when there is no peer at all.
                 try:
-                    super().start(callback_timeout=self._timeout, **kwargs)
+                    super().start(callback_timeout=self._timeout + 0.5, **kwargs)
                 except BaseException:
                     with contextlib.suppress(Exception):
                         self.close(timeout=1.0)
