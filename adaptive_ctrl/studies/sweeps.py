@@ -16,8 +16,9 @@ Executors: ``"serial"`` (in this process), ``"process"`` (a local
 threads, notebooks and macOS alike; its workers end when the sweep's process does, even when it is
 killed with SIGKILL) and ``"dask"`` (``dask.distributed.Client(scheduler)``, or a local cluster
 when no scheduler is given). A scheduler that does not complete Dask's handshake within
-:data:`DASK_CONNECT_TIMEOUT` = 5 s of wall-clock time (nobody listening, or a peer that is not a
-Dask scheduler) is a :class:`~adaptive_ctrl.exceptions.SchedulerError`. A ``tls://`` scheduler
+:data:`DASK_CONNECT_TIMEOUT` = 5 s (nobody listening, or a peer that is not a Dask scheduler; the
+whole start-up is bounded by 5.5 s of wall-clock time) is a
+:class:`~adaptive_ctrl.exceptions.SchedulerError`. A ``tls://`` scheduler
 takes its certificates from ``security`` (a :class:`distributed.security.Security`, or a TOML
 file of its keywords: :func:`load_security`) or from Dask's own configuration
 (``distributed.comm.tls.*``). The runs are deterministic: the three executors give the same
