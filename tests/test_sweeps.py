@@ -582,3 +582,16 @@ def test_a_bad_security_file_is_refused_by_key(tmp_path, text, message):
     path.write_text(text)
     with pytest.raises(StudyError, match=message):
         load_security(path)
+
+
+def test_security_without_a_scheduler_address_is_refused(tmp_path, capsys):
+    """Security settings for a local cluster, or on the command line without --scheduler."""
+    from adaptive_ctrl.cli import main
+
+    message = "security: applies to a Dask scheduler given by its address"
+    with pytest.raises(StudyError, match=message):
+        run_sweep(_one_run_sweep(), tmp_path / "store", executor="dask", security="s.toml")
+    argv = ["sweep", "noise", "--out", str(tmp_path / "out"), "--scheduler-security", "s.toml"]
+    assert main(argv) == 2
+    assert f"adaptive-ctrl: error: {message}" in capsys.readouterr().err
+    assert not (tmp_path / "store").exists()
