@@ -115,6 +115,44 @@ def test_z1_dynamics_identity_paper(kind):
         assert np.abs(got - expected).max() <= 1e-6 * np.abs(expected).max()
 
 
+_Z = np.array([0.3, 2.5])  # a weight of z1 in V that is not the paper's identity
+
+
+@pytest.mark.parametrize("kind", ["a", "b"])
+def test_z1_dynamics_identity_with_a_weight(kind):
+    """With z1 weighted by Z^-1 in V, (23)'s -J+ s becomes -Z J+ s: z1_dot = -c1 z1 - Z J+ s."""
+    gains = BacksteppingGains(**{**BacksteppingGains.paper().to_dict(), "Z": _Z})
+    loop, X0 = paper_loop(kind, gains=gains)
+    ctrl = loop.controller
+    rng = np.random.default_rng(5)
+    for t in (0.0, 1.9):
+        X = _perturbed(loop, X0, rng)
+        loop.field(t, X)
+        z1, s = ctrl.signals["z1"].copy(), ctrl.signals["s"].copy()
+        J = ctrl.model.jacobian(X[:2])
+        expected = -ctrl.g.c1 @ z1 - _Z * (np.linalg.pinv(J) @ s)
+        got = loop.directional(t, X, lambda tt, XX: loop.signal(tt, XX, "z1"))
+        assert np.abs(got - expected).max() <= 1e-6 * np.abs(expected).max()
+        # and it is not the unweighted identity
+        unweighted = -ctrl.g.c1 @ z1 - np.linalg.pinv(J) @ s
+        assert np.abs(got - unweighted).max() > 1e-3 * np.abs(expected).max()
+
+
+@pytest.mark.parametrize(
+    ("Z", "message"),
+    [
+        (-1.0, "gain Z must be positive definite"),
+        ([1.0, 2.0, 3.0], "gain Z has 3 diagonal entries; it must be 2 x 2"),
+        ([[1.0, 0.1], [0.1, 1.0]], "gain Z \\(the weight of z1 in V\\) must be diagonal"),
+    ],
+)
+def test_bad_z_weights_are_refused(Z, message):
+    arm = load_arm("paper_2dof")
+    with pytest.raises(GainError, match=message):
+        gains = BacksteppingGains(**{**BacksteppingGains.paper().to_dict(), "Z": Z})
+        ObserverBacksteppingController(NonMinimalModel(arm), Actuator.paper(), gains)
+
+
 def test_tau_d_dot_is_the_derivative_of_tau_d():
     """The logged tau_d_dot equals the derivative of tau_d along the closed loop."""
     loop, X0 = paper_loop("a")
@@ -164,18 +202,20 @@ _PLANT_FRICTION = JointFriction([0.3, 0.2], [0.4, 0.25], 0.05)
 _BELIEVED_FRICTION = JointFriction([0.2, 0.3], [0.3, 0.3], 0.05)
 
 
+@pytest.mark.parametrize("weighted", [False, True])
 @pytest.mark.parametrize("observer", ["paper", "range"])
 @pytest.mark.parametrize("friction", ["none", "nominal", "adapt"])
-def test_lyapunov_derivative_equals_its_terms(observer, friction):
+def test_lyapunov_derivative_equals_its_terms(observer, friction, weighted):
     """dV/dt along the loop equals the sum of the section-7 terms (planar arm, exact structure).
 
-    For both observer forms, and with joint friction in the plant compensated by a wrong
-    nominal friction or by the adapted one.
+    For both observer forms, with joint friction in the plant compensated by a wrong nominal
+    friction or by the adapted one, and with z1 weighted by Z^-1 in V.
     """
     import types
 
     plant_friction = None if friction == "none" else _PLANT_FRICTION
-    gains = BacksteppingGains(**{**BacksteppingGains.paper().to_dict(), "Gamma_f": 0.5})
+    extra = {"Z": _Z} if weighted else {}
+    gains = BacksteppingGains(**{**BacksteppingGains.paper().to_dict(), "Gamma_f": 0.5, **extra})
     loop, X0 = paper_loop(
         "a",
         plant_friction,

@@ -232,3 +232,80 @@ def test_disturbance_estimate_absorbs_a_constant_torque_the_model_misses():
         if disturbance is not None:
             np.testing.assert_allclose(result.signals["d_hat"][-1], -offset, rtol=0.2)
     assert errors[3.0] < 0.1 * errors[None], errors
+
+
+BUNDLED = ("paper_2dof", "double_pendulum", "ur3", "ur5", "panda", "kinova", "xarm7", "z1")
+
+
+@pytest.mark.parametrize("name", BUNDLED)
+def test_z1_weight_is_the_papers_on_the_bundled_arms(name):
+    """Their joints couple z1 and s at 4 to 85 rad/s with Z = I: the rule leaves Z = I there."""
+    arm = ac.load_arm(name)
+    model = ac.NonMinimalModel(arm)
+    gains = ac.BacksteppingGains.for_arm(model, ac.Actuator.torque_source(arm.n, 20 * math.pi))
+    assert gains.Z is None
+    m_q = np.diag(model.joint_mass_matrix(arm.neutral(), model.true_parameters()))
+    assert (1.0 / np.sqrt(m_q)).max() < 100.0
+
+
+def _arm_with_a_light_tip(tmp_path, moment):
+    """Two 1 kg links and a third joint carrying 1 g with principal moments `moment` kg m^2."""
+    links, joints, parent = ['<link name="base"/>'], [], "base"
+    bodies = [
+        (1.0, 0.02, 0.01, "0 0 1", 0.1),
+        (1.0, 0.02, 0.01, "0 0 1", 0.1),
+        (1e-3, moment, moment, "0 1 0", 0.01),
+    ]
+    for i, (mass, ixx, izz, axis, com) in enumerate(bodies):
+        name = f"link{i + 1}"
+        links.append(
+            f'<link name="{name}"><inertial><origin xyz="{com} 0 0"/><mass value="{mass}"/>'
+            f'<inertia ixx="{ixx}" iyy="{ixx}" izz="{izz}" ixy="0" ixz="0" iyz="0"/>'
+            "</inertial></link>"
+        )
+        joints.append(
+            f'<joint name="j{i + 1}" type="revolute"><parent link="{parent}"/>'
+            f'<child link="{name}"/><origin xyz="0.3 0 0"/><axis xyz="{axis}"/>'
+            '<limit lower="-3.14" upper="3.14" effort="100" velocity="10"/></joint>'
+        )
+        parent = name
+    path = tmp_path / "light_tip.urdf"
+    path.write_text(f'<robot name="light_tip">{"".join(links)}{"".join(joints)}</robot>')
+    return ac.load_arm(path)
+
+
+@pytest.mark.parametrize("kind", ["a", "b"])
+def test_a_nearly_massless_joint_tracks_with_the_rule(tmp_path, kind):
+    """A joint of 1e-7 kg m^2 (a gripper's): Z = I couples z1 and s at 1800 rad/s and diverges.
+
+    The rule's Z caps that coupling at torque_coupling = 100 rad/s on that joint alone.
+    """
+    import dataclasses
+
+    arm = _arm_with_a_light_tip(tmp_path, 5e-8)
+    model = ac.NonMinimalModel(arm)
+    actuator = ac.Actuator.torque_source(arm.n, 20 * math.pi)
+    gains = ac.BacksteppingGains.for_arm(model, actuator)
+    m_q = np.diag(model.joint_mass_matrix(arm.neutral(), model.true_parameters()))
+    assert m_q[2] < 2e-7
+    np.testing.assert_allclose(gains.Z, np.minimum(1.0, 100.0**2 * m_q))
+    assert gains.Z[0] == gains.Z[1] == 1.0 and gains.Z[2] < 2e-3
+    trajectory = ac.random_spline(
+        arm.n, arm.lower, arm.upper, duration=2.0, n_waypoints=4, rng=0, margin=0.45,
+        boundary="rest",
+    )  # fmt: skip
+    cls = (
+        ac.ObserverBacksteppingController if kind == "a" else ac.TorqueSensingBacksteppingController
+    )
+    sensors = ac.Sensors(tau=ac.Channel()) if kind == "b" else None
+
+    def run(g):
+        controller = cls(model, actuator, g)
+        return ac.simulate(
+            arm, actuator, controller, trajectory, duration=2.0, sensors=sensors, progress=False
+        )
+
+    result = run(gains)
+    assert result.metrics(window=(1.0, 2.0))["rms_e_q_norm"] < 1e-3
+    with pytest.raises(ac.SimulationDiverged):
+        run(dataclasses.replace(gains, Z=None))  # the paper's weight

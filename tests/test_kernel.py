@@ -43,6 +43,8 @@ OPTIONS = [
     {"discretization": "euler"},
     {"disturbance": 3.0},
     {"disturbance": 3.0, "observer": "paper", "friction": "adapt", "adapted": "all"},
+    {"torque_coupling": 10.0},  # Z below 1 on every joint of these arms
+    {"torque_coupling": 10.0, "observer": "paper", "adapted": "all", "gyroscopic": True},
 ]
 CLASSES = (ObserverBacksteppingController, TorqueSensingBacksteppingController)
 
@@ -61,13 +63,12 @@ def _relative(a, b):
 
 def _pair(cls, model, actuator, **options):
     nominal = model.true_parameters() * 1.2
-    if "disturbance" in options:  # the rule's gains with the joint-torque disturbance estimate
+    rule = {
+        name: options.pop(name) for name in ("disturbance", "torque_coupling") if name in options
+    }
+    if rule:  # the rule's gains with the disturbance estimate or a weight of z1
         options["gains"] = BacksteppingGains.for_arm(
-            model,
-            actuator,
-            theta_nominal=nominal,
-            adapted=options.get("adapted", "masses"),
-            disturbance=options.pop("disturbance"),
+            model, actuator, theta_nominal=nominal, adapted=options.get("adapted", "masses"), **rule
         )
     make = {
         kernel: cls(model, actuator, theta_nominal=nominal, kernel=kernel, **options)
@@ -212,7 +213,7 @@ def test_kernel_module_works_without_a_writable_cache_folder(tmp_path):
         "ints[_kernel.H_N], ints[_kernel.H_DIM], ints[_kernel.H_NPAR] = n, 6 * n, 7 * n\n"
         "size = _kernel.parameter_size(np.zeros(200), np.zeros((12, 4, 4)), np.zeros((8, 3, 3)),"
         " ints, np.zeros((2, n, n), dtype=np.int64))\n"
-        "assert size == 3 + 7 * n + 5 * n + 1, size\n"
+        "assert size == 3 + 7 * n + 5 * n + 1 + n, size\n"
         "_rk4_kernel.warm()\n"
         "print('ok')\n"
     )

@@ -407,8 +407,9 @@ def _unpack(floats, matrices, blocks_in, ints, masks):
     """Views of the constant buffers, in the order ``compiled.py`` packs them.
 
     ``floats`` (1-D): g0, theta_nominal, the rotor tails of K_s and K_o2, h_0, u_min, u_max, the
-    friction b, f_c and v_c. ``matrices`` (zero-padded): the CoM levers (n, 3), K_L, K_o1, K_q,
-    P^-1, c1, A, D, D^-1, H_v, Gamma1 (p, p), Gamma_f (2n, 2n), Gamma_d (n, n). ``blocks_in``:
+    friction b, f_c and v_c, the diagonal of Z. ``matrices`` (zero-padded): the CoM levers
+    (n, 3), K_L, K_o1, K_q, P^-1, c1, A, D, D^-1, H_v, Gamma1 (p, p), Gamma_f (2n, 2n), Gamma_d
+    (n, n). ``blocks_in``:
     the 3 x 3 blocks of K_s, then of K_o2. ``ints``: the header, then the adapted indices.
     ``masks``: the support masks (all, strict). Indexing (not reshaping) keeps every view free.
     """
@@ -428,6 +429,8 @@ def _unpack(floats, matrices, blocks_in, ints, masks):
     friction_fc = floats[o + 4 * n : o + 5 * n]
     friction_vc = floats[o + 5 * n]
     o += 5 * n + 1
+    z_weight = floats[o : o + n]
+    o += n
     lever = matrices[0, :n, :3]
     K_L, K_o1, K_q = matrices[1, :n, :n], matrices[2, :n, :n], matrices[3, :n, :n]
     P_inv, c1, A = matrices[4, :n, :n], matrices[5, :n, :n], matrices[6, :n, :n]
@@ -440,7 +443,7 @@ def _unpack(floats, matrices, blocks_in, ints, masks):
     return (
         lever, g0, theta_nominal, K_L, K_o1, K_q, P_inv, c1, A, K_s, K_s_tail, K_o2, K_o2_tail,
         Gamma1, Gamma_f, D, D_inv, h0, H_v, u_min, u_max, friction_b, friction_fc, friction_vc,
-        Gamma_d, adapted, supp, strict, o,
+        Gamma_d, z_weight, adapted, supp, strict, o,
     )  # fmt: skip
 
 
@@ -474,7 +477,7 @@ def backstepping(floats, matrices, blocks_in, ints, masks, X, inp, place, jw, x_
     """
     (lever, g0, theta_nominal, K_L, K_o1, K_q, P_inv, c1, A, K_s, K_s_tail, K_o2, K_o2_tail,
      Gamma1, Gamma_f, D, D_inv, h0, H_v, u_min, u_max, friction_b, friction_fc, friction_vc,
-     Gamma_d, adapted, supp, strict, _
+     Gamma_d, z_weight, adapted, supp, strict, _
      ) = _unpack(floats, matrices, blocks_in, ints, masks)  # fmt: skip
     n, dim, nr, p, npar = ints[H_N], ints[H_DIM], ints[H_NR], ints[H_P], ints[H_NPAR]
     sensing = ints[H_SENSING] != 0
@@ -883,7 +886,7 @@ def backstepping(floats, matrices, blocks_in, ints, masks, X, inp, place, jw, x_
     _gemv(rate, A, tau_obs, -1.0, 0.0)
     _gemv(rate, c1, z1, -1.0, 1.0)
     for i in range(n):
-        rate[i] += -h_hat[i] - injection[i] - s_q[i] + tau_d_dot[i]
+        rate[i] += -h_hat[i] - injection[i] - z_weight[i] * s_q[i] + tau_d_dot[i]
     u = np.empty(n)
     _gemv(u, D_inv, rate, 1.0, 0.0)
     if not sensing:

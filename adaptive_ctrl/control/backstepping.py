@@ -22,7 +22,7 @@ Controller (a) has the state (q_hat, v_hat, tau_hat, theta_hat) and evaluates, i
     theta_hat_dot   = -Gamma1 (Y(v_r_dot)^T s + Y(v_hat_dot)^T v_t)                     (20)
     f_d   = M_hat rho + g_hat - K_s (v_hat - v_r),   tau_d = J^T f_d + F_hat(q_dot_r)   (16)
     z1 = tau_hat - tau_d                                                                (15)
-    u  = D_hat^-1 (-A tau_hat - h_hat - P^-1 J+ (s + v_t) - J+ s + tau_d_dot - c1 z1)   (23)
+    u  = D_hat^-1 (-A tau_hat - h_hat - P^-1 J+ (s + v_t) - Z J+ s + tau_d_dot - c1 z1) (23)
     tau_hat_dot = A tau_hat + D_hat u + h_hat + P^-1 J+ (s + v_t)                       (18)
 
 with the exact tau_d_dot of docs/theory.md (section 5), which needs the third derivative of q_d
@@ -875,7 +875,10 @@ class ObserverBacksteppingController(_BacksteppingBase):
         injection = g.P_inv @ (s_q + c["Jp_v_t"])  # P^-1 J+ (s + v_t), (18)
         z1 = tau_hat - c["tau_d"]  # (15)
         h_hat = act.h_at(meas.q, meas.q_dot, t)
-        rate = -self._A @ tau_hat - h_hat - injection - s_q + c["tau_d_dot"] - g.c1 @ z1
+        # -Z J+ s: the term that cancels s^T J+^T z1 in V_dot, with z1 weighted by Z^-1 in V
+        # (the paper's Z = I; docs/theory.md, section 11).
+        Zs_q = s_q if g.Z is None else g.Z * s_q
+        rate = -self._A @ tau_hat - h_hat - injection - Zs_q + c["tau_d_dot"] - g.c1 @ z1
         u = act.solve_input(rate, meas.q, meas.q_dot, t)  # (23)
         u_applied = act.saturate(u)
         tau_hat_dot = act.tau_dot(tau_hat, u_applied, meas.q, meas.q_dot, t) + injection  # (18)
@@ -921,7 +924,8 @@ class TorqueSensingBacksteppingController(_BacksteppingBase):
         act = self.actuator
         z1 = tau_m - c["tau_d"]
         h_hat = act.h_at(meas.q, meas.q_dot, t)
-        rate = -self._A @ tau_m - h_hat - c["s_q"] + c["tau_d_dot"] - self.g.c1 @ z1
+        Zs_q = c["s_q"] if self.g.Z is None else self.g.Z * c["s_q"]  # -Z J+ s, as in (a)
+        rate = -self._A @ tau_m - h_hat - Zs_q + c["tau_d_dot"] - self.g.c1 @ z1
         u = act.solve_input(rate, meas.q, meas.q_dot, t)
         x_dot = self._derivative(c, None)
         self._publish(c, {"tau_m": tau_m, "z1": z1, "u": u})

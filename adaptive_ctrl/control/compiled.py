@@ -191,6 +191,7 @@ class CompiledStep:
             model._g0, c.theta_nominal, K_s_tail, K_o2_tail,
             act.h0 if act.h0 is not None else np.zeros(n),
             -u_max, u_max, fric.damping, fric.coulomb, [fric.velocity_scale],
+            g.Z if g.Z is not None else np.ones(n),
         ]  # fmt: skip
         self.F = np.concatenate([np.asarray(part, dtype=float).ravel() for part in vectors])
         self.inp = np.zeros(2 + 7 * n)

@@ -116,6 +116,8 @@ class ResolvedGains:
         P_inv: inverse of P.
         Gamma_f: (2n, 2n) or None, the friction adaptation gain.
         Gamma_d: (n, n) or None, the adaptation gain of the joint-torque disturbance estimate.
+        Z: (n,) or None, the diagonal weight of z1 in V (z1^T Z^-1 z1); ``None`` is the
+            paper's unit weight.
     """
 
     K_L: np.ndarray
@@ -131,6 +133,7 @@ class ResolvedGains:
     P_inv: np.ndarray
     Gamma_f: np.ndarray | None = None
     Gamma_d: np.ndarray | None = None
+    Z: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -156,6 +159,9 @@ class BacksteppingGains:
             with ``friction="adapt"`` only.
         Gamma_d: adaptation gain of the joint-torque disturbance estimate d_hat (n x n), or
             ``None`` for no such estimate (the paper's design).
+        Z: the weight of the torque error in the Lyapunov function, V ∋ 1/2 z1^T Z^-1 z1, a
+            positive scalar or diagonal (n entries); the term -J+ s of (23) becomes -Z J+ s.
+            ``None`` is the paper's Z = I (docs/theory.md, section 11).
     """
 
     K_L: Any = 150.0
@@ -169,11 +175,13 @@ class BacksteppingGains:
     Gamma2: Any = None
     Gamma_f: Any = None
     Gamma_d: Any = None
+    Z: Any = None
     _tags: tuple[str, ...] = field(default=(), repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for name in (
-            "K_L", "K_s", "c1", "K_o1", "K_o2", "K_q", "P", "Gamma1", "Gamma2", "Gamma_f", "Gamma_d"
+            "K_L", "K_s", "c1", "K_o1", "K_o2", "K_q", "P",
+            "Gamma1", "Gamma2", "Gamma_f", "Gamma_d", "Z",
         ):  # fmt: skip
             value = getattr(self, name)
             if value is not None or name in ("K_L", "K_s", "c1", "K_o1", "K_o2", "K_q", "P"):
@@ -217,6 +225,7 @@ class BacksteppingGains:
         adaptation: float = 0.1,
         friction_adaptation: float = 10.0,
         disturbance: float | None = None,
+        torque_coupling: float = 100.0,
     ) -> BacksteppingGains:
         """Gains for any arm, from bandwidths and the arm's nominal inertia.
 
@@ -246,6 +255,11 @@ class BacksteppingGains:
           (friction, actuator and payload errors the model misses) settles at about
           ``disturbance`` rad/s on every joint; ``None`` (the default) leaves it out, as the
           paper's design does (README, "How robust is my controller?").
+        - Z = diag(min(1, torque_coupling^2 m_ii)): the weight of z1 in V. The paper's Z = I
+          couples z1 and s on joint i at about 1 / sqrt(m_ii) rad/s (4 to 85 rad/s on the
+          bundled arms, where Z stays I); on a lighter joint (a gripper's, m_ii < 1e-4 kg m^2)
+          that coupling would be faster than ``torque_coupling`` and the loop diverges, so Z
+          caps it there (docs/theory.md, section 11).
 
         Args:
             model: the arm's :class:`~adaptive_ctrl.model.NonMinimalModel`.
@@ -265,6 +279,7 @@ class BacksteppingGains:
             adaptation: relative adaptation rate (Gamma1 in units of scale_j^2).
             friction_adaptation: friction adaptation gain.
             disturbance: rate of the joint-torque disturbance estimate [rad/s], or ``None``.
+            torque_coupling: the fastest coupling of z1 and s [rad/s] (Z above).
 
         Raises:
             GainError: a rate is not a positive number, or is faster than the control rate
@@ -283,6 +298,7 @@ class BacksteppingGains:
             "position_observer": position_observer,
             "torque_observer": torque_observer,
             "observer_coupling": observer_coupling,
+            "torque_coupling": torque_coupling,
         }
         if disturbance is not None:
             rates["disturbance"] = disturbance
@@ -310,6 +326,7 @@ class BacksteppingGains:
         m_q = np.diag(model.joint_mass_matrix(q0, theta)).copy()
         index = model.select(adapted)
         scale = _parameter_scales(model, theta)
+        z_weight = np.minimum(1.0, torque_coupling**2 * m_q)
         return cls(
             K_L=float(tracking),
             K_s=velocity * M_nom,
@@ -321,6 +338,7 @@ class BacksteppingGains:
             Gamma1=adaptation * scale[index] ** 2,
             Gamma_f=friction_adaptation * np.concatenate((m_q, m_q)),
             Gamma_d=None if disturbance is None else disturbance**2 * m_q,
+            Z=None if np.all(z_weight == 1.0) else z_weight,
             _tags=("for_arm",),
         )
 
@@ -372,6 +390,7 @@ class BacksteppingGains:
         if self.Gamma_f is not None and n_friction_params:
             Gamma_f = as_gain_matrix(self.Gamma_f, n_friction_params, "Gamma_f")
         Gamma_d = None if self.Gamma_d is None else as_gain_matrix(self.Gamma_d, n, "Gamma_d")
+        Z = None if self.Z is None else _z_weight(self.Z, n, c1)
         A = np.asarray(A, dtype=float)
         Q = -(P @ A + A.T @ P)
         q_low = float(np.linalg.eigvalsh(0.5 * (Q + Q.T)).min())
@@ -386,8 +405,29 @@ class BacksteppingGains:
         P_inv = scipy.linalg.inv(P)
         P_inv.setflags(write=False)
         return ResolvedGains(
-            K_L, K_s, c1, K_o1, K_o2, K_q, P, Q, Gamma1, Gamma2, P_inv, Gamma_f, Gamma_d
+            K_L, K_s, c1, K_o1, K_o2, K_q, P, Q, Gamma1, Gamma2, P_inv, Gamma_f, Gamma_d, Z
         )
+
+
+def _z_weight(value: Any, n: int, c1: np.ndarray) -> np.ndarray:
+    """The diagonal of Z, checked: positive, diagonal, and Z^-1 c1 + c1^T Z^-1 > 0 (V_dot)."""
+    Z = as_gain_matrix(value, n, "Z")
+    if np.any(Z != np.diag(np.diag(Z))):
+        raise GainError(
+            "gain Z (the weight of z1 in V) must be diagonal: a positive scalar or n positive "
+            f"entries; got off-diagonal entries in {np.asarray(value).tolist()!r}."
+        )
+    z = np.diag(Z).copy()
+    weighted = c1 / z[:, None]
+    low = float(np.linalg.eigvalsh(0.5 * (weighted + weighted.T)).min())
+    if not low > 0.0:
+        raise GainError(
+            "gains c1 and Z: Z^-1 c1 must have a positive definite symmetric part (the term "
+            f"-z1^T Z^-1 c1 z1 of V_dot); its smallest eigenvalue is {low:.6g}. A c1 that is a "
+            "positive multiple of the identity works with any Z."
+        )
+    z.setflags(write=False)
+    return z
 
 
 def _parameter_scales(model: Any, theta: np.ndarray) -> np.ndarray:

@@ -4,14 +4,15 @@ In simulation the truth is known, so the Lyapunov function (33) (docs/theory.md,
 
 .. math::
 
-    V = \tfrac12 \big( s^T M s + z_1^T z_1 + \tilde q^T K_q \tilde q + \tilde\tau^T P \tilde\tau
+    V = \tfrac12 \big( s^T M s + z_1^T Z^{-1} z_1 + \tilde q^T K_q \tilde q
+        + \tilde\tau^T P \tilde\tau
         + \tilde v^T M \tilde v + e_q^T e_q + \tilde\theta^T \Gamma_1^{-1} \tilde\theta \big)
 
 and every term of its derivative along the loop can be computed from a run:
 
 .. math::
 
-    \dot V = -s^T K_s s - z_1^T c_1 z_1 - \tilde q^T K_q K_{o1} \tilde q
+    \dot V = -s^T K_s s - z_1^T Z^{-1} c_1 z_1 - \tilde q^T K_q K_{o1} \tilde q
              - \tilde v^T K_{o2} \tilde v - \tfrac12 \tilde\tau^T Q \tilde\tau
              - e_q^T K_\Lambda e_q + e_q^T J^+ s
              - s^T \hat M \tfrac{\partial}{\partial q}(v_d - \Lambda e_q) \dot{\tilde q}
@@ -118,9 +119,11 @@ def lyapunov_terms(
         if q_ddot is None:
             acc[k] = pin.aba(arm.model, data, arm.to_pinocchio(q[k]), q_dot[k], net[k])
 
+    # z1 enters V as 1/2 z1^T Z^-1 z1 (the paper's Z = I; docs/theory.md, section 11).
+    Z_inv = np.eye(arm.n) if g.Z is None else np.diag(1.0 / g.Z)
     parts = {
         "s": 0.5 * quadratic(s, M),
-        "z1": 0.5 * np.einsum("ki,ki->k", z1, z1),
+        "z1": 0.5 * quadratic(z1, Z_inv),
         "qt": 0.5 * quadratic(q_t, g.K_q),
         "taut": 0.5 * quadratic(tau_t, g.P),
         "vt": 0.5 * quadratic(v_t, M),
@@ -130,7 +133,7 @@ def lyapunov_terms(
     }
     out = {
         "s_Ks_s": -quadratic(s, g.K_s),
-        "z1_c1_z1": -quadratic(z1, g.c1),
+        "z1_c1_z1": -quadratic(z1, Z_inv @ g.c1),
         "qt_KqKo1_qt": -quadratic(q_t, g.K_q @ g.K_o1),
         "vt_Ko2_vt": -quadratic(v_t, g.K_o2),
         "taut_Q_taut": -0.5 * quadratic(tau_t, g.Q),

@@ -837,6 +837,7 @@ class BacksteppingGainsTable(Table):
     Gamma2: Gain = None
     Gamma_f: Gain = None
     Gamma_d: Gain = None
+    Z: Gain = None
 
 
 class GainRule(Table):
@@ -852,6 +853,7 @@ class GainRule(Table):
     adaptation: Positive | None = None
     friction_adaptation: Positive | None = None
     disturbance: Positive | None = None
+    torque_coupling: Positive | None = None
 
 
 class ObserverInitial(Table):
