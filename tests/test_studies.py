@@ -117,6 +117,29 @@ def test_gain_rule_section_sets_the_bandwidths_and_excludes_gains():
         )
 
 
+def test_study_files_set_the_weight_of_z1():
+    """controller.gain_rule.torque_coupling and controller.gains.Z reach the controller."""
+    base = Study.from_toml(STUDIES / "any_arm.toml").with_values({"robot.source": "panda"})
+    _, _, controller, _, _, _ = base.build()
+    assert controller.g.Z is None  # the Panda's joints are heavy enough for the paper's Z = I
+    slow = base.with_values({"controller.gain_rule": {"torque_coupling": 5.0}})
+    _, _, controller, _, _, _ = slow.build()
+    m_q = np.diag(
+        controller.model.joint_mass_matrix(controller.model.arm.neutral(), controller.theta_nominal)
+    )
+    np.testing.assert_allclose(controller.g.Z, np.minimum(1.0, 25.0 * m_q))
+    assert controller.g.Z.min() < 1.0
+    paper = Study.from_toml(STUDIES / "paper_a.toml").with_values(
+        {"controller.gains.Z": [2.0, 0.5]}
+    )
+    _, _, controller, _, _, _ = paper.build()
+    np.testing.assert_array_equal(controller.g.Z, [2.0, 0.5])
+    with pytest.raises(StudyError, match="controller.gains.*Z.*diagonal"):
+        Study.from_toml(STUDIES / "paper_a.toml").with_values(
+            {"controller.gains.Z": [[1.0, 0.2], [0.2, 1.0]]}
+        ).build()
+
+
 def test_shipped_panda_study_builds():
     """The Panda study: 7 joints, all 49 parameters adapted from a 20 % overestimate, gyroscopic."""
     study = Study.from_toml(STUDIES / "panda_tracking.toml")
