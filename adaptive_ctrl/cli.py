@@ -170,12 +170,6 @@ def _out_dir(path: str | os.PathLike[str], option: str = "--out") -> Path:
     return out
 
 
-def _chmod_default(path: Path) -> None:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    os.chmod(path, 0o666 & ~mask)
-
-
 def _save_replay(result: Result, path: Path, title: str) -> Path | None:
     """Write the meshcat HTML replay atomically; None (with a note) without the viewer extra."""
     from .exceptions import MissingExtraError
@@ -185,18 +179,11 @@ def _save_replay(result: Result, path: Path, title: str) -> Path | None:
     except ImportError as err:  # pragma: no cover - the module ships with the package
         print(f"note: no HTML replay ({err}).")
         return None
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        export_html(tmp, result, overlays=["e_q"], title=title)
-        _chmod_default(tmp)
-        os.replace(tmp, path)
+        return export_html(path, result, overlays=["e_q"], title=title)
     except MissingExtraError as err:
         print(f"note: no HTML replay: {err}")
         return None
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
 
 
 def _workers(value: int | None) -> int:

@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 import urllib.request
+import warnings
 from html.parser import HTMLParser
 from pathlib import Path
 from types import SimpleNamespace
@@ -379,6 +380,98 @@ def test_arm_without_visuals_gets_a_skeleton(tmp_path):
     assert heights == pytest.approx({"j1": 0.2, "j2": 0.3, "j3": 0.25})
     spheres = [p for p in objects if p.startswith(f"{ROBOT_PATH}/visuals/joint_")]
     assert len(spheres) == 3
+
+
+_COLLADA_TRIANGLE = """<?xml version="1.0" encoding="utf-8"?>
+<COLLADA xmlns="http://www.collada.org/2005/11/COLLADASchema" version="1.4.1">
+  <asset><unit name="meter" meter="1"/><up_axis>Z_UP</up_axis></asset>
+  <library_images>{images}</library_images>
+  <library_geometries><geometry id="tri"><mesh>
+    <source id="pos"><float_array id="pos-array" count="9">0 0 0 0.1 0 0 0 0.1 0</float_array>
+      <technique_common><accessor source="#pos-array" count="3" stride="3">
+        <param name="X" type="float"/><param name="Y" type="float"/><param name="Z" type="float"/>
+      </accessor></technique_common></source>
+    <vertices id="vtx"><input semantic="POSITION" source="#pos"/></vertices>
+    <triangles count="1"><input semantic="VERTEX" source="#vtx" offset="0"/><p>0 1 2</p></triangles>
+  </mesh></geometry></library_geometries>
+  <library_visual_scenes><visual_scene id="scene"><node id="n"><instance_geometry url="#tri"/>
+  </node></visual_scene></library_visual_scenes>
+  <scene><instance_visual_scene url="#scene"/></scene>
+</COLLADA>
+"""
+
+
+def textured_arm(package: Path, textures: list[str], mesh_uri: str) -> Path:
+    """A one-joint URDF in ``package`` whose visual is ``package/meshes/tri.dae``."""
+    (package / "meshes").mkdir(parents=True)
+    images = "".join(
+        f'<image id="i{k}"><init_from>{name}</init_from></image>' for k, name in enumerate(textures)
+    )
+    (package / "meshes" / "tri.dae").write_text(_COLLADA_TRIANGLE.format(images=images))
+    urdf = package / "arm.urdf"
+    urdf.write_text(
+        '<?xml version="1.0"?>\n<robot name="textured"><link name="base"/><link name="l1">'
+        '<inertial><mass value="1"/><origin xyz="0.5 0 0"/><inertia ixx="0.01" ixy="0" ixz="0" '
+        'iyy="0.01" iyz="0" izz="0.01"/></inertial>'
+        f'<visual><geometry><mesh filename="{mesh_uri}"/></geometry></visual></link>'
+        '<joint name="j1" type="revolute"><parent link="base"/><child link="l1"/>'
+        '<axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="10" velocity="5"/></joint>'
+        "</robot>\n"
+    )
+    return urdf
+
+
+def mesh_resources(path: Path) -> dict[str, str]:
+    """The texture resources of the Collada meshes in an exported page."""
+    resources: dict[str, str] = {}
+    for command in page_commands(path.read_text(encoding="utf-8")):
+        resources.update(command.get("object", {}).get("object", {}).get("resources", {}))
+    return resources
+
+
+def test_a_mesh_texture_outside_its_folder_is_never_embedded(tmp_path):
+    """Only textures inside the mesh's folder are read; others are dropped with a warning."""
+    secret = tmp_path / "secret.png"
+    secret.write_bytes(b"TOP SECRET 42")
+    package = tmp_path / "pkg"
+    urdf = textured_arm(
+        package,
+        [str(secret), "../../secret.png", "linked.png", "tex.png"],
+        "meshes/tri.dae",
+    )
+    (package / "meshes" / "tex.png").write_bytes(b"a texture")
+    (package / "meshes" / "linked.png").symlink_to(secret)
+    t = np.linspace(0.0, 1.0, 11)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        path = export_html(tmp_path / "replay.html", arm=urdf, t=t, q=np.sin(t)[:, None])
+    resources = mesh_resources(path)
+    embedded = {k: base64.b64decode(v.split(",", 1)[1]) for k, v in resources.items() if v}
+    assert embedded == {"tex.png": b"a texture"}
+    assert set(resources) == {str(secret), "../../secret.png", "linked.png", "tex.png"}
+    messages = [str(w.message) for w in caught]
+    for name in (str(secret), "../../secret.png", "linked.png"):
+        assert any(f"texture '{name}' lies outside the mesh's folder" in m for m in messages)
+    assert all(str(package / "meshes" / "tri.dae") in m for m in messages if "texture" in m)
+    assert base64.b64encode(b"TOP SECRET 42").decode() not in json.dumps(resources)
+
+
+def test_a_package_mesh_may_use_textures_anywhere_in_its_package(tmp_path):
+    """A ``package://`` mesh reads textures inside that package, not beside it."""
+    package = tmp_path / "pkg"
+    urdf = textured_arm(
+        package, ["../textures/wood.png", "../../other/x.png"], "package://pkg/meshes/tri.dae"
+    )
+    (package / "textures").mkdir()
+    (package / "textures" / "wood.png").write_bytes(b"wood")
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "x.png").write_bytes(b"not in the package")
+    t = np.linspace(0.0, 1.0, 11)
+    with pytest.warns(UserWarning, match=r"texture '\.\./\.\./other/x\.png' lies outside"):
+        path = export_html(tmp_path / "replay.html", arm=urdf, t=t, q=np.sin(t)[:, None])
+    resources = mesh_resources(path)
+    assert base64.b64decode(resources["../textures/wood.png"].split(",", 1)[1]) == b"wood"
+    assert resources["../../other/x.png"] == ""
 
 
 def test_result_like_object_is_replayed(tmp_path):

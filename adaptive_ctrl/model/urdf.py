@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 from lxml import etree
 
+from .._files import write_atomically
 from ..exceptions import RobotLoadError, ShapeError, UnsupportedJointError
 
 __all__: list[str] = []
@@ -537,17 +538,11 @@ def write_atomic(root: Element, out: Path) -> None:
         )
     if out.is_dir():
         raise RobotLoadError(f"cannot write '{out}': it is a folder; give a file name (.urdf).")
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    tree = etree.ElementTree(root)
     try:
-        etree.ElementTree(root).write(
-            str(tmp), xml_declaration=True, encoding="utf-8", pretty_print=True
+        write_atomically(
+            out,
+            lambda fh: tree.write(fh, xml_declaration=True, encoding="utf-8", pretty_print=True),
         )
-        mask = os.umask(0o022)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)
-        os.replace(tmp, out)
     except OSError as err:
         raise RobotLoadError(f"cannot write '{out}': {err}.") from err
-    finally:
-        if tmp.exists():
-            tmp.unlink()

@@ -11,14 +11,14 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .._files import write_atomically
 from ..exceptions import ResultFileError, ShapeError, SimulationError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -553,29 +553,3 @@ def _read_meta(where: str, value: np.ndarray | None) -> dict[str, Any]:
             )
         seen.add(key)
     return meta
-
-
-def write_atomically(target: str | os.PathLike[str], write: Callable[[IO[bytes]], Any]) -> Path:
-    """Write a file through ``write(fh)`` into a temporary file, then move it into place.
-
-    A crash leaves the old file or the new one, never half of one; the new file gets the mode of
-    a normally created one (``mkstemp`` makes it 0600).
-
-    Returns:
-        The path written.
-    """
-    target = Path(target)
-    folder = target.parent if str(target.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-        mask = os.umask(0o022)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)
-        os.replace(tmp, target)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return target

@@ -67,8 +67,8 @@ from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 import numpy as np
 import tomli_w
 
+from .._files import write_atomically
 from ..exceptions import AdaptiveCtrlError, StudyError
-from ..sim.results import write_atomically
 from .schema import (
     FORMAT,
     ActuatorSpec,

@@ -20,8 +20,8 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from .._files import write_atomically
 from ..exceptions import ShapeError
-from ..sim.results import write_atomically
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd

@@ -6,9 +6,12 @@ follows q_d, the traced paths of the end frame, the framing and the camera.
 
 from __future__ import annotations
 
+import base64
 import math
+import os
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -271,18 +274,133 @@ def _up_rotation(gravity: np.ndarray) -> np.ndarray:
     return np.array(pin.Quaternion.FromTwoVectors(up, np.array([0.0, 0.0, 1.0])).toRotationMatrix())
 
 
+# -- meshes and their textures ---------------------------------------------------------------
+_COLLADA = "{http://www.collada.org/2005/11/COLLADASchema}"
+
+
+def package_roots(arm: Arm) -> dict[str, Path]:
+    """The package folder of each mesh that the arm's URDF names by a ``package://`` URI.
+
+    Returns:
+        ``{real path of the mesh file: real path of the folder of the package it names}``.
+    """
+    from lxml import etree
+
+    if arm.urdf_path is None:
+        return {}
+    roots: dict[str, Path] = {}
+    tree = etree.parse(str(arm.urdf_path), etree.XMLParser(resolve_entities=False))
+    for element in tree.iter("mesh"):
+        filename = element.get("filename") or ""
+        if not filename.startswith("package://"):
+            continue
+        rest = filename.removeprefix("package://")
+        package = rest.split("/", 1)[0]
+        for folder in arm.package_dirs:
+            candidate = Path(folder) / rest
+            if candidate.is_file():
+                roots[os.path.realpath(candidate)] = Path(os.path.realpath(Path(folder) / package))
+                break
+    return roots
+
+
+def collada_textures(
+    mesh: str | os.PathLike[str], package: Path | None = None, package_dirs: Sequence[Path] = ()
+) -> tuple[dict[str, str], list[str]]:
+    """The texture images of a Collada mesh that a replay may carry, as data URLs.
+
+    A texture (``<library_images><image><init_from>``) is read only if its real path (links
+    followed) lies inside the mesh's own folder or inside ``package``, the folder of the package
+    that the mesh's ``package://`` URI names; a ``package://`` texture is looked up in
+    ``package_dirs`` and must lie inside its own package. Any other texture is left out: its
+    name maps to ``""`` (no image) and it is listed in the warnings.
+
+    Returns:
+        ``({name in the file: data URL or ""}, [warning for each texture left out])``.
+    """
+    from lxml import etree
+
+    mesh = Path(os.path.abspath(mesh))
+    folder = Path(os.path.realpath(mesh.parent))
+    tree = etree.parse(str(mesh), etree.XMLParser(resolve_entities=False, no_network=True))
+    resources: dict[str, str] = {}
+    dropped: list[str] = []
+    for element in tree.iter(f"{_COLLADA}init_from", "init_from"):
+        if element.getparent() is None or etree.QName(element.getparent()).localname != "image":
+            continue
+        name = (element.text or "").strip()
+        if not name or name in resources:
+            continue
+        allowed = [folder] if package is None else [folder, package]
+        if name.startswith("package://"):
+            rest = name.removeprefix("package://")
+            top = rest.split("/", 1)[0]
+            candidates = [Path(d) / rest for d in package_dirs]
+            allowed = [Path(os.path.realpath(Path(d) / top)) for d in package_dirs]
+        else:
+            plain = Path(name.removeprefix("file://"))
+            candidates = [plain if plain.is_absolute() else mesh.parent / plain]
+        found = next((Path(os.path.realpath(c)) for c in candidates if c.is_file()), None)
+        if found is None or not any(found.is_relative_to(root) for root in allowed):
+            where = "is not found" if found is None else "lies outside the mesh's folder"
+            if found is not None and package is not None:
+                where += f" and its package '{package}'"
+            dropped.append(
+                f"mesh '{mesh}': texture '{name}' {where}; the replay shows the mesh without it."
+            )
+            resources[name] = ""
+            continue
+        data = base64.b64encode(found.read_bytes()).decode("ascii")
+        resources[name] = f"data:image/png;base64,{data}"
+    return resources, dropped
+
+
+def _visualizer_class() -> type:
+    """Pinocchio's MeshcatVisualizer, loading Collada textures only by :func:`collada_textures`."""
+    from pinocchio.visualize import MeshcatVisualizer
+    from pinocchio.visualize.meshcat_visualizer import DaeMeshGeometry
+
+    mg = load_meshcat().geometry
+
+    class SafeDae(DaeMeshGeometry):  # type: ignore[misc]
+        def __init__(self, raw: str, resources: Mapping[str, str]) -> None:
+            mg.ReferenceSceneElement.__init__(self)
+            self.path = None
+            self.material = None
+            self.intrinsic_transform = mg.tf.identity_matrix()
+            self.dae_raw = raw
+            self.img_resources = dict(resources)
+
+    class Visualizer(MeshcatVisualizer):  # type: ignore[misc]
+        package_roots: Mapping[str, Path] = {}
+        package_dirs: Sequence[Path] = ()
+
+        def loadMeshFromFile(self, geometry_object: Any) -> Any:  # noqa: N802 (Pinocchio's)
+            path = geometry_object.meshPath
+            if not path or Path(path).suffix.lower() != ".dae":
+                return super().loadMeshFromFile(geometry_object)
+            resources, dropped = collada_textures(
+                path, self.package_roots.get(os.path.realpath(path)), self.package_dirs
+            )
+            for message in dropped:
+                warnings.warn(message, UserWarning, stacklevel=2)
+            return SafeDae(Path(path).read_text(encoding="utf-8"), resources)
+
+    return Visualizer
+
+
 # -- the scene -------------------------------------------------------------------------------
 class Scene:
     """The arm, its ghost and the traced paths in one meshcat visualizer."""
 
     def __init__(self, vis: Any, geometry: ArmGeometry, *, ghost: bool) -> None:
-        from pinocchio.visualize import MeshcatVisualizer
-
         self.vis = vis
         self.geometry = geometry
         self.rotation = _up_rotation(geometry.arm.gravity)
         vis[SCENE_PATH].delete()
-        robot = MeshcatVisualizer(geometry.model, None, geometry.visual)
+        robot = _visualizer_class()(geometry.model, None, geometry.visual)
+        robot.package_roots = package_roots(geometry.arm)
+        robot.package_dirs = geometry.arm.package_dirs
         robot.initViewer(viewer=vis)
         robot.loadViewerModel(rootNodeName=ROBOT_PATH.removeprefix("/meshcat/"))
         self.robot_nodes = [

@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from .._files import write_atomically
 from ..exceptions import RobotLoadError, SensorError, ShapeError
 from ..model.arm import Arm, load_arm
 from .page import legend_text, overlay_png, page_html
@@ -295,11 +296,11 @@ class Replay(OwnsServer):
         )
 
     def save_html(self, path: str | os.PathLike[str], title: str | None = None) -> Path:
-        """Write :meth:`html` to ``path`` (folders created) and return the path."""
+        """Write :meth:`html` to ``path`` (folders created), atomically, and return the path."""
         out = Path(path)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(self.html(title), encoding="utf-8")
-        return out
+        page = self.html(title).encode("utf-8")
+        return write_atomically(out, lambda fh: fh.write(page))
 
     def open(self) -> None:
         """Open the meshcat page in the default browser."""
