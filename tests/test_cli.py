@@ -136,6 +136,31 @@ def test_run_honours_the_outputs_table(tmp_path):
     assert {p.name for p in out.iterdir()} == {"study.toml", "metrics.json", "metrics.md"}
 
 
+@pytest.mark.parametrize("command", ["run", "sweep"])
+@pytest.mark.parametrize("name", ["../../escaped", "ABSOLUTE", "..", "a\\b"])
+def test_a_study_name_never_writes_outside_results(tmp_path, monkeypatch, capsys, command, name):
+    """The default output folders results/<name> and results/<name>_sweep stay in results/."""
+    work = tmp_path / "work" / "deep"
+    work.mkdir(parents=True)
+    monkeypatch.chdir(work)
+    if name == "ABSOLUTE":
+        name = str(tmp_path / "absolute")
+    path = work / "study.toml"
+    toml = paper_study("a", duration=0.02).to_toml()
+    path.write_text(toml.replace('name = "paper_a"', f"name = {json.dumps(name)}"))
+    argv = (
+        ["run", str(path), "--no-replay"]
+        if command == "run"
+        else ["sweep", "study", str(path), "--vary", "seed=1", "--executor", "serial"]
+    )
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "study.toml: name: names the output folder results/<name>" in err
+    assert f"got {name!r}" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["work"]
+    assert sorted(p.name for p in work.iterdir()) == ["study.toml"]
+
+
 def test_run_reports_a_bad_study_by_its_key_path(tmp_path, capsys):
     """A bad study file: exit 2 and the file and key path in the message."""
     path = tmp_path / "bad.toml"

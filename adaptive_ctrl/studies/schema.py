@@ -1398,12 +1398,29 @@ def _channel_is_modelled(channel: Table) -> bool:
     return False
 
 
+def _folder_name(value: str) -> str:
+    """A study's name names its output folders (``results/<name>``): one plain folder name."""
+    bad = [c for c in value if c in "/\\" or ord(c) < 32 or ord(c) == 127]
+    if not value.strip() or value in {".", ".."} or bad or value != value.strip():
+        found = f" (it has {''.join(dict.fromkeys(bad))!r})" if bad else ""
+        _refuse(
+            "names the output folder results/<name>, so it must be one folder name: not empty, "
+            "not '.' or '..', without '/', '\\', control characters or leading or trailing "
+            f"spaces; got {value!r}{found}. Give outputs.dir or --out to write elsewhere."
+        )
+    return value
+
+
+#: A study's name (see :func:`_folder_name`).
+FolderName = Annotated[str, Strict(), AfterValidator(_folder_name)]
+
+
 class StudyModel(_Model):
     """The keys of a study file: the top-level scalars and the sections (see ``Study``)."""
 
     model_config = ConfigDict(title="Study")
 
-    name: Str = "study"
+    name: FolderName = "study"
     description: Str = ""
     duration: Positive = 10.0
     rate: Positive = 1000.0
