@@ -17,6 +17,6 @@ numba until they are needed.
 
 import lazy_loader
 
-__version__ = "0.1.0"
+from ._version import __version__ as __version__
 
 __getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)

@@ -213,6 +213,36 @@ def test_sweep_study_varies_key_paths(tmp_path, capsys):
     assert "expected PATH=V1,V2" in capsys.readouterr().err
 
 
+def test_a_sweep_runs_again_when_a_urdf_it_reads_changed(tmp_path, capsys, caplog):
+    """Heavier links in the study's URDF: the stored run is stale, says why, and runs again."""
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text((ROOT / "robots" / "paper_2dof" / "paper_2dof.urdf").read_text())
+    study = paper_study("a", duration=0.2).with_values({"robot.source": "arm.urdf"})
+    path = tmp_path / "study.toml"
+    path.write_text(study.to_toml().replace(f'"{tmp_path}/arm.urdf"', '"arm.urdf"'))
+    out = tmp_path / "out"
+    argv = ["sweep", "study", str(path), "--vary", "controller.gains.K_s=5.0", "--out", str(out),
+            "--executor", "serial"]  # fmt: skip
+
+    def rms() -> float:
+        return float(np.genfromtxt(out / "sweep.csv", delimiter=",", names=True)["w0rms_e_q_norm"])
+
+    assert main(argv) == 0
+    assert "(0 read from the store, 1 executed)" in capsys.readouterr().out
+    before = rms()
+    assert main(argv) == 0
+    assert "(1 read from the store, 0 executed)" in capsys.readouterr().out
+    text = urdf.read_text()
+    assert text.count('<mass value="1.0"/>') == 2
+    urdf.write_text(text.replace('<mass value="1.0"/>', '<mass value="1.6"/>'))
+    with caplog.at_level("WARNING", logger="adaptive_ctrl.studies.sweeps"):
+        assert main(argv) == 0
+    assert "(0 read from the store, 1 executed)" in capsys.readouterr().out
+    assert f"for other inputs ('{urdf}' changed); it runs again as" in caplog.text
+    assert rms() != pytest.approx(before, rel=1e-3)
+    assert len(list((out / "runs").glob("*.json"))) == 2  # the old record stays
+
+
 def test_check_urdf_still_works(capsys):
     """check-urdf on the bundled paper arm passes its checks."""
     assert main(["check-urdf", "paper_2dof", "--samples", "1"]) == 0

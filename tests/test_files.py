@@ -71,7 +71,10 @@ def test_a_modified_urdf_does_not_follow_a_link_planted_at_its_old_temporary_nam
 
 _SLOW_SAVE = """
 import sys, time
-from adaptive_ctrl.sim.results import write_atomically
+try:
+    from adaptive_ctrl._files import write_atomically
+except ImportError:  # where the writer lived before the package had one module for it
+    from adaptive_ctrl.sim.results import write_atomically
 
 def write(fh):
     fh.write(b"half of a file")
@@ -84,7 +87,10 @@ write_atomically(sys.argv[1], write)
 
 _SAVE = """
 import sys
-from adaptive_ctrl.sim.results import write_atomically
+try:
+    from adaptive_ctrl._files import write_atomically
+except ImportError:  # where the writer lived before the package had one module for it
+    from adaptive_ctrl.sim.results import write_atomically
 
 write_atomically(sys.argv[1], lambda fh: fh.write(b"whole"))
 """

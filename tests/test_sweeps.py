@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+import adaptive_ctrl as ac
 from adaptive_ctrl.exceptions import StudyError
 from adaptive_ctrl.sim.results import Result
 from adaptive_ctrl.studies import (
@@ -21,6 +23,7 @@ from adaptive_ctrl.studies import (
 )
 
 DURATION = 0.2  # [s]: tiny runs, 201 samples each
+ROBOTS = Path(ac.__file__).resolve().parents[1] / "robots"
 
 # Dask's own start-up and shutdown chatter is not ours to fix.
 DASK_NOISE = [
@@ -339,6 +342,45 @@ def test_a_record_of_another_run_is_not_counted(tmp_path, caplog):
         again = run_sweep(sweep, tmp_path, executor="serial")
     assert list(again["cached"]) == [True, False]
     assert f"holds run '{keys[0]}', not '{keys[1]}'" in caplog.text
+
+
+def test_a_record_of_an_earlier_version_is_read_with_a_warning_and_run_again(tmp_path, caplog):
+    """A store written before the key held the files and the version: the run executes again."""
+    sweep = _one_run_sweep()
+    (run,) = sweep.runs()
+    first = run_sweep(sweep, tmp_path, executor="serial")
+    record = json.loads((tmp_path / f"{run.key}.json").read_text())
+    assert record["run"] == run.run and record["inputs"] == run.inputs
+    assert set(record["inputs"]["files"]) == {
+        str(ROBOTS / "paper_2dof" / "robot.toml"),
+        str(ROBOTS / "paper_2dof" / "paper_2dof.urdf"),
+    }
+    # The same record as the earlier version wrote it: named by the settings' hash alone.
+    old = {k: v for k, v in record.items() if k not in ("run", "inputs")} | {"key": run.run}
+    (tmp_path / f"{run.key}.json").unlink()
+    (tmp_path / f"{run.run}.json").write_text(json.dumps(old))
+    with caplog.at_level("WARNING", logger="adaptive_ctrl.studies.sweeps"):
+        again = run_sweep(sweep, tmp_path, executor="serial")
+    assert not again["cached"].any()
+    assert f"{run.run}.json holds run 0 {{'seed': 0}} for other inputs (it was stored by an " in (
+        caplog.text
+    )
+    assert f"it runs again as {run.key}.json (the old record stays)" in caplog.text
+    assert (tmp_path / f"{run.run}.json").exists()
+    metrics = [c for c in first.columns if c.startswith("all.")]
+    assert again[metrics].equals(first[metrics])
+
+
+def test_another_package_version_runs_again(tmp_path, caplog, monkeypatch):
+    import adaptive_ctrl.studies.sweeps as sweeps
+
+    first = run_sweep(_one_run_sweep(), tmp_path, executor="serial")
+    monkeypatch.setattr(sweeps, "__version__", "99.0")
+    with caplog.at_level("WARNING", logger="adaptive_ctrl.studies.sweeps"):
+        again = run_sweep(_one_run_sweep(), tmp_path, executor="serial")
+    assert not again["cached"].any() and again["key"].iloc[0] != first["key"].iloc[0]
+    assert f"for other inputs (adaptive_ctrl {ac.__version__} -> 99.0)" in caplog.text
+    assert run_sweep(_one_run_sweep(), tmp_path, executor="serial")["cached"].all()
 
 
 def test_workers_below_one_are_refused():

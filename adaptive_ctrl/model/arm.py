@@ -422,6 +422,7 @@ def _resolve(source: str | Path) -> tuple[pin.Model, dict[str, Any]]:
             "name": text,
             "info": info,
             "urdf_path": path,
+            "files": [folder / "robot.toml", path],
             "package_dirs": [folder],
             "gravity": meta.get("gravity"),
             "end_frame": meta.get("end_frame"),
@@ -458,6 +459,18 @@ def _resolve(source: str | Path) -> tuple[pin.Model, dict[str, Any]]:
         "gravity": None,
         "end_frame": None,
     }
+
+
+def robot_files(source: str | Path) -> list[Path]:
+    """The files that ``load_arm(source)`` reads: the URDF, and a bundled robot's robot.toml.
+
+    Meshes are not listed (they do not enter the dynamics).
+
+    Raises:
+        RobotLoadError: as :func:`load_arm` for a source it cannot find or read.
+    """
+    meta = _resolve(source)[1]
+    return [Path(p) for p in meta.get("files", [meta["urdf_path"]])]
 
 
 def load_arm(

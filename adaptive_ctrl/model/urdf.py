@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from lxml import etree
 
-from .._files import write_atomically
+from .. import _files
 from ..exceptions import RobotLoadError, ShapeError, UnsupportedJointError
 
 __all__: list[str] = []
@@ -540,7 +540,7 @@ def write_atomic(root: Element, out: Path) -> None:
         raise RobotLoadError(f"cannot write '{out}': it is a folder; give a file name (.urdf).")
     tree = etree.ElementTree(root)
     try:
-        write_atomically(
+        _files.write_atomically(
             out,
             lambda fh: tree.write(fh, xml_declaration=True, encoding="utf-8", pretty_print=True),
         )

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .._files import write_atomically
+from .. import _files
 from ..exceptions import ResultFileError, ShapeError, SimulationError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -299,7 +299,9 @@ class Result:
             "meas_tau": self.meas_tau is not None,
         }
         arrays["__meta__"] = np.array(json.dumps(meta))
-        return write_atomically(target, lambda fh: np.savez(fh, allow_pickle=False, **arrays))
+        return _files.write_atomically(
+            target, lambda fh: np.savez(fh, allow_pickle=False, **arrays)
+        )
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Result:

@@ -67,7 +67,7 @@ from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 import numpy as np
 import tomli_w
 
-from .._files import write_atomically
+from .. import _files
 from ..exceptions import AdaptiveCtrlError, StudyError
 from .schema import (
     FORMAT,
@@ -810,4 +810,4 @@ def write_atomic(path: str | os.PathLike[str], data: str | bytes) -> Path:
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     payload = data.encode() if isinstance(data, str) else data
-    return write_atomically(target, lambda fh: fh.write(payload))
+    return _files.write_atomically(target, lambda fh: fh.write(payload))

@@ -4,11 +4,15 @@ A :class:`Sweep` is a base :class:`~adaptive_ctrl.studies.Study`, a grid of valu
 paths (``{"sensors.tau.noise_std": [0.0, 0.1], "controller.kind": [...]}``) and a list of seeds;
 its runs are the Cartesian product. :func:`run_sweep` runs them and returns one row of metrics
 per run. Each finished run is written to the store folder at once, as ``<key>.json`` (and
-``<key>.npz`` with the whole Result when asked), where the key is a hash of the run's settings;
-the write is atomic (temporary file, then ``os.replace``). Rerunning a sweep reads the runs that
-are already stored and executes only the others, so an interrupted sweep resumes where it
-stopped, and a sweep that shares runs with an earlier one reuses them. Each stored run is checked
-before it is reused; a damaged file is renamed ``<file>.corrupt`` and its run executes again.
+``<key>.npz`` with the whole Result when asked); the write is atomic (temporary file, then
+``os.replace``). The key is a hash of everything that decides the run: its study and metric
+windows, the contents of every file the study reads (the URDFs of ``robot.source`` and
+``plant.urdf``, a bundled robot's ``robot.toml``) and the package version. Rerunning a sweep
+reads the runs that are already stored and executes only the others, so an interrupted sweep
+resumes where it stopped, and a sweep that shares runs with an earlier one reuses them. A run
+stored for other inputs (an edited URDF, another version) executes again, with a warning that
+says what changed; its old record stays. Each stored run is checked before it is reused; a
+damaged file is renamed ``<file>.corrupt`` and its run executes again.
 SIGTERM stops a sweep as Ctrl-C does (:class:`~adaptive_ctrl.exceptions.SweepTerminated`).
 
 Executors: ``"serial"`` (in this process), ``"process"`` (a local
@@ -43,6 +47,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from .._version import __version__
 from ..exceptions import (
     AdaptiveCtrlError,
     MissingExtraError,
@@ -89,15 +94,22 @@ class SweepRun:
 
     Attributes:
         index: its position in the sweep.
-        key: the hash of its settings (study and metric windows), its file name in the store.
+        key: the hash of everything that decides the run (:attr:`run` and :attr:`inputs`), its
+            file name in the store.
         values: the grid values of this run, by dotted key path, and its ``seed``.
         study: the study it runs.
+        run: the hash of its settings alone (study and metric windows), the same across
+            versions and edits of its files: how a record stored for other inputs is found.
+        inputs: the package version and the SHA-256 of every file the study reads
+            (``{"adaptive_ctrl": "0.1.0", "files": {path: digest or None if missing}}``).
     """
 
     index: int
     key: str
     values: Mapping[str, Any]
     study: Study
+    run: str = ""
+    inputs: Mapping[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -148,11 +160,14 @@ class Sweep:
         paths = list(self.grid)
         out = []
         combos = itertools.product(*(self.grid[p] for p in paths))
+        digests: dict[str, str | None] = {}
         for index, (combo, seed) in enumerate(itertools.product(list(combos), self.seeds)):
             values = dict(zip(paths, combo, strict=True))
             study = self.base.with_values({**values, "seed": seed})
-            key = _run_key(study, self.windows or {})
-            out.append(SweepRun(index, key, {**values, "seed": seed}, study))
+            run = _hash({"study": study.to_dict(), "windows": self.windows or {}})
+            inputs = {"adaptive_ctrl": __version__, "files": _input_files(study, digests)}
+            key = _hash({"run": run, "inputs": inputs})
+            out.append(SweepRun(index, key, {**values, "seed": seed}, study, run, inputs))
         return out
 
     def __repr__(self) -> str:
@@ -160,15 +175,80 @@ class Sweep:
         return f"Sweep({self.base.name!r}, {{{grid}}}, {len(self.seeds)} seeds, {len(self)} runs)"
 
 
-def _run_key(study: Study, windows: Mapping[str, Window]) -> str:
+def _hash(value: Any) -> str:
     import hashlib
 
-    text = json.dumps(
-        {"study": study.to_dict(), "windows": {k: list(v) for k, v in windows.items()}},
-        sort_keys=True,
-        separators=(",", ":"),
-    )
+    text = json.dumps(value, sort_keys=True, separators=(",", ":"), default=list)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+def _input_files(study: Study, digests: dict[str, str | None]) -> dict[str, str | None]:
+    """The SHA-256 of each file the study reads (robot.source, plant.urdf), by absolute path.
+
+    ``digests`` caches them by path across the runs of a sweep; a file that is not found has
+    ``None`` (its run then fails as it would have).
+    """
+    import hashlib
+
+    from ..model.arm import robot_files
+
+    files: dict[str, str | None] = {}
+    for source in (study.robot.source, getattr(study.plant, "urdf", None)):
+        if source is None:
+            continue
+        try:
+            paths = [str(p) for p in robot_files(source)]
+        except AdaptiveCtrlError:
+            paths = [str(source)]
+        for path in paths:
+            if path not in digests:
+                try:
+                    digests[path] = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+                except OSError:
+                    digests[path] = None
+            files[path] = digests[path]
+    return files
+
+
+def _what_changed(old: Any, new: Mapping[str, Any]) -> str:
+    """What differs between the inputs a record was stored for and the run's, in words."""
+    if not isinstance(old, dict) or not isinstance(old.get("files"), dict):
+        return (
+            "it was stored by an earlier version, which did not record the package version "
+            "and the files it read"
+        )
+    changes = []
+    if old.get("adaptive_ctrl") != new["adaptive_ctrl"]:
+        changes.append(f"adaptive_ctrl {old.get('adaptive_ctrl')} -> {new['adaptive_ctrl']}")
+    before, after = old["files"], new["files"]
+    for path in sorted(set(before) | set(after)):
+        if path not in after:
+            changes.append(f"'{path}' is no longer read")
+        elif path not in before:
+            changes.append(f"'{path}' is read now")
+        elif before[path] != after[path]:
+            changes.append(f"'{path}' " + ("is missing" if after[path] is None else "changed"))
+    return "; ".join(changes) or "its inputs differ"
+
+
+def _stale_records(store: Path, runs: Mapping[str, SweepRun]) -> dict[str, tuple[Path, Any]]:
+    """The records in ``store`` of the given runs (by :attr:`SweepRun.run`) for other inputs.
+
+    A record of this version carries its run's ``run``; one of an earlier version is the file
+    named by it (its key was the hash of the settings alone). Unreadable files are skipped.
+    """
+    found: dict[str, tuple[Path, Any]] = {}
+    for path in sorted(store.glob("*.json")):
+        try:
+            record = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, ValueError, RecursionError):
+            continue
+        if not isinstance(record, dict):
+            continue
+        run = record.get("run", path.stem if "inputs" not in record else None)
+        if isinstance(run, str) and run in runs and record.get("key") != runs[run].key:
+            found[run] = (path, record.get("inputs"))
+    return found
 
 
 # ---------------------------------------------------------------------------------------------
@@ -388,6 +468,8 @@ _RECORD_FIELDS: dict[str, tuple[type, ...]] = {
     "metrics": (dict,),
     "study": (dict,),
     "values": (dict,),
+    "run": (str,),
+    "inputs": (dict,),
 }
 
 
@@ -628,6 +710,19 @@ def _run_sweep(
             records[run.index] = {**record, "cached": True}
         else:
             todo.setdefault(run.key, []).append(run)
+    if todo:
+        missing = {todo[k][0].run: todo[k][0] for k in todo}
+        for run_id, (path, inputs) in _stale_records(store, missing).items():
+            run = missing[run_id]
+            _log.warning(
+                "sweep store: %s holds run %s %s for other inputs (%s); it runs again as %s "
+                "(the old record stays).",
+                path.name,
+                run.index,
+                _jsonable(run.values),
+                _what_changed(inputs, run.inputs),
+                f"{run.key}.json",
+            )
     keys = list(todo)
     jobs = [(todo[k][0].study.to_dict(), windows, keep_results) for k in keys]
     bar = None
@@ -644,7 +739,13 @@ def _run_sweep(
             if result is not None:
                 result.save(store / f"{key}.npz")
             first = todo[key][0]
-            record = {**record, "key": key, "values": _jsonable(first.values)}
+            record = {
+                **record,
+                "key": key,
+                "values": _jsonable(first.values),
+                "run": first.run,
+                "inputs": dict(first.inputs),
+            }
             write_atomic(store / f"{key}.json", json.dumps(record, indent=1))
             for run in todo[key]:
                 records[run.index] = {**record, "cached": False}

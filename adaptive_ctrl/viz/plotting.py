@@ -20,7 +20,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from .._files import write_atomically
+from .. import _files
 from ..exceptions import ShapeError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -498,7 +498,7 @@ def _save_one(fig: Figure, base: Path, fmt: str, dpi: float) -> Path:
         with matplotlib.rc_context({"svg.hashsalt": "adaptive_ctrl"}):
             fig.savefig(fh, format=fmt, dpi=dpi, metadata=metadata)
 
-    return write_atomically(base.with_name(f"{base.name}.{fmt}"), write)
+    return _files.write_atomically(base.with_name(f"{base.name}.{fmt}"), write)
 
 
 def fig_parameter_error(

@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from .._files import write_atomically
+from .. import _files
 from ..exceptions import RobotLoadError, SensorError, ShapeError
 from ..model.arm import Arm, load_arm
 from .page import legend_text, overlay_png, page_html
@@ -300,7 +300,7 @@ class Replay(OwnsServer):
         out = Path(path)
         out.parent.mkdir(parents=True, exist_ok=True)
         page = self.html(title).encode("utf-8")
-        return write_atomically(out, lambda fh: fh.write(page))
+        return _files.write_atomically(out, lambda fh: fh.write(page))
 
     def open(self) -> None:
         """Open the meshcat page in the default browser."""
