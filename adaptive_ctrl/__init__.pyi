@@ -21,6 +21,7 @@ from .exceptions import (
     GainError as GainError,
     InertiaError as InertiaError,
     MissingExtraError as MissingExtraError,
+    OutputWriteError as OutputWriteError,
     ParameterError as ParameterError,
     ResultFileError as ResultFileError,
     RobotLoadError as RobotLoadError,

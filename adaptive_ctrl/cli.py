@@ -26,6 +26,7 @@ interrupted command never leaves a half-written file, and ``--out`` must be a fo
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
 import os
@@ -39,6 +40,7 @@ from typing import TYPE_CHECKING, Any
 from .exceptions import AdaptiveCtrlError
 
 if TYPE_CHECKING:  # pragma: no cover
+    from .exceptions import OutputWriteError
     from .sim.results import Result
     from .studies import Study
 
@@ -440,8 +442,7 @@ def _parameters_markdown(parameters: dict[str, Any] | None) -> str:
 
 def _run(args: argparse.Namespace) -> int:
     from .exceptions import SimulationDiverged
-    from .studies import Study, parameter_metrics, summary_metrics, write_atomic
-    from .viz.plotting import fig_parameter_error, plot_result, save_figure
+    from .studies import Study, write_atomic
 
     study = _study_overrides(Study.from_toml(args.study), args)
     if args.out:
@@ -450,18 +451,59 @@ def _run(args: argparse.Namespace) -> int:
         out = _out_dir(study.outputs.dir, f"outputs.dir of {args.study}")
     else:
         out = _out_dir(Path("results") / study.name)
-    written = [write_atomic(out / "study.toml", study.to_toml())]
+    written: list[Path] = []
+    try:
+        written.append(write_atomic(out / "study.toml", study.to_toml()))
+    except OSError as err:
+        raise _write_failed(err, out, written, None, study, "") from err
     print(f"Running {study!r} ...", flush=True)
     start = time.perf_counter()
     try:
         result = study.run(progress=args.progress)
     except SimulationDiverged as err:
         if err.result is not None and len(err.result) > 0:
-            written.append(err.result.save(out / "result_partial.npz"))
+            try:
+                written.append(err.result.save(out / "result_partial.npz"))
+            except OSError as failure:
+                raise _write_failed(
+                    failure, out, written, err.result, study, "result_partial.npz"
+                ) from failure
         print(f"adaptive-ctrl: the run diverged: {err}", file=sys.stderr)
         print(f"Wrote to {out}/: {_relative(written, out)}")
         return 1
     elapsed = time.perf_counter() - start
+    try:
+        metrics, parameters = _write_run(args, study, result, out, written)
+    except OSError as err:
+        raise _write_failed(err, out, written, result, study, "result.npz") from err
+    print(f"Done in {elapsed:.1f} s ({len(result)} samples).")
+    for label, m in metrics.items():
+        print(
+            f"  {label}: RMS tracking error {_fmt(m['rms_e_q_norm'], '.3e')} rad, max "
+            f"{_fmt(m['max_e_q_norm'], '.3e')} rad, RMS torque error "
+            f"{_fmt(m['rms_torque_error_norm'], '.3g')} N m, chatter "
+            f"{_fmt(m['chatter_total'], '.3g')} u/s"
+        )
+    if parameters is not None:
+        print(
+            f"  parameters: largest relative error {parameters['max_relative_error']:.3g}, RMS "
+            f"{parameters['rms_relative_error']:.3g} (of {len(parameters['parameters'])})"
+        )
+    print(f"Wrote to {out}/: {_relative(written, out)}")
+    return 0
+
+
+def _write_run(
+    args: argparse.Namespace, study: Study, result: Result, out: Path, written: list[Path]
+) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """Write the outputs of a finished run into ``out`` (appending to ``written``).
+
+    Returns:
+        The metrics by window label, and those of the adapted parameters (None if none).
+    """
+    from .studies import parameter_metrics, summary_metrics, write_atomic
+    from .viz.plotting import fig_parameter_error, plot_result, save_figure
+
     outputs = study.outputs
     if outputs.result:
         written.append(result.save(out / "result.npz"))
@@ -484,21 +526,43 @@ def _run(args: argparse.Namespace) -> int:
         path = _save_replay(result, out / "replay.html", study.name)
         if path is not None:
             written.append(path)
-    print(f"Done in {elapsed:.1f} s ({len(result)} samples).")
-    for label, m in metrics.items():
-        print(
-            f"  {label}: RMS tracking error {_fmt(m['rms_e_q_norm'], '.3e')} rad, max "
-            f"{_fmt(m['max_e_q_norm'], '.3e')} rad, RMS torque error "
-            f"{_fmt(m['rms_torque_error_norm'], '.3g')} N m, chatter "
-            f"{_fmt(m['chatter_total'], '.3g')} u/s"
-        )
-    if parameters is not None:
-        print(
-            f"  parameters: largest relative error {parameters['max_relative_error']:.3g}, RMS "
-            f"{parameters['rms_relative_error']:.3g} (of {len(parameters['parameters'])})"
-        )
-    print(f"Wrote to {out}/: {_relative(written, out)}")
-    return 0
+    return metrics, parameters
+
+
+def _write_failed(
+    err: OSError, out: Path, written: list[Path], result: Result | None, study: Study, name: str
+) -> OutputWriteError:
+    """The one-line error of an output that cannot be written, after keeping the run elsewhere.
+
+    The computed run (``result``, if any) is saved as ``name`` into a new folder of the system's
+    temporary folder when it is not already in ``out``; the message says where, or that it is
+    lost because it fits nowhere.
+    """
+    import tempfile
+
+    from .exceptions import OutputWriteError
+    from .studies import write_atomic
+
+    reason = err.strerror or str(err)
+    before = f" Written before the error: {_relative(written, out)}." if written else ""
+    if result is None:
+        return OutputWriteError(f"cannot write into '{out}' ({reason}); nothing was run.{before}")
+    if out / name in written:
+        kept = f"the computed run is in '{out / name}'"
+    else:
+        folder = None
+        try:
+            folder = Path(tempfile.mkdtemp(prefix=f"adaptive-ctrl-{study.name}-"))
+            result.save(folder / name)
+            write_atomic(folder / "study.toml", study.to_toml())
+            kept = f"the computed run is saved to '{folder / name}' instead"
+        except OSError as again:
+            where = folder if folder is not None else tempfile.gettempdir()
+            kept = (
+                f"the computed run ({len(result)} samples) is lost: it cannot be saved in "
+                f"'{where}' either ({again.strerror or again})"
+            )
+    return OutputWriteError(f"cannot write into '{out}' ({reason}); {kept}.{before}")
 
 
 # -- margins ------------------------------------------------------------------------------------
@@ -1004,6 +1068,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args))
     except AdaptiveCtrlError as err:
         print(f"adaptive-ctrl: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        if err.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        where = f" writing '{err.filename}'" if err.filename else ""
+        print(
+            f"adaptive-ctrl: error: the disk is full{where} ({err.strerror}); the files written "
+            "before stay as they are, and no file was left half-written.",
+            file=sys.stderr,
+        )
         return 2
     except KeyboardInterrupt:
         print("adaptive-ctrl: interrupted.", file=sys.stderr)

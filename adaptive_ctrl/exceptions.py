@@ -99,6 +99,14 @@ class ResultFileError(SimulationError):
     """
 
 
+class OutputWriteError(AdaptiveCtrlError, OSError):
+    """An output file cannot be written (a full disk, no permission, a read-only folder).
+
+    The message says what could not be written, what was written before, and where the computed
+    run was kept instead (or that it was lost).
+    """
+
+
 class SchedulerError(AdaptiveCtrlError, ConnectionError):
     """The Dask scheduler of a sweep cannot be reached."""
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import errno
 import json
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -159,6 +161,93 @@ def test_a_study_name_never_writes_outside_results(tmp_path, monkeypatch, capsys
     assert f"got {name!r}" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["work"]
     assert sorted(p.name for p in work.iterdir()) == ["study.toml"]
+
+
+def _full_disk(monkeypatch, full: list[Path]) -> None:
+    """Every write into the folders of ``full`` (but a study.toml) fails: No space left."""
+    from adaptive_ctrl import _files
+
+    write = _files.write_atomically
+
+    def refuse(target, data):  # type: ignore[no-untyped-def]
+        target = Path(target)
+        if target.name != "study.toml" and any(target.is_relative_to(f) for f in full):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return write(target, data)
+
+    monkeypatch.setattr(_files, "write_atomically", refuse)
+
+
+def test_a_full_disk_keeps_the_computed_run_elsewhere(tmp_path, monkeypatch, capsys):
+    """One line, exit 2, and the run saved in the system's temporary folder."""
+    path = _study_file(tmp_path, name="tiny")
+    out, spare = tmp_path / "out", tmp_path / "spare"
+    spare.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(spare))
+    _full_disk(monkeypatch, [out])
+    assert main(["run", str(path), "--out", str(out), "--no-replay"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("adaptive-ctrl: error: cannot write into ")
+    assert "(No space left on device); the computed run is saved to '" in err
+    assert err.endswith(" Written before the error: study.toml.\n")
+    (kept,) = spare.glob("adaptive-ctrl-tiny-*/result.npz")
+    assert f"'{kept}' instead." in err
+    result = Result.load(kept)
+    assert len(result) == 201 and result.settings["study"]["name"] == "tiny"
+    assert Study.from_toml(kept.parent / "study.toml").name == "tiny"
+    assert sorted(p.name for p in out.iterdir()) == ["study.toml"]
+
+
+def test_a_full_disk_everywhere_says_the_run_is_lost(tmp_path, monkeypatch, capsys):
+    path = _study_file(tmp_path, name="tiny")
+    out, spare = tmp_path / "out", tmp_path / "spare"
+    spare.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(spare))
+    _full_disk(monkeypatch, [out, spare])
+    assert main(["run", str(path), "--out", str(out), "--no-replay"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert "the computed run (201 samples) is lost: it cannot be saved in '" in err
+    assert "either (No space left on device). Written before the error: study.toml." in err
+
+
+def test_a_full_disk_after_the_result_points_to_it(tmp_path, monkeypatch, capsys):
+    """result.npz was written before the disk filled: the message says the run is there."""
+    from adaptive_ctrl import _files
+
+    path = _study_file(tmp_path, name="tiny")
+    out = tmp_path / "out"
+    write = _files.write_atomically
+
+    def refuse_metrics(target, data):  # type: ignore[no-untyped-def]
+        if Path(target).name == "metrics.json":
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return write(target, data)
+
+    monkeypatch.setattr(_files, "write_atomically", refuse_metrics)
+    assert main(["run", str(path), "--out", str(out), "--no-replay"]) == 2
+    err = capsys.readouterr().err
+    assert f"the computed run is in '{out / 'result.npz'}'." in err
+    assert err.endswith("Written before the error: study.toml, result.npz.\n")
+    assert len(Result.load(out / "result.npz")) == 201
+
+
+def test_a_full_disk_under_any_command_is_one_line(tmp_path, monkeypatch, capsys):
+    """A sweep on a full disk: exit 2, one line; modify-urdf names its file."""
+    path = _study_file(tmp_path)
+    _full_disk(monkeypatch, [tmp_path])
+    argv = ["sweep", "study", str(path), "--vary", "seed=0", "--out", str(tmp_path / "out"),
+            "--executor", "serial"]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err == (
+        "adaptive-ctrl: error: the disk is full (No space left on device); the files written "
+        "before stay as they are, and no file was left half-written.\n"
+    )
+    out = tmp_path / "heavy.urdf"
+    assert main(["modify-urdf", "paper_2dof", "--mass-scale", "1.2", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"cannot write '{out}'" in err and not out.exists()
 
 
 def test_run_reports_a_bad_study_by_its_key_path(tmp_path, capsys):
