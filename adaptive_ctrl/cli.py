@@ -30,6 +30,7 @@ import errno
 import json
 import math
 import os
+import re
 import sys
 import time
 import tomllib
@@ -387,13 +388,29 @@ def _study_overrides(study: Study, args: argparse.Namespace) -> Study:
     return study.with_values(changes) if changes else study
 
 
+_MARKDOWN_MARKUP = re.compile(r"([\\`*_\[\]<>#|~])")
+_MARKDOWN_BLOCK = re.compile(r"^(\d*)([-+=.)])")
+
+
+def _markdown_text(text: str) -> str:
+    r"""``text`` as one Markdown paragraph that shows it as it is: no markup, no HTML.
+
+    White space (line breaks too) is folded to single spaces, ``&`` becomes ``&amp;``, the
+    characters that make markup anywhere (``\ ` * _ [ ] < > # | ~``) are escaped with a
+    backslash, and so is a leading one that would start a list, a rule or a heading.
+    """
+    folded = " ".join(text.split()).replace("&", "&amp;")
+    return _MARKDOWN_BLOCK.sub(r"\1\\\2", _MARKDOWN_MARKUP.sub(r"\\\1", folded))
+
+
 def _metrics_markdown(study: Study, metrics: dict[str, dict[str, Any]]) -> str:
     lines = [
-        f"# {study.name}",
+        f"# {_markdown_text(study.name)}",
         "",
-        study.description or "",
+        _markdown_text(study.description),
         "",
-        f"{study.robot.source}, {study.controller.kind}, {study.trajectory.kind} trajectory, "
+        f"{_markdown_text(study.robot.source)}, {study.controller.kind}, "
+        f"{study.trajectory.kind} trajectory, "
         f"{study.duration:g} s at {study.rate:g} Hz, seed {study.seed}.",
         "",
         "| window | RMS ‖e_q‖ [rad] | max ‖e_q‖ [rad] | RMS torque error [N m] | RMS ‖u‖ | "

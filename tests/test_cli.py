@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import errno
+import html
 import json
+import re
 import tempfile
 from pathlib import Path
 
@@ -248,6 +250,26 @@ def test_a_full_disk_under_any_command_is_one_line(tmp_path, monkeypatch, capsys
     assert main(["modify-urdf", "paper_2dof", "--mass-scale", "1.2", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"cannot write '{out}'" in err and not out.exists()
+
+
+def test_the_description_goes_into_metrics_md_as_text(tmp_path):
+    """Markup and HTML in a study's description are escaped: the page shows the text as it is."""
+    description = (
+        "<script>alert(1)</script> | col | *bold* [x](javascript:alert(1)) &amp; `code`\n"
+        "# not a heading\n- not a list\n1. not a list"
+    )
+    path = _study_file(tmp_path, name="x_*y*", description=description,
+                       **{"outputs.figures": False, "outputs.replay": False})  # fmt: skip
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out)]) == 0
+    lines = (out / "metrics.md").read_text().splitlines()
+    assert lines[0] == "# x\\_\\*y\\*"
+    text = lines[2]
+    assert not re.search(r"(?<!\\)[<>*`|\[\]]", text)  # every markup character escaped
+    assert not re.match(r"#|-|\d+\.", text)
+    shown = html.unescape(re.sub(r"\\(.)", r"\1", text))  # what a Markdown viewer shows
+    assert shown == " ".join(description.split())
+    assert sum(line.startswith("| [") for line in lines) == 2  # the table's two windows
 
 
 def test_run_reports_a_bad_study_by_its_key_path(tmp_path, capsys):

@@ -173,6 +173,23 @@ def test_signals_are_copies_the_next_step_does_not_change():
     assert not np.array_equal(c.signals["e_q"], kept["e_q"])
 
 
+@pytest.mark.parametrize("kernel", ["numba", "numpy"])
+def test_a_state_kept_by_reference_is_never_overwritten(kernel):
+    """controller.state after a step keeps its values through later steps, as with numpy."""
+    arm = load_arm("paper_2dof")
+    c = ObserverBacksteppingController(NonMinimalModel(arm), Actuator.paper(2), kernel=kernel)
+    ref = Reference(*(np.full(2, 0.1 * k) for k in range(4)))
+    c.reset(0.0, Measurement(np.array([0.1, 0.2]), np.array([0.3, -0.1])), ref)
+    kept = []
+    for k in range(4):
+        c.step(k * 1e-3, Measurement(np.array([0.1 + k, 0.2]), np.array([0.3, -0.1])), ref, 1e-3)
+        kept.append((c.state, c.state.copy()))
+    for state, values in kept:
+        np.testing.assert_array_equal(state, values)
+    assert len({id(state) for state, _ in kept}) == 4
+    assert not np.array_equal(kept[0][1], kept[2][1])
+
+
 def test_uncovered_options_fall_back_or_are_refused():
     """Auto runs numpy where the kernel does not apply; numba says why it cannot."""
     arm = load_arm("paper_2dof")

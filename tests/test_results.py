@@ -1,5 +1,6 @@
 """Properties of Result: exact files, the DataFrame view, metrics, slicing, validation."""
 
+import io
 import json
 import os
 from pathlib import Path
@@ -295,3 +296,52 @@ def test_save_to_a_folder_is_refused_and_a_missing_folder_is_created(tmp_path: P
     (tmp_path / "file").write_text("x")
     with pytest.raises(ResultFileError, match="is a file, not a folder"):
         result.save(tmp_path / "file" / "run.npz")
+
+
+def _bomb(path: Path, megabytes: int) -> Path:
+    """A 0.1 MB zip whose one deflated entry is a valid .npy of ``megabytes`` MB of zeros."""
+    import zipfile
+
+    count = megabytes * 2**20 // 8
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        header, {"descr": "<f8", "fortran_order": False, "shape": (count,)}
+    )
+    chunk = bytes(2**20)
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as archive:
+        with archive.open("t.npy", "w", force_zip64=True) as entry:
+            entry.write(header.getvalue())
+            for _ in range(megabytes):
+                entry.write(chunk)
+    return path
+
+
+def test_load_refuses_a_zip_bomb_before_reading_it(tmp_path: Path):
+    """A small file with one entry that expands 1000-fold: refused, with little memory used."""
+    import tracemalloc
+
+    path = _bomb(tmp_path / "bomb.npz", 100)
+    assert path.stat().st_size < 2**20
+    tracemalloc.start()
+    try:
+        with pytest.raises(ResultFileError, match=r"bomb\.npz' is refused: its entries would "):
+            Result.load(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 8 * 2**20
+
+
+def test_load_refuses_an_entry_whose_header_claims_more_than_it_holds(tmp_path: Path):
+    """A header for 10^12 floats in a 100-byte entry: refused before any array is made."""
+    import zipfile
+
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        header, {"descr": "<f8", "fortran_order": False, "shape": (10**12,)}
+    )
+    path = tmp_path / "liar.npz"
+    with zipfile.ZipFile(path, "w") as archive:
+        archive.writestr("t.npy", header.getvalue() + bytes(100))
+    with pytest.raises(ResultFileError, match=r"entry 't.npy' has a header for a float64 array"):
+        Result.load(path)

@@ -474,6 +474,18 @@ def test_a_package_mesh_may_use_textures_anywhere_in_its_package(tmp_path):
     assert resources["../../other/x.png"] == ""
 
 
+def test_joint_and_overlay_names_with_dollars_are_drawn_literally(tmp_path, paper_arm):
+    r"""A joint named ``$\foo$`` (legal in a URDF) is a label, not mathtext that fails."""
+    source = Path(paper_arm.urdf_path).read_text()
+    urdf = tmp_path / "dollars.urdf"
+    urdf.write_text(source.replace('name="shoulder"', 'name="$\\foo$"'))
+    arm = load_arm(urdf)
+    assert arm.joint_names[0] == "$\\foo$"
+    t, q, q_d = paper_motion(40)
+    path = export_html(tmp_path / "r.html", arm=arm, t=t, q=q, q_d=q_d, overlays={"$x^$": q})
+    assert "Plots: $x^$ per joint" in path.read_text()
+
+
 def test_result_like_object_is_replayed(tmp_path):
     """A Result-like object gives the arrays, the arm (by name) and named overlays."""
     t, q, q_d = paper_motion(60)

@@ -198,8 +198,6 @@ class CompiledStep:
         self._q = self.inp[2 : 2 + n]
         self._no_torque = np.zeros(n)
         size = c._layout[list(c._layout)[-1]].stop
-        self._next = [np.empty(size), np.empty(size)]
-        self._which = 0
         self._size = size
         self._state_names = tuple(c._layout)
         names: list[tuple[str, int]] = [
@@ -280,11 +278,10 @@ class CompiledStep:
     def step(
         self, x: np.ndarray, t: float, meas: Measurement, ref: Reference, dt: float
     ) -> tuple[np.ndarray, np.ndarray]:
-        """The input u and the next state (a buffer of this object, alternating between two)."""
+        """The input u and the next state (a new array: a state kept by the caller stays)."""
         x = self._state(x)
         self.fill(t, dt, meas, ref)
-        self._which ^= 1
-        out = self._next[self._which]
+        out = np.empty(self._size)
         return self._call(x, out), out
 
     def evaluate(

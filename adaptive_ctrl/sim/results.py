@@ -14,7 +14,7 @@ import os
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -479,6 +479,8 @@ def _read_npz(path: Path) -> dict[str, np.ndarray]:
                 "Result.save writes."
             )
         fh.seek(0)
+        _check_sizes(where, fh, os.fstat(fh.fileno()).st_size)
+        fh.seek(0)
         try:
             data = np.load(fh, allow_pickle=False)
         except Exception as err:  # any failure to parse the archive means a damaged file
@@ -502,6 +504,72 @@ def _read_npz(path: Path) -> dict[str, np.ndarray]:
                         "header is damaged); save the run again."
                     )
     return entries
+
+
+#: The most that the entries of a Result file may expand to: this many times the file's size
+#: (Result.save stores its arrays uncompressed, about 1 time), or _MIN_BOUND if that is larger.
+_MAX_EXPANSION = 20
+_MIN_BOUND = 64 * 2**20
+
+
+def _check_sizes(where: str, fh: IO[bytes], file_size: int) -> None:
+    """Refuse an archive whose entries would expand past the bound, before reading any of them.
+
+    The sizes come from the zip's directory; each entry's ``.npy`` header (read alone, a few
+    bytes) must then describe exactly the bytes its directory entry holds, so that no array is
+    allocated larger than what the bound let through (the zip module stops an entry there).
+
+    Raises:
+        ResultFileError: the entries are too large, or an entry is not a plain ``.npy`` array of
+            the size its directory entry says.
+    """
+    import zipfile
+
+    bound = max(_MAX_EXPANSION * file_size, _MIN_BOUND)
+    try:
+        with zipfile.ZipFile(fh) as archive:
+            infos = archive.infolist()
+            total = sum(info.file_size for info in infos)
+            if total > bound:
+                largest = max(infos, key=lambda info: info.file_size)
+                raise ResultFileError(
+                    f"{where} is refused: its entries would expand to {total} bytes, more than "
+                    f"{_MAX_EXPANSION} times the file's {file_size} bytes (entry "
+                    f"{largest.filename!r}: {largest.compress_size} bytes that expand to "
+                    f"{largest.file_size}); Result.save stores its arrays uncompressed."
+                )
+            for info in infos:
+                with archive.open(info) as entry:
+                    _check_entry(where, info, entry)
+    except ResultFileError:
+        raise
+    except Exception as err:  # any failure to parse a header means a damaged file (as below)
+        raise ResultFileError(
+            f"{where} is truncated or corrupted: its zip directory or an entry's header cannot "
+            f"be read ({type(err).__name__}: {err}); save the run again."
+        ) from err
+
+
+def _check_entry(where: str, info: Any, entry: IO[bytes]) -> None:
+    """An entry's ``.npy`` header must describe exactly the bytes the zip says it holds."""
+    readers = {
+        (1, 0): np.lib.format.read_array_header_1_0,
+        (2, 0): np.lib.format.read_array_header_2_0,
+    }
+    version = np.lib.format.read_magic(entry)
+    if version not in readers:
+        raise ResultFileError(
+            f"{where} is not a saved Result: its entry {info.filename!r} is a .npy file of "
+            f"version {version}; Result.save writes versions 1.0 and 2.0."
+        )
+    shape, _, dtype = readers[version](entry)
+    expected = entry.tell() + math.prod(shape) * dtype.itemsize
+    if dtype.hasobject or expected != info.file_size:
+        raise ResultFileError(
+            f"{where} is corrupted: its entry {info.filename!r} has a header for a {dtype} "
+            f"array of shape {shape} ({expected} bytes with the header), but the entry holds "
+            f"{info.file_size} bytes; save the run again."
+        )
 
 
 def _read_meta(where: str, value: np.ndarray | None) -> dict[str, Any]:

@@ -22,6 +22,11 @@ from .scene import load_meshcat
 
 
 # -- overlays and the page -------------------------------------------------------------------
+def _literal(text: str) -> str:
+    r"""``text`` as matplotlib draws it literally: a ``$`` would start mathtext (``$\foo$``)."""
+    return text.replace("$", r"\$")
+
+
 def overlay_png(
     t: np.ndarray, overlays: Mapping[str, np.ndarray], joint_names: Sequence[str]
 ) -> tuple[bytes, float, float]:
@@ -35,8 +40,8 @@ def overlay_png(
     axes = fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
     for j, ax in enumerate(axes):
         for name, series in overlays.items():
-            ax.plot(t, series[:, j], lw=1.2, label=name)
-        ax.set_ylabel(joint_names[j], fontsize=8)
+            ax.plot(t, series[:, j], lw=1.2, label=_literal(name))
+        ax.set_ylabel(_literal(joint_names[j]), fontsize=8)
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
         ax.set_xlim(float(t[0]), float(t[-1]))
