@@ -46,7 +46,7 @@ def remove_stale_temporaries(folder: str | os.PathLike[str]) -> list[Path]:
     file (not a link) owned by this user, it was last written before this process started, and
     the process its name records is not running. Anything that cannot be read is left alone.
     """
-    removed = []
+    removed: list[Path] = []
     try:
         entries = list(os.scandir(folder))
     except OSError:

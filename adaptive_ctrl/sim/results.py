@@ -312,10 +312,16 @@ class Result:
         types) describes its entries: ``t`` (N,) floats, every joint field (N, n) real numbers
         (``meas_tau`` exactly when the metadata says so), and each signal numbers with N rows.
 
+        The sizes in the zip's directory are checked before any entry is read: entries that
+        would expand to more than 20 times the file's size (and more than 64 MiB) are refused,
+        and each entry's ``.npy`` header must describe exactly the bytes the directory gives it,
+        so that a crafted file cannot make it allocate more.
+
         Raises:
             ResultFileError: the file is missing, a folder, empty, not a zip/npz file, truncated
-                or corrupted, or its metadata or entries are not those of a saved Result (the
-                message names the file and what is wrong). A :class:`SimulationError`.
+                or corrupted, too large once expanded, or its metadata or entries are not those
+                of a saved Result (the message names the file and what is wrong). A
+                :class:`SimulationError`.
         """
         source = Path(path)
         entries = _read_npz(source)

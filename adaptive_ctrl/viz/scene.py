@@ -362,7 +362,7 @@ def _visualizer_class() -> type:
 
     mg = load_meshcat().geometry
 
-    class SafeDae(DaeMeshGeometry):  # type: ignore[misc]
+    class SafeDae(DaeMeshGeometry):
         def __init__(self, raw: str, resources: Mapping[str, str]) -> None:
             mg.ReferenceSceneElement.__init__(self)
             self.path = None
@@ -371,7 +371,7 @@ def _visualizer_class() -> type:
             self.dae_raw = raw
             self.img_resources = dict(resources)
 
-    class Visualizer(MeshcatVisualizer):  # type: ignore[misc]
+    class Visualizer(MeshcatVisualizer):
         package_roots: Mapping[str, Path] = {}
         package_dirs: Sequence[Path] = ()
 
