@@ -160,12 +160,12 @@ class Sweep:
         paths = list(self.grid)
         out = []
         combos = itertools.product(*(self.grid[p] for p in paths))
-        digests: dict[str, str | None] = {}
+        cache: dict[Any, Any] = {}
         for index, (combo, seed) in enumerate(itertools.product(list(combos), self.seeds)):
             values = dict(zip(paths, combo, strict=True))
             study = self.base.with_values({**values, "seed": seed})
             run = _hash({"study": study.to_dict(), "windows": self.windows or {}})
-            inputs = {"adaptive_ctrl": __version__, "files": _input_files(study, digests)}
+            inputs = {"adaptive_ctrl": __version__, "files": _input_files(study, cache)}
             key = _hash({"run": run, "inputs": inputs})
             out.append(SweepRun(index, key, {**values, "seed": seed}, study, run, inputs))
         return out
@@ -182,11 +182,12 @@ def _hash(value: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
-def _input_files(study: Study, digests: dict[str, str | None]) -> dict[str, str | None]:
+def _input_files(study: Study, cache: dict[Any, Any]) -> dict[str, str | None]:
     """The SHA-256 of each file the study reads (robot.source, plant.urdf), by absolute path.
 
-    ``digests`` caches them by path across the runs of a sweep; a file that is not found has
-    ``None`` (its run then fails as it would have).
+    ``cache`` keeps the files of each source and the digest of each file across the runs of a
+    sweep (each is read once); a file that is not found has ``None`` (its run then fails as it
+    would have).
     """
     import hashlib
 
@@ -196,17 +197,18 @@ def _input_files(study: Study, digests: dict[str, str | None]) -> dict[str, str 
     for source in (study.robot.source, getattr(study.plant, "urdf", None)):
         if source is None:
             continue
-        try:
-            paths = [str(p) for p in robot_files(source)]
-        except AdaptiveCtrlError:
-            paths = [str(source)]
-        for path in paths:
-            if path not in digests:
+        if ("source", source) not in cache:
+            try:
+                cache["source", source] = [str(p) for p in robot_files(source)]
+            except AdaptiveCtrlError:
+                cache["source", source] = [str(source)]
+        for path in cache["source", source]:
+            if ("file", path) not in cache:
                 try:
-                    digests[path] = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+                    cache["file", path] = hashlib.sha256(Path(path).read_bytes()).hexdigest()
                 except OSError:
-                    digests[path] = None
-            files[path] = digests[path]
+                    cache["file", path] = None
+            files[path] = cache["file", path]
     return files
 
 
