@@ -570,3 +570,15 @@ def test_write_atomic_replaces_and_leaves_no_temporary_file(tmp_path):
     mask = os.umask(0o022)
     os.umask(mask)
     assert target.stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+@pytest.mark.parametrize("name", ["../x", "/abs/path", "a/b", ".", "..", "", " pad", "tab\there"])
+def test_a_name_that_is_not_one_folder_name_is_refused(name):
+    """The name names the folder results/<name>: a path, '..' or control characters are not."""
+    with pytest.raises(StudyError, match=r"^name: names the output folder results/<name>"):
+        paper_study("a").with_values({"name": name})
+
+
+@pytest.mark.parametrize("name", ["paper_a", "my study 2", "réglage-1.b"])
+def test_plain_folder_names_are_kept(name):
+    assert paper_study("a").with_values({"name": name}).name == name
