@@ -383,6 +383,25 @@ def test_another_package_version_runs_again(tmp_path, caplog, monkeypatch):
     assert run_sweep(_one_run_sweep(), tmp_path, executor="serial")["cached"].all()
 
 
+def test_the_key_holds_the_contents_of_the_files_not_their_paths(tmp_path, monkeypatch):
+    """The same files elsewhere (an install in another folder) give the same keys."""
+    import shutil
+
+    import adaptive_ctrl.model.arm as arm_module
+
+    here = [run.key for run in Sweep(paper_study("a"), seeds=[0, 1]).runs()]
+    copies = []
+    for name in ("robot.toml", "paper_2dof.urdf"):
+        copies.append(tmp_path / name)
+        shutil.copyfile(ROBOTS / "paper_2dof" / name, copies[-1])
+    monkeypatch.setattr(arm_module, "robot_files", lambda source: list(copies))
+    runs = Sweep(paper_study("a"), seeds=[0, 1]).runs()
+    assert [run.key for run in runs] == here
+    assert set(runs[0].inputs["files"]) == {str(p) for p in copies}
+    copies[0].write_text(copies[0].read_text() + "\n# an edit\n")
+    assert Sweep(paper_study("a"), seeds=[0]).runs()[0].key != here[0]
+
+
 def test_workers_below_one_are_refused():
     """max_workers 0 or -3: StudyError naming the value, before any run or store."""
     for value in (0, -3):

@@ -94,8 +94,9 @@ class SweepRun:
 
     Attributes:
         index: its position in the sweep.
-        key: the hash of everything that decides the run (:attr:`run` and :attr:`inputs`), its
-            file name in the store.
+        key: the hash of everything that decides the run (:attr:`run`, the package version and
+            the contents of the files in :attr:`inputs`, not their paths), its file name in the
+            store.
         values: the grid values of this run, by dotted key path, and its ``seed``.
         study: the study it runs.
         run: the hash of its settings alone (study and metric windows), the same across
@@ -165,8 +166,12 @@ class Sweep:
             values = dict(zip(paths, combo, strict=True))
             study = self.base.with_values({**values, "seed": seed})
             run = _hash({"study": study.to_dict(), "windows": self.windows or {}})
-            inputs = {"adaptive_ctrl": __version__, "files": _input_files(study, cache)}
-            key = _hash({"run": run, "inputs": inputs})
+            read = _input_files(study, cache)
+            files = {path: digest for pairs in read.values() for path, digest in pairs}
+            inputs = {"adaptive_ctrl": __version__, "files": files}
+            # The contents by role, not the paths: a store moved with its files stays current.
+            digests = {role: [digest for _, digest in pairs] for role, pairs in read.items()}
+            key = _hash({"run": run, "adaptive_ctrl": __version__, "files": digests})
             out.append(SweepRun(index, key, {**values, "seed": seed}, study, run, inputs))
         return out
 
@@ -182,19 +187,23 @@ def _hash(value: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
-def _input_files(study: Study, cache: dict[Any, Any]) -> dict[str, str | None]:
-    """The SHA-256 of each file the study reads (robot.source, plant.urdf), by absolute path.
+def _input_files(study: Study, cache: dict[Any, Any]) -> dict[str, list[tuple[str, str | None]]]:
+    """The files the study reads and their SHA-256, by the key that names them.
 
-    ``cache`` keeps the files of each source and the digest of each file across the runs of a
-    sweep (each is read once); a file that is not found has ``None`` (its run then fails as it
+    ``{"robot.source": [(absolute path, digest), ...], "plant.urdf": [...]}``. ``cache`` keeps
+    the files of each source and the digest of each file across the runs of a sweep (each is
+    read once); a file that is not found has the digest ``None`` (its run then fails as it
     would have).
     """
     import hashlib
 
     from ..model.arm import robot_files
 
-    files: dict[str, str | None] = {}
-    for source in (study.robot.source, getattr(study.plant, "urdf", None)):
+    read: dict[str, list[tuple[str, str | None]]] = {}
+    for role, source in (
+        ("robot.source", study.robot.source),
+        ("plant.urdf", getattr(study.plant, "urdf", None)),
+    ):
         if source is None:
             continue
         if ("source", source) not in cache:
@@ -208,8 +217,8 @@ def _input_files(study: Study, cache: dict[Any, Any]) -> dict[str, str | None]:
                     cache["file", path] = hashlib.sha256(Path(path).read_bytes()).hexdigest()
                 except OSError:
                     cache["file", path] = None
-            files[path] = cache["file", path]
-    return files
+            read.setdefault(role, []).append((path, cache["file", path]))
+    return read
 
 
 def _what_changed(old: Any, new: Mapping[str, Any]) -> str:
