@@ -45,8 +45,11 @@ def remove_stale_temporaries(folder: str | os.PathLike[str]) -> list[Path]:
     A file is removed only if its name is of :func:`write_atomically`'s pattern, it is a regular
     file (not a link) owned by this user, it was last written before this process started, and
     the process its name records is not running. Anything that cannot be read is left alone.
+    On systems other than POSIX nothing is removed.
     """
     removed: list[Path] = []
+    if os.name != "posix":  # no owner to compare, and os.kill(pid, 0) would end the process
+        return removed
     try:
         entries = list(os.scandir(folder))
     except OSError:
