@@ -456,6 +456,35 @@ def test_a_mesh_texture_outside_its_folder_is_never_embedded(tmp_path):
     assert base64.b64encode(b"TOP SECRET 42").decode() not in json.dumps(resources)
 
 
+def test_run_never_embeds_a_texture_from_outside_the_mesh_folder(tmp_path, paper_arm):
+    """`adaptive-ctrl run` on an arm whose Collada mesh names a secret file as its texture."""
+    from adaptive_ctrl.cli import main
+    from adaptive_ctrl.studies import paper_study
+
+    secret = tmp_path / "secret.txt"
+    secret.write_bytes(b"TOP SECRET 42")
+    (tmp_path / "arm" / "meshes").mkdir(parents=True)
+    images = f'<image id="i0"><init_from>{secret}</init_from></image>'
+    (tmp_path / "arm" / "meshes" / "tri.dae").write_text(_COLLADA_TRIANGLE.format(images=images))
+    source = Path(paper_arm.urdf_path).read_text()
+    cylinder = '<geometry><cylinder radius="0.02" length="0.45"/></geometry>'
+    assert source.count(cylinder) == 2
+    urdf = tmp_path / "arm" / "arm.urdf"
+    urdf.write_text(
+        source.replace(cylinder, '<geometry><mesh filename="meshes/tri.dae"/></geometry>')
+    )
+    study = paper_study("a", duration=0.05).with_values({"robot.source": str(urdf)})
+    (tmp_path / "study.toml").write_text(study.to_toml())
+    out = tmp_path / "out"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert main(["run", str(tmp_path / "study.toml"), "--out", str(out)]) == 0
+    resources = mesh_resources(out / "replay.html")
+    assert resources == {str(secret): ""}
+    assert any(f"texture '{secret}' lies outside the mesh's folder" in str(w.message)
+               for w in caught)  # fmt: skip
+
+
 def test_a_package_mesh_may_use_textures_anywhere_in_its_package(tmp_path):
     """A ``package://`` mesh reads textures inside that package, not beside it."""
     package = tmp_path / "pkg"
