@@ -27,9 +27,11 @@ interrupted command never leaves a half-written file, and ``--out`` must be a fo
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
 import os
+import re
 import sys
 import time
 import tomllib
@@ -40,6 +42,7 @@ from typing import TYPE_CHECKING, Any
 from .exceptions import AdaptiveCtrlError
 
 if TYPE_CHECKING:  # pragma: no cover
+    from .exceptions import OutputWriteError
     from .sim.results import Result
     from .studies import Study
 
@@ -227,12 +230,6 @@ def _out_dir(path: str | os.PathLike[str], option: str = "--out") -> Path:
     return out
 
 
-def _chmod_default(path: Path) -> None:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    os.chmod(path, 0o666 & ~mask)
-
-
 def _save_replay(result: Result, path: Path, title: str) -> Path | None:
     """Write the meshcat HTML replay atomically; None (with a note) without the viewer extra."""
     from .exceptions import MissingExtraError
@@ -242,18 +239,11 @@ def _save_replay(result: Result, path: Path, title: str) -> Path | None:
     except ImportError as err:  # pragma: no cover - the module ships with the package
         print(f"note: no HTML replay ({err}).")
         return None
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        export_html(tmp, result, overlays=["e_q"], title=title)
-        _chmod_default(tmp)
-        os.replace(tmp, path)
+        return export_html(path, result, overlays=["e_q"], title=title)
     except MissingExtraError as err:
         print(f"note: no HTML replay: {err}")
         return None
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
 
 
 def _workers(value: int | None) -> int:
@@ -455,13 +445,29 @@ def _study_overrides(study: Study, args: argparse.Namespace) -> Study:
     return study.with_values(changes) if changes else study
 
 
+_MARKDOWN_MARKUP = re.compile(r"([\\`*_\[\]<>#|~])")
+_MARKDOWN_BLOCK = re.compile(r"^(\d*)([-+=.)])")
+
+
+def _markdown_text(text: str) -> str:
+    r"""``text`` as one Markdown paragraph that shows it as it is: no markup, no HTML.
+
+    White space (line breaks too) is folded to single spaces, ``&`` becomes ``&amp;``, the
+    characters that make markup anywhere (``\ ` * _ [ ] < > # | ~``) are escaped with a
+    backslash, and so is a leading one that would start a list, a rule or a heading.
+    """
+    folded = " ".join(text.split()).replace("&", "&amp;")
+    return _MARKDOWN_BLOCK.sub(r"\1\\\2", _MARKDOWN_MARKUP.sub(r"\\\1", folded))
+
+
 def _metrics_markdown(study: Study, metrics: dict[str, dict[str, Any]]) -> str:
     lines = [
-        f"# {study.name}",
+        f"# {_markdown_text(study.name)}",
         "",
-        study.description or "",
+        _markdown_text(study.description),
         "",
-        f"{study.robot.source}, {study.controller.kind}, {study.trajectory.kind} trajectory, "
+        f"{_markdown_text(study.robot.source)}, {study.controller.kind}, "
+        f"{study.trajectory.kind} trajectory, "
         f"{study.duration:g} s at {study.rate:g} Hz, seed {study.seed}.",
         "",
     ]
@@ -527,8 +533,7 @@ def _parameters_markdown(parameters: dict[str, Any] | None) -> str:
 
 def _run(args: argparse.Namespace) -> int:
     from .exceptions import SimulationDiverged
-    from .studies import Study, parameter_metrics, summary_metrics, write_atomic
-    from .viz.plotting import fig_parameter_error, plot_result, save_figure
+    from .studies import Study, write_atomic
 
     study = _study_overrides(Study.from_toml(args.study), args)
     if args.out:
@@ -537,40 +542,31 @@ def _run(args: argparse.Namespace) -> int:
         out = _out_dir(study.outputs.dir, f"outputs.dir of {args.study}")
     else:
         out = _out_dir(Path("results") / study.name)
-    written = [write_atomic(out / "study.toml", study.to_toml())]
+    written: list[Path] = []
+    try:
+        written.append(write_atomic(out / "study.toml", study.to_toml()))
+    except OSError as err:
+        raise _write_failed(err, out, written, None, study, "") from err
     print(f"Running {study!r} ...", flush=True)
     start = time.perf_counter()
     try:
         result = study.run(progress=args.progress)
     except SimulationDiverged as err:
         if err.result is not None and len(err.result) > 0:
-            written.append(err.result.save(out / "result_partial.npz"))
+            try:
+                written.append(err.result.save(out / "result_partial.npz"))
+            except OSError as failure:
+                raise _write_failed(
+                    failure, out, written, err.result, study, "result_partial.npz"
+                ) from failure
         print(f"adaptive-ctrl: the run diverged: {err}", file=sys.stderr)
         print(f"Wrote to {out}/: {_relative(written, out)}")
         return 1
     elapsed = time.perf_counter() - start
-    outputs = study.outputs
-    if outputs.result:
-        written.append(result.save(out / "result.npz"))
-    t_end = float(result.t[-1])
-    metrics = {}
-    for t0, t1 in study.metric_windows():
-        window = (t0, min(t1, t_end))
-        metrics[f"[{window[0]:g}, {window[1]:g}] s"] = summary_metrics(result, window)
-    parameters = parameter_metrics(result)
-    if outputs.metrics:
-        document = metrics if parameters is None else {**metrics, "parameters": parameters}
-        written.append(write_atomic(out / "metrics.json", json.dumps(document, indent=2) + "\n"))
-        markdown = _metrics_markdown(study, metrics) + _parameters_markdown(parameters)
-        written.append(write_atomic(out / "metrics.md", markdown))
-    if outputs.figures:
-        written.extend(save_figure(plot_result(result, t_from=0.05), out / "overview"))
-        if parameters is not None:
-            written.extend(save_figure(fig_parameter_error(result), out / "parameters"))
-    if outputs.replay and not args.no_replay:
-        path = _save_replay(result, out / "replay.html", study.name)
-        if path is not None:
-            written.append(path)
+    try:
+        metrics, parameters = _write_run(args, study, result, out, written)
+    except OSError as err:
+        raise _write_failed(err, out, written, result, study, "result.npz") from err
     print(f"Done in {elapsed:.1f} s ({len(result)} samples).")
     for label, m in metrics.items():
         print(
@@ -594,6 +590,78 @@ def _run(args: argparse.Namespace) -> int:
         )
     print(f"Wrote to {out}/: {_relative(written, out)}")
     return 0
+
+
+def _write_run(
+    args: argparse.Namespace, study: Study, result: Result, out: Path, written: list[Path]
+) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """Write the outputs of a finished run into ``out`` (appending to ``written``).
+
+    Returns:
+        The metrics by window label, and those of the adapted parameters (None if none).
+    """
+    from .studies import parameter_metrics, summary_metrics, write_atomic
+    from .viz.plotting import fig_parameter_error, plot_result, save_figure
+
+    outputs = study.outputs
+    if outputs.result:
+        written.append(result.save(out / "result.npz"))
+    t_end = float(result.t[-1])
+    metrics = {}
+    for t0, t1 in study.metric_windows():
+        window = (t0, min(t1, t_end))
+        metrics[f"[{window[0]:g}, {window[1]:g}] s"] = summary_metrics(result, window)
+    parameters = parameter_metrics(result)
+    if outputs.metrics:
+        document = metrics if parameters is None else {**metrics, "parameters": parameters}
+        written.append(write_atomic(out / "metrics.json", json.dumps(document, indent=2) + "\n"))
+        markdown = _metrics_markdown(study, metrics) + _parameters_markdown(parameters)
+        written.append(write_atomic(out / "metrics.md", markdown))
+    if outputs.figures:
+        written.extend(save_figure(plot_result(result, t_from=0.05), out / "overview"))
+        if parameters is not None:
+            written.extend(save_figure(fig_parameter_error(result), out / "parameters"))
+    if outputs.replay and not args.no_replay:
+        path = _save_replay(result, out / "replay.html", study.name)
+        if path is not None:
+            written.append(path)
+    return metrics, parameters
+
+
+def _write_failed(
+    err: OSError, out: Path, written: list[Path], result: Result | None, study: Study, name: str
+) -> OutputWriteError:
+    """The one-line error of an output that cannot be written, after keeping the run elsewhere.
+
+    The computed run (``result``, if any) is saved as ``name`` into a new folder of the system's
+    temporary folder when it is not already in ``out``; the message says where, or that it is
+    lost because it fits nowhere.
+    """
+    import tempfile
+
+    from .exceptions import OutputWriteError
+    from .studies import write_atomic
+
+    reason = err.strerror or str(err)
+    before = f" Written before the error: {_relative(written, out)}." if written else ""
+    if result is None:
+        return OutputWriteError(f"cannot write into '{out}' ({reason}); nothing was run.{before}")
+    if out / name in written:
+        kept = f"the computed run is in '{out / name}'"
+    else:
+        folder = None
+        try:
+            folder = Path(tempfile.mkdtemp(prefix=f"adaptive-ctrl-{study.name}-"))
+            result.save(folder / name)
+            write_atomic(folder / "study.toml", study.to_toml())
+            kept = f"the computed run is saved to '{folder / name}' instead"
+        except OSError as again:
+            where = folder if folder is not None else tempfile.gettempdir()
+            kept = (
+                f"the computed run ({len(result)} samples) is lost: it cannot be saved in "
+                f"'{where}' either ({again.strerror or again})"
+            )
+    return OutputWriteError(f"cannot write into '{out}' ({reason}); {kept}.{before}")
 
 
 # -- margins ------------------------------------------------------------------------------------
@@ -1156,6 +1224,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     except AdaptiveCtrlError as err:
         print(f"adaptive-ctrl: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        if err.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        where = f" writing '{err.filename}'" if err.filename else ""
+        print(
+            f"adaptive-ctrl: error: the disk is full{where} ({err.strerror}); the files written "
+            "before stay as they are, and no file was left half-written.",
+            file=sys.stderr,
+        )
         return 2
     except KeyboardInterrupt:
         print("adaptive-ctrl: interrupted.", file=sys.stderr)

@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import contextlib
+import errno
+import html
 import json
+import re
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -138,6 +142,138 @@ def test_run_honours_the_outputs_table(tmp_path):
     assert {p.name for p in out.iterdir()} == {"study.toml", "metrics.json", "metrics.md"}
 
 
+@pytest.mark.parametrize("command", ["run", "sweep"])
+@pytest.mark.parametrize("name", ["../../escaped", "ABSOLUTE", "..", "a\\b"])
+def test_a_study_name_never_writes_outside_results(tmp_path, monkeypatch, capsys, command, name):
+    """The default output folders results/<name> and results/<name>_sweep stay in results/."""
+    work = tmp_path / "work" / "deep"
+    work.mkdir(parents=True)
+    monkeypatch.chdir(work)
+    if name == "ABSOLUTE":
+        name = str(tmp_path / "absolute")
+    path = work / "study.toml"
+    toml = paper_study("a", duration=0.02).to_toml()
+    path.write_text(toml.replace('name = "paper_a"', f"name = {json.dumps(name)}"))
+    argv = (
+        ["run", str(path), "--no-replay"]
+        if command == "run"
+        else ["sweep", "study", str(path), "--vary", "seed=1", "--executor", "serial"]
+    )
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "study.toml: name: names the output folder results/<name>" in err
+    assert f"got {name!r}" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["work"]
+    assert sorted(p.name for p in work.iterdir()) == ["study.toml"]
+
+
+def _full_disk(monkeypatch, full: list[Path]) -> None:
+    """Every write into the folders of ``full`` (but a study.toml) fails: No space left."""
+    from adaptive_ctrl import _files
+
+    write = _files.write_atomically
+
+    def refuse(target, data):  # type: ignore[no-untyped-def]
+        target = Path(target)
+        if target.name != "study.toml" and any(target.is_relative_to(f) for f in full):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return write(target, data)
+
+    monkeypatch.setattr(_files, "write_atomically", refuse)
+
+
+def test_a_full_disk_keeps_the_computed_run_elsewhere(tmp_path, monkeypatch, capsys):
+    """One line, exit 2, and the run saved in the system's temporary folder."""
+    path = _study_file(tmp_path, name="tiny")
+    out, spare = tmp_path / "out", tmp_path / "spare"
+    spare.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(spare))
+    _full_disk(monkeypatch, [out])
+    assert main(["run", str(path), "--out", str(out), "--no-replay"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("adaptive-ctrl: error: cannot write into ")
+    assert "(No space left on device); the computed run is saved to '" in err
+    assert err.endswith(" Written before the error: study.toml.\n")
+    (kept,) = spare.glob("adaptive-ctrl-tiny-*/result.npz")
+    assert f"'{kept}' instead." in err
+    result = Result.load(kept)
+    assert len(result) == 201 and result.settings["study"]["name"] == "tiny"
+    assert Study.from_toml(kept.parent / "study.toml").name == "tiny"
+    assert sorted(p.name for p in out.iterdir()) == ["study.toml"]
+
+
+def test_a_full_disk_everywhere_says_the_run_is_lost(tmp_path, monkeypatch, capsys):
+    path = _study_file(tmp_path, name="tiny")
+    out, spare = tmp_path / "out", tmp_path / "spare"
+    spare.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(spare))
+    _full_disk(monkeypatch, [out, spare])
+    assert main(["run", str(path), "--out", str(out), "--no-replay"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert "the computed run (201 samples) is lost: it cannot be saved in '" in err
+    assert "either (No space left on device). Written before the error: study.toml." in err
+
+
+def test_a_full_disk_after_the_result_points_to_it(tmp_path, monkeypatch, capsys):
+    """result.npz was written before the disk filled: the message says the run is there."""
+    from adaptive_ctrl import _files
+
+    path = _study_file(tmp_path, name="tiny")
+    out = tmp_path / "out"
+    write = _files.write_atomically
+
+    def refuse_metrics(target, data):  # type: ignore[no-untyped-def]
+        if Path(target).name == "metrics.json":
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return write(target, data)
+
+    monkeypatch.setattr(_files, "write_atomically", refuse_metrics)
+    assert main(["run", str(path), "--out", str(out), "--no-replay"]) == 2
+    err = capsys.readouterr().err
+    assert f"the computed run is in '{out / 'result.npz'}'." in err
+    assert err.endswith("Written before the error: study.toml, result.npz.\n")
+    assert len(Result.load(out / "result.npz")) == 201
+
+
+def test_a_full_disk_under_any_command_is_one_line(tmp_path, monkeypatch, capsys):
+    """A sweep on a full disk: exit 2, one line; modify-urdf names its file."""
+    path = _study_file(tmp_path)
+    _full_disk(monkeypatch, [tmp_path])
+    argv = ["sweep", "study", str(path), "--vary", "seed=0", "--out", str(tmp_path / "out"),
+            "--executor", "serial"]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err == (
+        "adaptive-ctrl: error: the disk is full (No space left on device); the files written "
+        "before stay as they are, and no file was left half-written.\n"
+    )
+    out = tmp_path / "heavy.urdf"
+    assert main(["modify-urdf", "paper_2dof", "--mass-scale", "1.2", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"cannot write '{out}'" in err and not out.exists()
+
+
+def test_the_description_goes_into_metrics_md_as_text(tmp_path):
+    """Markup and HTML in a study's description are escaped: the page shows the text as it is."""
+    description = (
+        "<script>alert(1)</script> | col | *bold* [x](javascript:alert(1)) &amp; `code`\n"
+        "# not a heading\n- not a list\n1. not a list"
+    )
+    path = _study_file(tmp_path, name="x_*y*", description=description,
+                       **{"outputs.figures": False, "outputs.replay": False})  # fmt: skip
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out)]) == 0
+    lines = (out / "metrics.md").read_text().splitlines()
+    assert lines[0] == "# x\\_\\*y\\*"
+    text = lines[2]
+    assert not re.search(r"(?<!\\)[<>*`|\[\]]", text)  # every markup character escaped
+    assert not re.match(r"#|-|\d+\.", text)
+    shown = html.unescape(re.sub(r"\\(.)", r"\1", text))  # what a Markdown viewer shows
+    assert shown == " ".join(description.split())
+    assert sum(line.startswith("| [") for line in lines) == 2  # the table's two windows
+
+
 def test_run_reports_a_bad_study_by_its_key_path(tmp_path, capsys):
     """A bad study file: exit 2 and the file and key path in the message."""
     path = tmp_path / "bad.toml"
@@ -188,6 +324,36 @@ def test_sweep_study_varies_key_paths(tmp_path, capsys):
     bad = ["sweep", "study", str(path), "--vary", "controller.gains.K_s", "--out", str(out)]
     assert main(bad) == 2
     assert "expected PATH=V1,V2" in capsys.readouterr().err
+
+
+def test_a_sweep_runs_again_when_a_urdf_it_reads_changed(tmp_path, capsys, caplog):
+    """Heavier links in the study's URDF: the stored run is stale, says why, and runs again."""
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text((ROOT / "robots" / "paper_2dof" / "paper_2dof.urdf").read_text())
+    study = paper_study("a", duration=0.2).with_values({"robot.source": "arm.urdf"})
+    path = tmp_path / "study.toml"
+    path.write_text(study.to_toml().replace(f'"{tmp_path}/arm.urdf"', '"arm.urdf"'))
+    out = tmp_path / "out"
+    argv = ["sweep", "study", str(path), "--vary", "controller.gains.K_s=5.0", "--out", str(out),
+            "--executor", "serial"]  # fmt: skip
+
+    def rms() -> float:
+        return float(np.genfromtxt(out / "sweep.csv", delimiter=",", names=True)["w0rms_e_q_norm"])
+
+    assert main(argv) == 0
+    assert "(0 read from the store, 1 executed)" in capsys.readouterr().out
+    before = rms()
+    assert main(argv) == 0
+    assert "(1 read from the store, 0 executed)" in capsys.readouterr().out
+    text = urdf.read_text()
+    assert text.count('<mass value="1.0"/>') == 2
+    urdf.write_text(text.replace('<mass value="1.0"/>', '<mass value="1.6"/>'))
+    with caplog.at_level("WARNING", logger="adaptive_ctrl.studies.sweeps"):
+        assert main(argv) == 0
+    assert "(0 read from the store, 1 executed)" in capsys.readouterr().out
+    assert f"for other inputs ('{urdf}' changed); it runs again as" in caplog.text
+    assert rms() != pytest.approx(before, rel=1e-3)
+    assert len(list((out / "runs").glob("*.json"))) == 2  # the old record stays
 
 
 def test_check_urdf_still_works(capsys):

@@ -11,14 +11,14 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
+from .. import _files
 from ..exceptions import ResultFileError, ShapeError, SimulationError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -313,7 +313,9 @@ class Result:
             "meas_tau": self.meas_tau is not None,
         }
         arrays["__meta__"] = np.array(json.dumps(meta))
-        return write_atomically(target, lambda fh: np.savez(fh, allow_pickle=False, **arrays))
+        return _files.write_atomically(
+            target, lambda fh: np.savez(fh, allow_pickle=False, **arrays)
+        )
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Result:
@@ -324,10 +326,16 @@ class Result:
         types) describes its entries: ``t`` (N,) floats, every joint field (N, n) real numbers
         (``meas_tau`` exactly when the metadata says so), and each signal numbers with N rows.
 
+        The sizes in the zip's directory are checked before any entry is read: entries that
+        would expand to more than 20 times the file's size (and more than 64 MiB) are refused,
+        and each entry's ``.npy`` header must describe exactly the bytes the directory gives it,
+        so that a crafted file cannot make it allocate more.
+
         Raises:
             ResultFileError: the file is missing, a folder, empty, not a zip/npz file, truncated
-                or corrupted, or its metadata or entries are not those of a saved Result (the
-                message names the file and what is wrong). A :class:`SimulationError`.
+                or corrupted, too large once expanded, or its metadata or entries are not those
+                of a saved Result (the message names the file and what is wrong). A
+                :class:`SimulationError`.
         """
         source = Path(path)
         entries = _read_npz(source)
@@ -491,6 +499,8 @@ def _read_npz(path: Path) -> dict[str, np.ndarray]:
                 "Result.save writes."
             )
         fh.seek(0)
+        _check_sizes(where, fh, os.fstat(fh.fileno()).st_size)
+        fh.seek(0)
         try:
             data = np.load(fh, allow_pickle=False)
         except Exception as err:  # any failure to parse the archive means a damaged file
@@ -514,6 +524,72 @@ def _read_npz(path: Path) -> dict[str, np.ndarray]:
                         "header is damaged); save the run again."
                     )
     return entries
+
+
+#: The most that the entries of a Result file may expand to: this many times the file's size
+#: (Result.save stores its arrays uncompressed, about 1 time), or _MIN_BOUND if that is larger.
+_MAX_EXPANSION = 20
+_MIN_BOUND = 64 * 2**20
+
+
+def _check_sizes(where: str, fh: IO[bytes], file_size: int) -> None:
+    """Refuse an archive whose entries would expand past the bound, before reading any of them.
+
+    The sizes come from the zip's directory; each entry's ``.npy`` header (read alone, a few
+    bytes) must then describe exactly the bytes its directory entry holds, so that no array is
+    allocated larger than what the bound let through (the zip module stops an entry there).
+
+    Raises:
+        ResultFileError: the entries are too large, or an entry is not a plain ``.npy`` array of
+            the size its directory entry says.
+    """
+    import zipfile
+
+    bound = max(_MAX_EXPANSION * file_size, _MIN_BOUND)
+    try:
+        with zipfile.ZipFile(fh) as archive:
+            infos = archive.infolist()
+            total = sum(info.file_size for info in infos)
+            if total > bound:
+                largest = max(infos, key=lambda info: info.file_size)
+                raise ResultFileError(
+                    f"{where} is refused: its entries would expand to {total} bytes, more than "
+                    f"{_MAX_EXPANSION} times the file's {file_size} bytes (entry "
+                    f"{largest.filename!r}: {largest.compress_size} bytes that expand to "
+                    f"{largest.file_size}); Result.save stores its arrays uncompressed."
+                )
+            for info in infos:
+                with archive.open(info) as entry:
+                    _check_entry(where, info, entry)
+    except ResultFileError:
+        raise
+    except Exception as err:  # any failure to parse a header means a damaged file (as below)
+        raise ResultFileError(
+            f"{where} is truncated or corrupted: its zip directory or an entry's header cannot "
+            f"be read ({type(err).__name__}: {err}); save the run again."
+        ) from err
+
+
+def _check_entry(where: str, info: Any, entry: IO[bytes]) -> None:
+    """An entry's ``.npy`` header must describe exactly the bytes the zip says it holds."""
+    readers = {
+        (1, 0): np.lib.format.read_array_header_1_0,
+        (2, 0): np.lib.format.read_array_header_2_0,
+    }
+    version = np.lib.format.read_magic(entry)
+    if version not in readers:
+        raise ResultFileError(
+            f"{where} is not a saved Result: its entry {info.filename!r} is a .npy file of "
+            f"version {version}; Result.save writes versions 1.0 and 2.0."
+        )
+    shape, _, dtype = readers[version](entry)
+    expected = entry.tell() + math.prod(shape) * dtype.itemsize
+    if dtype.hasobject or expected != info.file_size:
+        raise ResultFileError(
+            f"{where} is corrupted: its entry {info.filename!r} has a header for a {dtype} "
+            f"array of shape {shape} ({expected} bytes with the header), but the entry holds "
+            f"{info.file_size} bytes; save the run again."
+        )
 
 
 def _read_meta(where: str, value: np.ndarray | None) -> dict[str, Any]:
@@ -567,29 +643,3 @@ def _read_meta(where: str, value: np.ndarray | None) -> dict[str, Any]:
             )
         seen.add(key)
     return meta
-
-
-def write_atomically(target: str | os.PathLike[str], write: Callable[[IO[bytes]], Any]) -> Path:
-    """Write a file through ``write(fh)`` into a temporary file, then move it into place.
-
-    A crash leaves the old file or the new one, never half of one; the new file gets the mode of
-    a normally created one (``mkstemp`` makes it 0600).
-
-    Returns:
-        The path written.
-    """
-    target = Path(target)
-    folder = target.parent if str(target.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-        mask = os.umask(0o022)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)
-        os.replace(tmp, target)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return target

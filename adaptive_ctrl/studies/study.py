@@ -67,8 +67,8 @@ from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 import numpy as np
 import tomli_w
 
+from .. import _files
 from ..exceptions import AdaptiveCtrlError, StudyError
-from ..sim.results import write_atomically
 from .schema import (
     FORMAT,
     ActuatorSpec,
@@ -815,4 +815,4 @@ def write_atomic(path: str | os.PathLike[str], data: str | bytes) -> Path:
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     payload = data.encode() if isinstance(data, str) else data
-    return write_atomically(target, lambda fh: fh.write(payload))
+    return _files.write_atomically(target, lambda fh: fh.write(payload))

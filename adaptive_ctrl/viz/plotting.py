@@ -20,8 +20,8 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from .. import _files
 from ..exceptions import ShapeError
-from ..sim.results import write_atomically
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
@@ -498,7 +498,7 @@ def _save_one(fig: Figure, base: Path, fmt: str, dpi: float) -> Path:
         with matplotlib.rc_context({"svg.hashsalt": "adaptive_ctrl"}):
             fig.savefig(fh, format=fmt, dpi=dpi, metadata=metadata)
 
-    return write_atomically(base.with_name(f"{base.name}.{fmt}"), write)
+    return _files.write_atomically(base.with_name(f"{base.name}.{fmt}"), write)
 
 
 def fig_parameter_error(
