@@ -8,17 +8,36 @@ gain, what was wrong and what would be right.
 
 from __future__ import annotations
 
+import math
+import warnings
 from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
 import scipy.linalg
+import scipy.optimize
 
 from ..exceptions import GainError
 
 __all__ = ["BacksteppingGains", "ResolvedGains", "as_gain_matrix"]
 
 GainLike = float | int | np.ndarray | list[float] | list[list[float]] | tuple[float, ...]
+
+#: The default rates of :meth:`BacksteppingGains.for_arm` [1/s or rad/s].
+RATE_DEFAULTS = {
+    "tracking": 150.0,
+    "velocity": 10.0,
+    "torque": 1.0,
+    "observer": 100.0,
+    "position_observer": 0.1,
+    "torque_observer": 10.0,
+    "observer_coupling": 1.0,
+    "torque_coupling": 100.0,
+}
+#: The largest coupling frequency times the period that the digital loop carries [rad].
+COUPLING_LIMIT = 0.5
+#: A rate lowered by :meth:`BacksteppingGains.for_arm`: (name, default, value used).
+Lowered = tuple[str, float, float]
 
 
 def as_gain_matrix(
@@ -162,6 +181,8 @@ class BacksteppingGains:
         Z: the weight of the torque error in the Lyapunov function, V ∋ 1/2 z1^T Z^-1 z1, a
             positive scalar or diagonal (n entries); the term -J+ s of (23) becomes -Z J+ s.
             ``None`` is the paper's Z = I (docs/theory.md, section 11).
+        lowered: the default rates :meth:`for_arm` lowered for the control period, as
+            (name, default, value used) triples; empty when none was.
     """
 
     K_L: Any = 150.0
@@ -176,9 +197,18 @@ class BacksteppingGains:
     Gamma_f: Any = None
     Gamma_d: Any = None
     Z: Any = None
+    lowered: tuple[Lowered, ...] = field(default=(), compare=False)
     _tags: tuple[str, ...] = field(default=(), repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        try:
+            record = tuple((str(a), float(b), float(c)) for a, b, c in self.lowered)
+        except (TypeError, ValueError):
+            raise GainError(
+                "lowered must be a list of (rate name, default, value used) triples; got "
+                f"{self.lowered!r}."
+            ) from None
+        object.__setattr__(self, "lowered", record)
         for name in (
             "K_L", "K_s", "c1", "K_o1", "K_o2", "K_q", "P",
             "Gamma1", "Gamma2", "Gamma_f", "Gamma_d", "Z",
@@ -215,17 +245,17 @@ class BacksteppingGains:
         theta_nominal: np.ndarray | None = None,
         adapted: Any = "masses",
         control_period: float = 1e-3,
-        tracking: float = 150.0,
-        velocity: float = 10.0,
-        torque: float = 1.0,
-        observer: float = 100.0,
-        position_observer: float = 0.1,
-        torque_observer: float = 10.0,
-        observer_coupling: float = 1.0,
+        tracking: float | None = None,
+        velocity: float | None = None,
+        torque: float | None = None,
+        observer: float | None = None,
+        position_observer: float | None = None,
+        torque_observer: float | None = None,
+        observer_coupling: float | None = None,
         adaptation: float = 0.1,
         friction_adaptation: float = 10.0,
         disturbance: float | None = None,
-        torque_coupling: float = 100.0,
+        torque_coupling: float | None = None,
     ) -> BacksteppingGains:
         """Gains for any arm, from bandwidths and the arm's nominal inertia.
 
@@ -261,6 +291,19 @@ class BacksteppingGains:
           that coupling would be faster than ``torque_coupling`` and the loop diverges, so Z
           caps it there (docs/theory.md, section 11).
 
+        What the control rate carries. Every rate must be at most 2 pi / (10 T), a tenth of the
+        sampling frequency in rad/s. The torque error z1 and the velocity error s also exchange
+        energy through the term -(Z + P^-1) J+ s of (23): on a mode of joint-space inertia m
+        they oscillate at about omega_c = sqrt((Z_ii + torque_observer^2 m_ii) / m) rad/s (the
+        largest over the neutral pose, mid-range and 64 configurations drawn in the joint
+        ranges, seed 0, with the nominal inertia), and the digital loop carries at most
+        omega_c T = 1/2. Where a default rate (an argument left as ``None``) is faster than the
+        period carries, the rule lowers it: a rate to the limit 2 pi / (10 T), the coupling by
+        scaling Z and P^-1 together down to omega_c = 1 / (2 T) (torque_observer then drops by
+        the square root of that factor). It warns, naming each, and records them in
+        :attr:`lowered` (``"coupling"`` is omega_c). A value given explicitly is refused
+        instead.
+
         Args:
             model: the arm's :class:`~adaptive_ctrl.model.NonMinimalModel`.
             actuator: the actuator (unused by the rule today; P's condition P A + A^T P < 0 is
@@ -269,28 +312,30 @@ class BacksteppingGains:
             adapted: the adapted subset (as for the controllers), which sizes Gamma1.
             control_period: the controller's period T [s]: every rate must be at most
                 2 pi / (10 T) (a tenth of the sampling frequency in rad/s).
-            tracking: rate of e_q once s = 0 [1/s].
-            velocity: rate of s [1/s].
-            torque: rate of z1 [1/s].
-            observer: rate of the observer's velocity error [1/s].
-            position_observer: K_o1 [1/s].
-            torque_observer: natural frequency of the torque observer's coupling [rad/s].
-            observer_coupling: natural frequency of the q_tilde coupling [rad/s].
+            tracking: rate of e_q once s = 0 [1/s]; ``None``: 150 (lowered where T needs).
+            velocity: rate of s [1/s]; ``None``: 10.
+            torque: rate of z1 [1/s]; ``None``: 1.
+            observer: rate of the observer's velocity error [1/s]; ``None``: 100.
+            position_observer: K_o1 [1/s]; ``None``: 0.1.
+            torque_observer: natural frequency of the torque observer's coupling [rad/s];
+                ``None``: 10.
+            observer_coupling: natural frequency of the q_tilde coupling [rad/s]; ``None``: 1.
             adaptation: relative adaptation rate (Gamma1 in units of scale_j^2).
             friction_adaptation: friction adaptation gain.
             disturbance: rate of the joint-torque disturbance estimate [rad/s], or ``None``.
-            torque_coupling: the fastest coupling of z1 and s [rad/s] (Z above).
+            torque_coupling: the fastest coupling of z1 and s [rad/s] (Z above); ``None``: 100.
 
         Raises:
-            GainError: a rate is not a positive number, or is faster than the control rate
-                can carry.
+            GainError: a rate is not a positive number, a rate given explicitly is faster than
+                the control rate can carry (the coupling included).
         """
         if not (np.isfinite(control_period) and control_period > 0.0):
             raise GainError(
                 f"control_period must be a positive number of seconds; got {control_period!r}."
             )
-        limit = 2.0 * np.pi / (10.0 * control_period)
-        rates = {
+        T = float(control_period)
+        limit = 2.0 * np.pi / (10.0 * T)
+        given = {
             "tracking": tracking,
             "velocity": velocity,
             "torque": torque,
@@ -301,20 +346,31 @@ class BacksteppingGains:
             "torque_coupling": torque_coupling,
         }
         if disturbance is not None:
-            rates["disturbance"] = disturbance
+            given["disturbance"] = disturbance
         others = {"adaptation": adaptation, "friction_adaptation": friction_adaptation}
-        for name, value in {**rates, **others}.items():
+        for name, value in {**given, **others}.items():
+            if value is None and name in RATE_DEFAULTS:
+                continue
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise GainError(f"for_arm: {name} must be a number; got {value!r}.")
             if not (np.isfinite(value) and value > 0.0):
                 raise GainError(f"for_arm: {name} must be positive and finite; got {value!r}.")
-        for name, value in rates.items():
-            if value > limit:
+        rates: dict[str, float] = {}
+        lowered: list[Lowered] = []
+        for name, value in given.items():
+            if value is None:
+                default = RATE_DEFAULTS[name]
+                rates[name] = min(default, limit)
+                if default > limit:
+                    lowered.append((name, default, limit))
+            elif value > limit:
                 raise GainError(
                     f"for_arm: {name} = {value:g} 1/s is faster than the control rate can carry: "
-                    f"at a period of {control_period:g} s the limit is 2 pi / (10 T) = "
+                    f"at a period of {T:g} s the limit is 2 pi / (10 T) = "
                     f"{limit:.4g} 1/s. Lower {name} or shorten the control period."
                 )
+            else:
+                rates[name] = float(value)
         theta = model.true_parameters() if theta_nominal is None else np.asarray(theta_nominal)
         theta = model.check_parameters(theta, "theta_nominal")
         M_nom = model.mass_matrix(theta)
@@ -324,9 +380,39 @@ class BacksteppingGains:
         M_nom = M_nom + 1e-9 * float(np.max(np.diag(M_nom))) * np.eye(M_nom.shape[0])
         q0 = model.arm.neutral()
         m_q = np.diag(model.joint_mass_matrix(q0, theta)).copy()
+        z_weight = np.minimum(1.0, rates["torque_coupling"] ** 2 * m_q)
+        explicit = [
+            name
+            for name, value in (
+                ("torque_observer", torque_observer),
+                ("torque_coupling", torque_coupling),
+            )
+            if value is not None
+        ]
+        factor = _Coupling(model, theta).factor(
+            z_weight + rates["torque_observer"] ** 2 * m_q, T, explicit, lowered
+        )
+        if factor < 1.0:
+            z_weight = factor * z_weight
+            used = rates["torque_observer"] * math.sqrt(factor)
+            lowered.append(("torque_observer", rates["torque_observer"], used))
+            rates["torque_observer"] = used
+        if lowered:
+            shown = ", ".join(
+                f"{name} {default:g} -> {used:.4g}" for name, default, used in lowered
+            )
+            warnings.warn(
+                f"for_arm: at a control period of {T:g} s the rule lowered the default rates "
+                f"the period cannot carry: {shown} (gains.lowered records them; give a rate "
+                "explicitly to choose it).",
+                UserWarning,
+                stacklevel=2,
+            )
+        tracking, velocity, torque = rates["tracking"], rates["velocity"], rates["torque"]
+        observer, position_observer = rates["observer"], rates["position_observer"]
+        torque_observer, observer_coupling = rates["torque_observer"], rates["observer_coupling"]
         index = model.select(adapted)
         scale = _parameter_scales(model, theta)
-        z_weight = np.minimum(1.0, torque_coupling**2 * m_q)
         return cls(
             K_L=float(tracking),
             K_s=velocity * M_nom,
@@ -339,16 +425,24 @@ class BacksteppingGains:
             Gamma_f=friction_adaptation * np.concatenate((m_q, m_q)),
             Gamma_d=None if disturbance is None else disturbance**2 * m_q,
             Z=None if np.all(z_weight == 1.0) else z_weight,
+            lowered=tuple(lowered),
             _tags=("for_arm",),
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """The gains as plain Python values (for saving a study's settings)."""
+        """The gains as plain Python values (for saving a study's settings).
+
+        ``lowered`` appears only when :meth:`for_arm` lowered a default rate.
+        """
         out: dict[str, Any] = {}
         for f in fields(self):
             if f.name.startswith("_"):
                 continue
             value = getattr(self, f.name)
+            if f.name == "lowered":
+                if value:
+                    out["lowered"] = [list(entry) for entry in value]
+                continue
             out[f.name] = None if value is None else np.asarray(value, dtype=float).tolist()
         return out
 
@@ -428,6 +522,64 @@ def _z_weight(value: Any, n: int, c1: np.ndarray) -> np.ndarray:
         )
     z.setflags(write=False)
     return z
+
+
+class _Coupling:
+    """The coupling frequency of z1 and s through -(Z + P^-1) J+ s in (23), over configurations.
+
+    On a mode of joint-space inertia m the two errors exchange energy at about
+    sqrt((Z_ii + torque_observer^2 m_ii) / m) rad/s: the square root of the largest generalized
+    eigenvalue of (Z + P^-1, M_q), over the neutral pose, mid-range and 64 seeded draws in the
+    joint ranges.
+    """
+
+    def __init__(self, model: Any, theta: np.ndarray) -> None:
+        arm = model.arm
+        rng = np.random.default_rng(0)
+        lo = np.where(np.isfinite(arm.lower), arm.lower, -np.pi)
+        hi = np.where(np.isfinite(arm.upper), arm.upper, np.pi)
+        poses = [arm.neutral(), 0.5 * (lo + hi)]
+        poses += [arm.random_configuration(rng) for _ in range(64)]
+        self.masses = [model.joint_mass_matrix(q, theta) for q in poses]
+        low = min(float(np.linalg.eigvalsh(M)[0]) for M in self.masses)
+        if not low > 0.0:
+            raise GainError(
+                "for_arm: the arm's joint-space mass matrix is singular at some configuration "
+                f"(smallest eigenvalue {low:.3g}): a joint moves no inertia; give it an "
+                "armature or a link with inertia."
+            )
+
+    def frequency(self, weight: np.ndarray) -> float:
+        """omega_c [rad/s] for Z + P^-1 = diag(weight), the largest over the configurations."""
+        K = np.diag(weight)
+        top = max(scipy.linalg.eigh(K, M, eigvals_only=True)[-1] for M in self.masses)
+        return math.sqrt(float(top))
+
+    def factor(
+        self, weight: np.ndarray, T: float, explicit: list[str], lowered: list[Lowered]
+    ) -> float:
+        """1, or the factor on Z and P^-1 that brings omega_c down to COUPLING_LIMIT / T.
+
+        Raises:
+            GainError: omega_c is too fast for T with a torque_observer or torque_coupling
+                given explicitly.
+        """
+        bound = COUPLING_LIMIT / T
+        omega = self.frequency(weight)
+        if omega <= bound:
+            return 1.0
+        factor = (bound / omega) ** 2 * (1.0 - 1e-12)
+        if explicit:
+            names = " and ".join(explicit)
+            raise GainError(
+                f"for_arm: with the {names} given, the torque error z1 and the velocity error s "
+                f"couple through -(Z + P^-1) J+ s of (23) at {omega:.4g} rad/s on the arm's "
+                f"lightest mode, more than a period of {T:g} s carries ({COUPLING_LIMIT:g} / T = "
+                f"{bound:.4g} rad/s). Leave {names} out (the rule then scales Z and P^-1 by "
+                f"{factor:.3g}), lower them, or shorten the control period."
+            )
+        lowered.append(("coupling", omega, bound))
+        return factor
 
 
 def _parameter_scales(model: Any, theta: np.ndarray) -> np.ndarray:
