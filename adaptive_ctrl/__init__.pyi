@@ -19,6 +19,7 @@ from .exceptions import (
     AdaptiveCtrlError as AdaptiveCtrlError,
     CheckError as CheckError,
     GainError as GainError,
+    GainWarning as GainWarning,
     InertiaError as InertiaError,
     MissingExtraError as MissingExtraError,
     OutputWriteError as OutputWriteError,

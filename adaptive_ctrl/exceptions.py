@@ -4,7 +4,8 @@ Every error the package raises on purpose derives from :class:`AdaptiveCtrlError
 bad input also derive from the matching builtin (``ValueError``, ``TypeError``, ``ImportError``),
 so that generic handlers keep working. Messages say what was wrong and what would be right.
 :class:`SweepTerminated` is the one exception outside the hierarchy: an interrupt (SIGTERM during a
-sweep), not an error, so it derives from ``KeyboardInterrupt``.
+sweep), not an error, so it derives from ``KeyboardInterrupt``. :class:`GainWarning` (a
+``UserWarning``) is the package's one warning class of its own.
 """
 
 from __future__ import annotations
@@ -42,6 +43,13 @@ class ActuatorError(AdaptiveCtrlError, ValueError):
 
 class GainError(AdaptiveCtrlError, ValueError):
     """A controller or observer gain violates the design's conditions."""
+
+
+class GainWarning(UserWarning):
+    """The gain rule lowered a default rate that the control period cannot carry.
+
+    A warning, not an error: the gains it returns work (``gains.lowered`` says what changed).
+    """
 
 
 class TrajectoryError(AdaptiveCtrlError, ValueError):

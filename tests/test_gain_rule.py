@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import math
+import re
+import warnings
 
 import numpy as np
 import pytest
 import scipy.integrate
+import scipy.linalg
 
 import adaptive_ctrl as ac
-from adaptive_ctrl.exceptions import GainError
+from adaptive_ctrl.exceptions import GainError, GainWarning
 
 
 @pytest.fixture(scope="module")
@@ -309,3 +312,136 @@ def test_a_nearly_massless_joint_tracks_with_the_rule(tmp_path, kind):
     assert result.metrics(window=(1.0, 2.0))["rms_e_q_norm"] < 1e-3
     with pytest.raises(ac.SimulationDiverged):
         run(dataclasses.replace(gains, Z=None))  # the paper's weight
+
+
+# -- control rates from 100 Hz -----------------------------------------------------------------
+
+
+def digital_run(name, kind, rate, duration, seed=0):
+    """A new user's run at `rate` Hz: RMS ||e_q|| over the second half, and what the rule lowered.
+
+    Gains from the rule at that period, every parameter adapted from +20 %, the URDF's friction in
+    the plant and believed, a torque source of 20 pi, a random spline in the middle 10 % of each
+    joint's range.
+    """
+    arm = ac.load_arm(name)
+    model = ac.NonMinimalModel(arm)
+    actuator = ac.Actuator.torque_source(arm.n, 20 * math.pi)
+    theta = 1.2 * model.true_parameters()
+    T = 1.0 / rate
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", GainWarning)  # test_defaults_are_lowered... checks it
+        gains = ac.BacksteppingGains.for_arm(
+            model, actuator, theta_nominal=theta, adapted="all", control_period=T
+        )
+    cls = (
+        ac.ObserverBacksteppingController if kind == "a" else ac.TorqueSensingBacksteppingController
+    )
+    controller = cls(model, actuator, gains, adapted="all", theta_nominal=theta, gyroscopic=True)
+    trajectory = ac.random_spline(
+        arm.n, arm.lower, arm.upper, duration=duration, n_waypoints=6, rng=seed, margin=0.45,
+        boundary="rest",
+    )  # fmt: skip
+    result = ac.simulate(
+        arm, actuator, controller, trajectory, duration=duration, control_period=T,
+        sensors=ac.Sensors(tau=ac.Channel()) if kind == "b" else None, progress=False,
+    )  # fmt: skip
+    assert result.settings.get("gains_lowered", []) == [list(e) for e in gains.lowered]
+    return result.metrics(window=(duration / 2, duration))["rms_e_q_norm"], gains.lowered
+
+
+@pytest.mark.parametrize(
+    ("name", "kind", "rate"),
+    [(a, k, r) for a, k in (("paper_2dof", "a"), ("paper_2dof", "b")) for r in (100, 250, 500)]
+    + [("panda", "a", 250)],
+)
+def test_default_gains_track_at_low_rates(name, kind, rate):
+    """With no rate given, (a) and (b) track at 100 to 500 Hz: RMS e_q <= 5e-3 rad over [1, 2] s.
+
+    Below 239 Hz (2 pi / (10 T) < 150 1/s) the default tracking rate is lowered.
+    """
+    error, lowered = digital_run(name, kind, rate, duration=2.0)
+    assert error <= 5e-3, f"{name} ({kind}) at {rate} Hz: RMS e_q {error:.3g} rad"
+    assert ("tracking" in [entry[0] for entry in lowered]) == (rate < 239)
+
+
+def test_defaults_are_lowered_with_a_warning_naming_each(kinova):
+    """On kinova at 100 Hz the rule lowers tracking, observer, torque_coupling and the coupling.
+
+    The coupling: kinova's wrist (joint-space inertia 9e-5 kg m^2 mid-range) couples z1 and s
+    at about 130 rad/s with the 1 kHz gains; the digital loop carries 1 / (2 T) = 50 rad/s at
+    100 Hz.
+    """
+    arm, model, actuator = kinova
+    with pytest.warns(GainWarning) as caught:
+        gains = ac.BacksteppingGains.for_arm(model, actuator, control_period=0.01)
+    message = str(caught[0].message)
+    for text in ("tracking 150 -> 62.83", "observer 100 -> 62.83", "torque_coupling 100 -> 62.83"):
+        assert text in message
+    assert (
+        re.search(r"coupling 1[23]\d\.\d+ -> 50", message) and "torque_observer 10 -> 3." in message
+    )
+    names = [entry[0] for entry in gains.lowered]
+    assert names == ["tracking", "observer", "torque_coupling", "coupling", "torque_observer"]
+    assert gains.K_L == pytest.approx(2 * math.pi * 10) and gains.to_dict()["lowered"][0] == [
+        "tracking", 150.0, pytest.approx(62.83185307179586)
+    ]  # fmt: skip
+    # The coupling recomputed from the gains at mid-range, where the wrist is lightest.
+    theta = model.true_parameters()
+    mid = 0.5 * (np.where(np.isfinite(arm.lower), arm.lower, -np.pi) + np.where(
+        np.isfinite(arm.upper), arm.upper, np.pi
+    ))  # fmt: skip
+    M_q = model.joint_mass_matrix(mid, theta)
+
+    def coupling(g):
+        weight = (np.ones(arm.n) if g.Z is None else np.asarray(g.Z)) + 1.0 / np.asarray(g.P)
+        return math.sqrt(scipy.linalg.eigh(np.diag(weight), M_q, eigvals_only=True)[-1])
+
+    assert coupling(gains) <= 50.0 + 1e-9
+    fast = ac.BacksteppingGains.for_arm(model, actuator)  # 1 kHz: nothing lowered, no warning
+    assert fast.lowered == () and "lowered" not in fast.to_dict()
+    assert coupling(fast) > 120.0
+
+
+def test_explicit_rates_are_still_refused(kinova):
+    """A rate the user gives is never lowered: too fast for the period, it is refused."""
+    _, model, actuator = kinova
+    with pytest.raises(GainError, match="tracking = 150 1/s is faster than the control rate"):
+        ac.BacksteppingGains.for_arm(model, actuator, control_period=0.01, tracking=150.0)
+    with pytest.raises(GainError, match="with the torque_observer given.*at 1[23]\\d\\.\\d rad/s"):
+        ac.BacksteppingGains.for_arm(model, actuator, control_period=0.01, torque_observer=10.0)
+    with pytest.raises(GainError, match="Leave torque_observer and torque_coupling out"):
+        ac.BacksteppingGains.for_arm(
+            model, actuator, control_period=0.01, torque_observer=10.0, torque_coupling=50.0
+        )
+
+
+def test_one_kilohertz_gains_are_the_explicit_defaults(kinova):
+    """At 1 kHz no default is lowered: the gains equal those of the documented defaults."""
+    _, model, actuator = kinova
+    theta = 1.2 * model.true_parameters()
+    rule = ac.BacksteppingGains.for_arm(model, actuator, theta_nominal=theta, adapted="all")
+    explicit = ac.BacksteppingGains.for_arm(
+        model, actuator, theta_nominal=theta, adapted="all", tracking=150.0, velocity=10.0,
+        torque=1.0, observer=100.0, position_observer=0.1, torque_observer=10.0,
+        observer_coupling=1.0, torque_coupling=100.0,
+    )  # fmt: skip
+    assert rule.lowered == ()
+    for name, value in explicit.to_dict().items():
+        assert rule.to_dict()[name] == value, name
+
+
+RATE_ARMS = ["paper_2dof", "ur5", "panda", "kinova", "xarm7"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["a", "b"])
+@pytest.mark.parametrize("name", RATE_ARMS)
+def test_every_listed_arm_tracks_from_100_hz(name, kind):
+    """5 s, no divergence; RMS e_q over [2.5, 5] s <= 5e-3 rad at 250 and 500 Hz, <= 2.5e-2 at 100.
+
+    At 100 Hz kinova reaches 8.7e-3 (a) and 5.4e-3 (b), xarm7 1.1e-2 and 2.1e-2 (README).
+    """
+    for rate, bar in ((100, 2.5e-2), (250, 5e-3), (500, 5e-3)):
+        error, _ = digital_run(name, kind, rate, duration=5.0)
+        assert error <= bar, f"{name} ({kind}) at {rate} Hz: RMS e_q {error:.3g} rad"

@@ -17,7 +17,7 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
-from ..exceptions import GainError
+from ..exceptions import GainError, GainWarning
 
 __all__ = ["BacksteppingGains", "ResolvedGains", "as_gain_matrix"]
 
@@ -405,7 +405,7 @@ class BacksteppingGains:
                 f"for_arm: at a control period of {T:g} s the rule lowered the default rates "
                 f"the period cannot carry: {shown} (gains.lowered records them; give a rate "
                 "explicitly to choose it).",
-                UserWarning,
+                GainWarning,
                 stacklevel=2,
             )
         tracking, velocity, torque = rates["tracking"], rates["velocity"], rates["torque"]
@@ -576,7 +576,8 @@ class _Coupling:
                 f"couple through -(Z + P^-1) J+ s of (23) at {omega:.4g} rad/s on the arm's "
                 f"lightest mode, more than a period of {T:g} s carries ({COUPLING_LIMIT:g} / T = "
                 f"{bound:.4g} rad/s). Leave {names} out (the rule then scales Z and P^-1 by "
-                f"{factor:.3g}), lower them, or shorten the control period."
+                f"{factor:.3g}), lower {'it' if len(explicit) == 1 else 'them'}, or shorten the "
+                "control period."
             )
         lowered.append(("coupling", omega, bound))
         return factor

@@ -915,6 +915,9 @@ def _settings(
 ) -> dict[str, Any]:
     T = timing["T"]
     ivp = timing["ivp_options"]
+    # The default rates the gain rule lowered for the period (BacksteppingGains.lowered).
+    lowered = getattr(getattr(controller, "gains", None), "lowered", ())
+    extra = {} if not lowered else {"gains_lowered": [list(entry) for entry in lowered]}
     return {
         "robot": arm.name,
         "urdf": None if arm.urdf_path is None else str(Path(arm.urdf_path).resolve()),
@@ -936,6 +939,7 @@ def _settings(
         "seed": timing["seed"],
         "mode": timing["mode"],
         "max_state": float(timing["max_state"]),
+        **extra,
     }
 
 

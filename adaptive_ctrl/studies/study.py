@@ -55,12 +55,14 @@ Schema of a study file (``adaptive-ctrl schema``). The bundled studies are in
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import re
 import tomllib
-from collections.abc import Mapping
+import warnings
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
@@ -640,7 +642,7 @@ class Study(StudyModel):
             if gains:
                 chosen = BacksteppingGains(**gains)
             else:
-                with _at("controller.gain_rule"):
+                with _at("controller.gain_rule", rule=True), _warnings_at("controller.gain_rule"):
                     chosen = BacksteppingGains.for_arm(
                         model,
                         actuator,
@@ -768,12 +770,14 @@ class _at:  # noqa: N801  (a context manager used like a function)
     """Re-raise a package error inside a ``with`` block as a StudyError at a key path.
 
     With ``gains=True``, a GainError that names a gain ("gain K_s ...") is placed at
-    ``<path>.<name>``.
+    ``<path>.<name>``; with ``rule=True``, one that names a rate of the gain rule
+    ("for_arm: tracking = ...") is placed at ``<path>.<rate>``.
     """
 
-    def __init__(self, path: str, *, gains: bool = False) -> None:
+    def __init__(self, path: str, *, gains: bool = False, rule: bool = False) -> None:
         self.path = path
         self.gains = gains
+        self.rule = rule
 
     def __enter__(self) -> None:
         return None
@@ -790,9 +794,28 @@ class _at:  # noqa: N801  (a context manager used like a function)
             if not isinstance(exc, GainError) or match is None:
                 return False
             path = f"{self.path}.{match.group(1)}"
+        elif self.rule and (match := re.match(r"for_arm: (\w+) (?:=|must)", str(exc))):
+            path = f"{self.path}.{match.group(1)}"
         else:
             path = self.path
         raise StudyError(f"{path}: {exc}") from exc
+
+
+@contextlib.contextmanager
+def _warnings_at(path: str) -> Iterator[None]:
+    """Re-issue the GainWarnings of a ``with`` block with the key path in front."""
+    from ..exceptions import GainWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", GainWarning)
+        yield
+    for warning in caught:
+        if issubclass(warning.category, GainWarning):
+            warnings.warn(f"{path}: {warning.message}", GainWarning, stacklevel=4)
+        else:
+            warnings.warn_explicit(
+                warning.message, warning.category, warning.filename, warning.lineno
+            )
 
 
 # ---------------------------------------------------------------------------------------------
