@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import math
+import warnings
 from typing import Any
 
 import numpy as np
@@ -198,7 +199,10 @@ def _run_or_refuse(d: dict[str, Any]) -> None:
         study = ac.Study.from_dict(d)
         if study.duration * study.rate > 200:  # keep each example short
             study = study.with_values({"duration": 200 / study.rate})
-        study.run()
+        with warnings.catch_warnings():
+            # A rate the gain rule lowers for a fuzzed control rate is reported, not refused.
+            warnings.simplefilter("ignore", ac.GainWarning)
+            study.run()
     except AdaptiveCtrlError:
         pass
 

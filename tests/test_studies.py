@@ -17,7 +17,7 @@ from adaptive_ctrl.control.backstepping import (
 )
 from adaptive_ctrl.control.baselines import ComputedTorque, PDGravity, SlotineLi
 from adaptive_ctrl.control.gains import BacksteppingGains
-from adaptive_ctrl.exceptions import StudyError
+from adaptive_ctrl.exceptions import GainWarning, StudyError
 from adaptive_ctrl.sim.trajectories import Hold, PaperTrajectory, Sinusoids, SplineTrajectory
 from adaptive_ctrl.studies import (
     PAPER_Q0,
@@ -115,6 +115,25 @@ def test_gain_rule_section_sets_the_bandwidths_and_excludes_gains():
         base.with_values(
             {"controller.gain_rule": {"velocity": 20.0}, "controller.gains": {"K_s": 5.0}}
         )
+
+
+def test_gain_rule_lowers_defaults_at_the_study_rate_and_refuses_explicit_rates():
+    """At 100 Hz the rule lowers its defaults with a warning at controller.gain_rule.
+
+    A rate given in [controller.gain_rule] is refused at its key path instead.
+    """
+    base = Study.from_toml(STUDIES / "any_arm.toml").with_values({"rate": 100.0})  # kinova
+    with pytest.warns(GainWarning, match=r"^controller\.gain_rule: for_arm: .*tracking 150"):
+        _, _, controller, _, _, _ = base.build()
+    assert [entry[0] for entry in controller.gains.lowered][:2] == ["tracking", "observer"]
+    with pytest.raises(StudyError, match=r"^controller\.gain_rule\.tracking: .*faster than"):
+        base.with_values({"controller.gain_rule": {"tracking": 150.0}}).build()
+    with pytest.raises(StudyError, match=r"^controller\.gain_rule: .*torque_observer given"):
+        base.with_values({"controller.gain_rule": {"torque_observer": 10.0}}).build()
+    short = base.with_values({"duration": 1.0, "outputs": {"figures": False}})
+    with pytest.warns(GainWarning):
+        result = short.run()
+    assert [entry[0] for entry in result.settings["gains_lowered"]][:2] == ["tracking", "observer"]
 
 
 def test_study_files_set_the_weight_of_z1():
