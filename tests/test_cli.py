@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from adaptive_ctrl.cli import main
+from adaptive_ctrl.exceptions import StudyError
 from adaptive_ctrl.sim.results import Result
 from adaptive_ctrl.studies import Study, paper_study
 
@@ -362,3 +363,41 @@ def test_schema_prints_a_json_schema_that_every_shipped_study_file_meets(capsys)
         {**base, "seed": 1.5},
     ):
         assert list(validator.iter_errors(bad)), bad
+
+
+def _keywords(node, names=False):
+    """Every keyword of a JSON Schema (the keys of properties and $defs are names, skipped)."""
+    if isinstance(node, list):
+        return {k for v in node for k in _keywords(v)}
+    if not isinstance(node, dict):
+        return set()
+    if names:
+        return {k for v in node.values() for k in _keywords(v)}
+    found = set(node)
+    for key, value in node.items():
+        found |= _keywords(value, names=key in ("properties", "$defs"))
+    return found
+
+
+def test_the_schema_bounds_values_with_json_schemas_own_keywords(capsys):
+    """Bounds are minimum/exclusiveMinimum/..., so a checker refuses duration = -5 or rate = 0."""
+    import tomllib
+
+    import jsonschema
+
+    assert main(["schema"]) == 0
+    schema = json.loads(capsys.readouterr().out)
+    keywords = _keywords(schema)
+    assert not keywords & {"gt", "ge", "lt", "le"}
+    assert {"exclusiveMinimum", "minimum", "exclusiveMaximum"} <= keywords
+    validator = jsonschema.Draft202012Validator(schema)
+    base = tomllib.loads((ROOT / "studies" / "paper_a.toml").read_text())
+    assert not list(validator.iter_errors(base))
+    for key, value in (("duration", -5.0), ("rate", 0.0), ("seed", -1), ("substeps", 0)):
+        bad = {**base, key: value}
+        with pytest.raises(StudyError):
+            Study.from_dict(bad)
+        errors = list(validator.iter_errors(bad))
+        assert [list(e.path) for e in errors] == [[key]], (key, errors)
+    noisy = {**base, "sensors": {"tau": {"variance": -0.05}}}
+    assert list(validator.iter_errors(noisy))

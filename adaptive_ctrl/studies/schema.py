@@ -1507,13 +1507,27 @@ class StudyModel(_Model):
 _ROOT.append(StudyModel)
 
 
-def _tidy(node: Any) -> Any:
-    """A JSON Schema without pydantic's ``null`` branches and defaults (TOML has no null)."""
+#: pydantic's names of numeric bounds, where a validator before the type keeps them from
+#: becoming JSON Schema's own keywords (which editors and checkers read).
+_BOUNDS = {"gt": "exclusiveMinimum", "ge": "minimum", "lt": "exclusiveMaximum", "le": "maximum"}
+
+
+def _tidy(node: Any, *, names: bool = False) -> Any:
+    """A JSON Schema without pydantic's ``null`` branches and defaults (TOML has no null).
+
+    ``names``: ``node`` maps names to schemas (``properties``, ``$defs``), not keywords.
+    """
     if isinstance(node, list):
         return [_tidy(v) for v in node]
     if not isinstance(node, dict):
         return node
-    out = {k: _tidy(v) for k, v in node.items() if not (k == "default" and v is None)}
+    if names:
+        return {k: _tidy(v) for k, v in node.items()}
+    out = {
+        _BOUNDS.get(k, k): _tidy(v, names=k in ("properties", "$defs"))
+        for k, v in node.items()
+        if not (k == "default" and v is None)
+    }
     if "anyOf" in out:
         options = [o for o in out["anyOf"] if o != {"type": "null"}]
         if len(options) == 1:
