@@ -401,3 +401,33 @@ def test_the_schema_bounds_values_with_json_schemas_own_keywords(capsys):
         assert [list(e.path) for e in errors] == [[key]], (key, errors)
     noisy = {**base, "sensors": {"tau": {"variance": -0.05}}}
     assert list(validator.iter_errors(noisy))
+
+
+def test_a_saved_study_reruns_from_any_folder(tmp_path, monkeypatch, capsys):
+    """`run` saves URDF paths (robot.source, plant.urdf) absolute; the copy runs elsewhere."""
+    from adaptive_ctrl.model import modified_urdf
+
+    project, elsewhere = tmp_path / "project", tmp_path / "elsewhere"
+    project.mkdir()
+    elsewhere.mkdir()
+    modified_urdf("paper_2dof", mass_scale=1.2, out=project / "heavy.urdf")
+    study = paper_study("a", duration=0.05).with_values(
+        {"robot.source": "heavy.urdf", "plant.urdf": "heavy.urdf", "outputs.replay": False}
+    )
+    (project / "study.toml").write_text(study.to_toml())
+    monkeypatch.chdir(project)
+    assert main(["run", "study.toml", "--out", "out"]) == 0
+    saved = Study.from_toml(project / "out" / "study.toml")
+    assert saved.robot.source == saved.plant.urdf == str((project / "heavy.urdf").resolve())
+    monkeypatch.chdir(elsewhere)
+    assert main(["run", str(project / "out" / "study.toml"), "--out", "again"]) == 0
+    first = Result.load(project / "out" / "result.npz")
+    again = Result.load(elsewhere / "again" / "result.npz")
+    np.testing.assert_array_equal(first.q, again.q)
+    capsys.readouterr()
+    (tmp_path / "lost.toml").write_text(study.to_toml())
+    assert main(["run", "../lost.toml", "--out", "lost"]) == 2
+    err = capsys.readouterr().err
+    assert "robot.source: the URDF file 'heavy.urdf' is not found" in err
+    assert f"'{elsewhere.parent / 'heavy.urdf'}' (next to the study file)" in err
+    assert f"'{elsewhere / 'heavy.urdf'}' (the current folder)" in err

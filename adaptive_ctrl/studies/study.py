@@ -171,6 +171,26 @@ def _rescale_windows(d: dict[str, Any], old_duration: float) -> None:
         d["outputs"]["windows"] = [[float(t0) * scale, float(t1) * scale] for t0, t1 in windows]
 
 
+def _urdf_path(value: str, study_file: Path, key: str) -> str:
+    """A URDF path of a study file, absolute: relative to the file's folder, else to the cwd."""
+    if not value.lower().endswith(".urdf") or Path(value).is_absolute():
+        return value
+    places = [study_file.parent / value, Path.cwd() / value]
+    for place in places:
+        if place.is_file():
+            return str(place.resolve())
+    beside, here = os.path.abspath(places[0]), places[1]
+    looked = (
+        f"'{beside}' (next to the study file, in the current folder)"
+        if os.path.normpath(beside) == os.path.normpath(here)
+        else f"'{beside}' (next to the study file) and '{here}' (the current folder)"
+    )
+    raise StudyError(
+        f"{study_file}: {key}: the URDF file {value!r} is not found; looked for {looked}. "
+        "Give a path relative to the study file, or an absolute one."
+    )
+
+
 class Study(StudyModel):
     """One run, described by values: robot, actuator, controller, trajectory, sensors, timing.
 
@@ -219,11 +239,13 @@ class Study(StudyModel):
     def from_toml(cls, path: str | os.PathLike[str]) -> Study:
         """Read a study file.
 
-        A relative URDF path in ``robot.source`` is taken relative to the file's folder.
+        A relative URDF path (``robot.source``, ``plant.urdf``) is looked up next to the file,
+        then in the current folder, and kept as the absolute path of the file found: the study
+        (and the ``study.toml`` that ``adaptive-ctrl run`` saves) then runs from any folder.
 
         Raises:
-            StudyError: the file cannot be read or parsed, or its content is invalid (the
-                message names the file and the key path).
+            StudyError: the file cannot be read or parsed, its content is invalid (the message
+                names the file and the key path), or a relative URDF path is in neither place.
         """
         path = Path(path)
         try:
@@ -245,13 +267,10 @@ class Study(StudyModel):
                 f"'{path}' holds no settings: a study file sets at least its robot "
                 "([robot] source = ...); see the files in studies/ for examples."
             )
-        robot = data.get("robot")
-        if isinstance(robot, dict) and isinstance(robot.get("source"), str):
-            source = robot["source"]
-            if source.endswith(".urdf") and not Path(source).is_absolute():
-                candidate = path.parent / source
-                if candidate.exists():
-                    robot["source"] = str(candidate)
+        for section, key in (("robot", "source"), ("plant", "urdf")):
+            table = data.get(section)
+            if isinstance(table, dict) and isinstance(table.get(key), str):
+                table[key] = _urdf_path(table[key], path, f"{section}.{key}")
         try:
             return cls.from_dict(data)
         except StudyError as err:
