@@ -255,6 +255,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         "a_clean": paper_study("a", noisy=False, **timing),
         "b_clean": paper_study("b", noisy=False, **timing),
     }
+    _warn_missed_events(*studies.values())
     workers = _workers(args.workers)
     print(
         f"Reproducing the paper's Section V: controllers (a) and (b), {args.duration:g} s at "
@@ -389,6 +390,12 @@ def _same_png(first: Any, second: Any) -> bool:
 
 
 # -- run ----------------------------------------------------------------------------------------
+def _warn_missed_events(*studies: Study) -> None:
+    """One warning line per event past the end of a run (a fault or payload that never comes)."""
+    for message in dict.fromkeys(m for study in studies for m in study.missed_events()):
+        print(f"adaptive-ctrl: warning: {message}", file=sys.stderr, flush=True)
+
+
 def _study_overrides(study: Study, args: argparse.Namespace) -> Study:
     changes = {
         key: getattr(args, key)
@@ -464,6 +471,7 @@ def _run(args: argparse.Namespace) -> int:
     else:
         out = _out_dir(Path("results") / study.name)
     written = [write_atomic(out / "study.toml", study.to_toml())]
+    _warn_missed_events(study)
     print(f"Running {study!r} ...", flush=True)
     start = time.perf_counter()
     try:
@@ -520,6 +528,7 @@ def _margins(args: argparse.Namespace) -> int:
     from .studies.robustness import margins
 
     study = Study.from_toml(args.study)
+    _warn_missed_events(study)
     out = _out_dir(args.out if args.out else Path("results") / f"{study.name}_margins")
     steps = 3 if args.quick else 5
     print(f"Margins of {study!r} ({steps} bisection steps per axis) ...", flush=True)
@@ -729,6 +738,7 @@ def _sweep_study(args: argparse.Namespace) -> int:
     out = _out_dir(args.out or Path("results") / f"{base.name}_sweep")
     windows = {f"w{i}": w for i, w in enumerate(base.metric_windows())}
     sweep = Sweep(base, _parse_vary(args.vary), seeds=args.seeds, windows=windows)
+    _warn_missed_events(*(run.study for run in sweep.runs()))
     df, written, _ = _run_sweep_command(sweep, out, args)
     columns = [c for c in df.columns if c.endswith("rms_e_q_norm") or c.endswith("chatter_total")]
     show = ["seed", *sweep.grid, "status", *columns]

@@ -431,3 +431,22 @@ def test_a_saved_study_reruns_from_any_folder(tmp_path, monkeypatch, capsys):
     assert "robot.source: the URDF file 'heavy.urdf' is not found" in err
     assert f"'{elsewhere.parent / 'heavy.urdf'}' (next to the study file)" in err
     assert f"'{elsewhere / 'heavy.urdf'}' (the current folder)" in err
+
+
+def test_run_warns_of_a_fault_that_a_shorter_run_never_reaches(tmp_path, capsys):
+    """`run --duration 0.3` of the paper's study names the fault at 3 s that never happens."""
+    out = tmp_path / "out"
+    argv = ["run", str(ROOT / "studies" / "paper_a.toml"), "--out", str(out), "--no-replay"]
+    assert main([*argv, "--duration", "0.3"]) == 0
+    err = capsys.readouterr().err
+    assert (
+        "adaptive-ctrl: warning: sensors.tau.bias_time: the bias step at 3 s is at or after the "
+        "end of the run (0.3 s), so it never happens" in err
+    )
+    assert main([*argv, "--duration", "3.2"]) == 0
+    assert "warning" not in capsys.readouterr().err
+    argv = ["sweep", "noise", "--duration", "2", "--out", str(tmp_path / "noise")]
+    assert main(argv) == 2
+    assert "fault_time: the fault at 3 s is at or after the end of the run (2 s)" in (
+        capsys.readouterr().err
+    )

@@ -570,3 +570,36 @@ def test_write_atomic_replaces_and_leaves_no_temporary_file(tmp_path):
     mask = os.umask(0o022)
     os.umask(mask)
     assert target.stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+# -- a new duration -------------------------------------------------------------------------------
+def test_a_new_duration_keeps_a_random_splines_time_scale():
+    """A shorter run of a random spline is the start of the same motion, not a faster one."""
+    from adaptive_ctrl.studies import any_arm_study
+
+    study = any_arm_study("paper_2dof")
+    assert study.duration == 5.0 and "duration" not in study.trajectory.parameters
+    full = study.build().trajectory
+    t = np.linspace(0.0, 1.0, 21)
+    for short in (study.with_values({"duration": 1.0}), study.replace(duration=1.0)):
+        assert short.duration == 1.0 and short.outputs.windows == ((0.0, 1.0), (0.5, 1.0))
+        np.testing.assert_array_equal(short.build().trajectory.sample(t, 3), full.sample(t, 3))
+    longer = study.with_values({"duration": 8.0}).build().trajectory
+    np.testing.assert_array_equal(longer.evaluate(7.0, 1)[0], full.evaluate(5.0, 1)[0])
+    np.testing.assert_array_equal(longer.evaluate(7.0, 1)[1], np.zeros(2))  # held at its end
+    # A spline of its own duration, and the study at its own duration, are left as they are.
+    own = study.with_values({"trajectory.parameters.duration": 2.0, "duration": 1.0})
+    assert own.trajectory.parameters["duration"] == 2.0
+    assert study.with_values({"duration": 5.0}) == study
+
+
+def test_events_past_the_end_of_the_run_are_named():
+    """A fault or payload at or after the end of the run is reported by its key path."""
+    assert paper_study("a").missed_events() == ()
+    assert paper_study("a", noisy=False, duration=2.0).missed_events() == ()
+    (fault,) = paper_study("a", duration=2.0).missed_events()
+    assert fault.startswith("sensors.tau.bias_time: the bias step at 3 s is at or after the end")
+    payload = Study.from_toml(STUDIES / "panda_payload_mujoco_a.toml")
+    assert payload.missed_events() == ()
+    (late,) = payload.replace(duration=2.0).missed_events()
+    assert late.startswith("plant.payload.time: the payload at 2 s is at or after the end")

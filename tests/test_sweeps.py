@@ -405,3 +405,26 @@ def test_the_sigterm_handler_is_installed_only_while_a_sweep_runs(tmp_path):
         assert seen == [own]
     finally:
         signal.signal(signal.SIGTERM, before)
+
+
+def test_a_short_any_arm_sweep_runs_the_start_of_the_default_motion(tmp_path):
+    """`any_arm_sweep(duration=1)` keeps the 5 s spline's pace: (a) tracks talos_arm."""
+    from adaptive_ctrl.studies import any_arm_study, any_arm_sweep
+
+    assert any_arm_sweep(["talos_arm"]).base == any_arm_study("talos_arm")
+    sweep = any_arm_sweep(["talos_arm"], ["(a) observer"], duration=1.0)
+    (run,) = sweep.runs()
+    t = np.linspace(0.0, 1.0, 11)
+    np.testing.assert_array_equal(
+        run.study.build().trajectory.sample(t, 2),
+        any_arm_study("talos_arm").build().trajectory.sample(t, 2),
+    )
+    df = run_sweep(sweep, tmp_path / "runs", executor="serial")
+    assert list(df["status"]) == ["ok"] and df["late.rms_e_q_norm"].iloc[0] < 5e-3
+
+
+def test_the_noise_sweep_refuses_a_fault_after_the_run():
+    """A fault time at or after the end would make the fault rows repeat the fault-free ones."""
+    with pytest.raises(StudyError, match=r"^fault_time: the fault at 3 s is at or after the end"):
+        noise_sensitivity(duration=2.0)
+    assert len(noise_sensitivity(fault_sizes=(0.0,), duration=2.0)) == 24

@@ -171,6 +171,24 @@ def _rescale_windows(d: dict[str, Any], old_duration: float) -> None:
         d["outputs"]["windows"] = [[float(t0) * scale, float(t1) * scale] for t0, t1 in windows]
 
 
+def _keep_time_scale(d: dict[str, Any], old: Study) -> None:
+    """Pin a random spline that spans the run to ``old``'s duration when ``d`` has another.
+
+    A random spline's waypoints are spread over its ``duration``, by default the run's: without
+    this, a shorter run would be a faster motion, not the start of the same one.
+    """
+    spec = old.trajectory
+    if spec.kind != "random_spline" or "duration" in spec.parameters:
+        return
+    if d.get("duration", old.duration) == old.duration:
+        return
+    trajectory = d.get("trajectory")
+    if isinstance(trajectory, dict) and trajectory.get("kind") == "random_spline":
+        parameters = trajectory.setdefault("parameters", {})
+        if isinstance(parameters, dict):
+            parameters.setdefault("duration", old.duration)
+
+
 def _urdf_path(value: str, study_file: Path, key: str) -> str:
     """A URDF path of a study file, absolute: relative to the file's folder, else to the cwd."""
     if not value.lower().endswith(".urdf") or Path(value).is_absolute():
@@ -302,7 +320,10 @@ class Study(StudyModel):
 
         Missing tables on the way are created. A new ``duration`` rescales the metric windows
         ``outputs.windows`` by new / old duration (a window [1, 2] of a 2 s run becomes [0.5, 1]
-        of a 1 s run: the same part of the run), unless the values set the windows too. Setting
+        of a 1 s run: the same part of the run), unless the values set the windows too. It keeps
+        the reference's time scale: a random spline that spans the run (no
+        ``trajectory.parameters.duration``) keeps the old duration, so that a shorter run is the
+        start of the same motion and a longer one holds its last waypoint. Setting
         a sensor's ``noise_std`` drops its ``variance`` and the other way round (two spellings of
         one setting). The result is
         checked as :meth:`from_dict` does.
@@ -326,22 +347,48 @@ class Study(StudyModel):
                 node.pop(_SPELLINGS[parts[-1]], None)  # one setting, two spellings
         if not explicit_windows:
             _rescale_windows(d, self.duration)
+        _keep_time_scale(d, self)
         return Study.from_dict(d)
 
     def replace(self, **changes: Any) -> Study:
         """A copy with top-level fields replaced (``dataclasses.replace``), checked.
 
-        A new duration rescales the metric windows, as in :meth:`with_values`.
+        A new duration rescales the metric windows and keeps a random spline's time scale, as
+        in :meth:`with_values`.
         """
         d = {**self.to_dict(), **_thaw_sections(changes)}
         if "outputs" not in changes:
             _rescale_windows(d, self.duration)
+        _keep_time_scale(d, self)
         return Study.from_dict(d)
 
     @property
     def control_period(self) -> float:
         """T = 1 / rate [s]."""
         return 1.0 / self.rate
+
+    def missed_events(self) -> tuple[str, ...]:
+        """The events the study sets at or after the end of its run, which never happen.
+
+        One sentence per event, starting with its key path: a sensor's bias step
+        (``sensors.tau.bias_time``) or the plant's payload (``plant.payload.time``).
+        """
+        late = []
+        for name in ("q", "q_dot", "tau"):
+            channel = getattr(self.sensors, name)
+            if not channel or "bias_time" not in channel:
+                continue
+            step = np.asarray(channel.get("bias_step", 0.0), dtype=float)
+            if np.any(step != 0.0) and channel["bias_time"] >= self.duration:
+                late.append((f"sensors.{name}.bias_time", channel["bias_time"], "bias step"))
+        payload = getattr(self.plant, "payload", None)
+        if payload and payload.get("time", 0.0) >= self.duration:
+            late.append(("plant.payload.time", payload["time"], "payload"))
+        return tuple(
+            f"{key}: the {what} at {t:g} s is at or after the end of the run ({self.duration:g} "
+            "s), so it never happens; run longer or move it earlier."
+            for key, t, what in late
+        )
 
     def metric_windows(self) -> tuple[tuple[float, float], ...]:
         """The metric windows: ``outputs.windows`` or the whole run and its second half."""

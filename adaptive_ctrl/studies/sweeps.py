@@ -748,7 +748,18 @@ def noise_sensitivity(
 
     Returns:
         The :class:`Sweep` (run it with :func:`run_sweep`).
+
+    Raises:
+        StudyError: a non-zero fault size with ``fault_time`` at or after ``duration`` (its runs
+            would be the fault-free ones).
     """
+    if fault_time >= duration and any(float(f) != 0.0 for f in fault_sizes):
+        raise StudyError(
+            f"fault_time: the fault at {fault_time:g} s is at or after the end of the run "
+            f"({duration:g} s), so it never happens and the fault rows would repeat the "
+            f"fault-free ones; give a fault time below {duration:g} s (--fault-time) or a "
+            "longer duration."
+        )
     base = paper_study("a", duration=duration, rate=rate).with_values(
         {
             "name": "noise_sensitivity",
@@ -848,16 +859,18 @@ def any_arm_sweep(
 ) -> Sweep:
     """Every arm against every controller of :data:`ANY_ARM_CONTROLLERS`.
 
-    The base is :func:`any_arm_study`; the windows are ``"all"`` and ``"late"`` = [duration / 2,
-    duration].
+    The base is :func:`any_arm_study` at its own duration (5 s), then set to ``duration``: the
+    reference keeps its time scale (a shorter run is the start of the same motion, a longer one
+    holds its end). The windows are ``"all"`` and ``"late"`` = [duration / 2, duration].
     """
     unknown = [c for c in controllers if c not in ANY_ARM_CONTROLLERS]
     if unknown:
         raise StudyError(
             f"controllers: unknown {unknown}; allowed values: {list(ANY_ARM_CONTROLLERS)}."
         )
+    base = any_arm_study(arms[0], rate=rate)  # the spline of the default run, and its pace
     return Sweep(
-        any_arm_study(arms[0], duration=duration, rate=rate),
+        base if duration == base.duration else base.with_values({"duration": duration}),
         {
             "robot.source": list(arms),
             "controller": [ANY_ARM_CONTROLLERS[c] for c in controllers],
