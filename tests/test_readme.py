@@ -1,18 +1,118 @@
-"""The README's Python examples run as written (shortened runs)."""
+"""The README's Python examples run as written (shortened runs), in the test and as scripts."""
 
 from __future__ import annotations
 
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
 
 
 def _python_blocks() -> list[str]:
     return re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.DOTALL)
+
+
+#: For each Python block (found by a line of it): what it needs first (another block, by such a
+#: line), the extras it needs, and the replacements that shorten its runs (each must be there).
+SCRIPTS: dict[str, tuple[str | None, tuple[str, ...], tuple[tuple[str, str], ...]]] = {
+    "model = ac.NonMinimalModel(arm)": (
+        None,
+        (),
+        (("duration=10.0", "duration=0.3"), ("window=(5.0, 10.0)", "window=(0.1, 0.3)")),
+    ),
+    "from adaptive_ctrl import Study, paper_study": (
+        None,
+        ("meshcat",),
+        (
+            ('paper_study("a")', 'paper_study("a", duration=0.2)'),
+            ('paper_study("b")', 'paper_study("b", duration=0.2)'),
+            (
+                "noise_sensitivity(seeds=[0, 1])",
+                "noise_sensitivity(seeds=[0, 1], levels=[0.1], fault_sizes=[0.5], "
+                "duration=0.2, fault_time=0.1)",
+            ),
+        ),
+    ),
+    "plant = ac.MujocoPlant(arm, actuator)": (
+        None,
+        ("mujoco",),
+        (
+            ("duration=2.0, plant=plant", "duration=0.2, plant=plant"),
+            ("window=(1.0, 2.0)", "window=(0.1, 0.2)"),
+        ),
+    ),
+    "from adaptive_ctrl.model import modified_urdf": (
+        "model = ac.NonMinimalModel(arm)",
+        (),
+        (("plant=plant, duration=10.0", "plant=plant, duration=0.2"),),
+    ),
+    "report = margins(study": (
+        None,
+        (),
+        (
+            (
+                'Study.from_toml("studies/panda_tracking.toml")',
+                'Study.from_toml("studies/paper_a.toml").with_values({"duration": 0.2})',
+            ),
+            ('margins(study, executor="process")', 'margins(study, executor="process", steps=1)'),
+        ),
+    ),
+    "faster = ac.BacksteppingGains.for_arm": (None, (), ()),
+    "mujoco.MjModel": (
+        None,
+        ("mujoco",),
+        (("range(5001)", "range(301)"), ("window=(2.0, 5.0)", "window=(0.1, 0.3)")),
+    ),
+    "def run(robot, loop, duration)": (None, (), ()),
+}
+
+
+def _script(marker: str) -> str:
+    """The block holding ``marker``, after the block it continues, with its runs shortened."""
+    first, _, replacements = SCRIPTS[marker]
+    code = _block_with(marker)
+    for old, new in replacements:
+        assert old in code, (marker, old)
+        code = code.replace(old, new)
+    return code if first is None else _script(first) + "\n" + code
+
+
+def test_every_python_block_has_a_script():
+    """Each Python block of the README is one of SCRIPTS, so that each runs as a script below."""
+    blocks = _python_blocks()
+    assert sorted(blocks) == sorted(_block_with(marker) for marker in SCRIPTS)
+
+
+@pytest.mark.parametrize("marker", list(SCRIPTS))
+def test_each_python_block_runs_as_a_script(marker, tmp_path):
+    """Saved as a file and run by Python in a folder of its own (process pools included)."""
+    for extra in SCRIPTS[marker][1]:
+        pytest.importorskip(extra)
+    script = tmp_path / "example.py"
+    script.write_text(_script(marker))
+    (tmp_path / "studies").symlink_to(ROOT / "studies")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), *sys.path])}
+    proc = subprocess.run(
+        [sys.executable, str(script)],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    if marker.startswith("from adaptive_ctrl import Study"):
+        assert proc.stdout.count("Final theta_hat") == 1  # the table printed once
+        assert (tmp_path / "fig2.png").is_file() and (tmp_path / "replay_a.html").is_file()
+        assert len(list((tmp_path / "results" / "noise" / "runs").glob("*.json"))) == 4
 
 
 def test_api_example_runs():
