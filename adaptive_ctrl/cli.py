@@ -32,10 +32,11 @@ import os
 import sys
 import time
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ._progress import progress_bar
 from .exceptions import AdaptiveCtrlError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -268,6 +269,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         list(studies.values()),
         executor="serial" if workers == 1 else "process",
         max_workers=workers,
+        progress=args.progress,
     )
     elapsed = time.perf_counter() - start
     results = dict(zip(studies, runs, strict=True))
@@ -484,27 +486,43 @@ def _run(args: argparse.Namespace) -> int:
         return 1
     elapsed = time.perf_counter() - start
     outputs = study.outputs
-    if outputs.result:
-        written.append(result.save(out / "result.npz"))
     t_end = float(result.t[-1])
     metrics = {}
     for t0, t1 in study.metric_windows():
         window = (t0, min(t1, t_end))
         metrics[f"[{window[0]:g}, {window[1]:g}] s"] = summary_metrics(result, window)
     parameters = parameter_metrics(result)
-    if outputs.metrics:
+
+    def write_metrics() -> list[Path]:
         document = metrics if parameters is None else {**metrics, "parameters": parameters}
-        written.append(write_atomic(out / "metrics.json", json.dumps(document, indent=2) + "\n"))
         markdown = _metrics_markdown(study, metrics) + _parameters_markdown(parameters)
-        written.append(write_atomic(out / "metrics.md", markdown))
-    if outputs.figures:
-        written.extend(save_figure(plot_result(result, t_from=0.05), out / "overview"))
-        if parameters is not None:
-            written.extend(save_figure(fig_parameter_error(result), out / "parameters"))
-    if outputs.replay and not args.no_replay:
+        return [
+            write_atomic(out / "metrics.json", json.dumps(document, indent=2) + "\n"),
+            write_atomic(out / "metrics.md", markdown),
+        ]
+
+    def replay() -> list[Path]:
         path = _save_replay(result, out / "replay.html", study.name)
-        if path is not None:
-            written.append(path)
+        return [] if path is None else [path]
+
+    tasks: list[tuple[str, Callable[[], list[Path]]]] = []
+    if outputs.result:
+        tasks.append(("result.npz", lambda: [result.save(out / "result.npz")]))
+    if outputs.metrics:
+        tasks.append(("metrics", write_metrics))
+    if outputs.figures:
+        overview = out / "overview"
+        tasks.append(("overview", lambda: save_figure(plot_result(result, t_from=0.05), overview)))
+        if parameters is not None:
+            figure = out / "parameters"
+            tasks.append(("parameters", lambda: save_figure(fig_parameter_error(result), figure)))
+    if outputs.replay and not args.no_replay:
+        tasks.append(("replay.html", replay))
+    with progress_bar(len(tasks), "writing", "output", args.progress, leave=False) as bar:
+        for label, task in tasks:
+            bar.set_postfix_str(label, refresh=True)
+            written.extend(task())
+            bar.update(1)
     print(f"Done in {elapsed:.1f} s ({len(result)} samples).")
     for label, m in metrics.items():
         print(
@@ -539,7 +557,7 @@ def _margins(args: argparse.Namespace) -> int:
         workers=args.workers,
         executor=_executor(args),
         scheduler=args.scheduler,
-        progress=not args.no_progress,
+        progress=args.progress,
     )
     written = report.write(out)
     print(
@@ -606,7 +624,7 @@ def _run_sweep_command(
             scheduler=args.scheduler,
             max_workers=args.workers,
             keep_results=args.keep_results,
-            progress=sys.stderr.isatty(),
+            progress=args.progress,
         )
     except KeyboardInterrupt as err:
         stored = count_stored(sweep, store, keep_results=args.keep_results)
@@ -780,6 +798,16 @@ def _add_sweep_options(p: argparse.ArgumentParser, *, keep_results: bool = True)
     )
     if keep_results:
         p.add_argument("--keep-results", action="store_true", help="store every run's Result too")
+    _add_progress_option(p)
+
+
+def _add_progress_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="progress bars on stderr (default: on a terminal, off in CI or when piped)",
+    )
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -808,6 +836,7 @@ def _parser() -> argparse.ArgumentParser:
         help="processes (default: up to 4, and 1, in process, on 2 cores or fewer)",
     )
     rep.add_argument("--no-replay", action="store_true", help="skip the HTML replays")
+    _add_progress_option(rep)
     rep.set_defaults(func=_reproduce)
 
     run = sub.add_parser(
@@ -824,7 +853,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, default=None, help="override the duration [s]")
     run.add_argument("--rate", type=float, default=None, help="override the control rate [Hz]")
     run.add_argument("--no-replay", action="store_true", help="skip the HTML replay")
-    run.add_argument("--progress", action="store_true", help="show a progress bar")
+    _add_progress_option(run)
     run.set_defaults(func=_run)
 
     sweep = sub.add_parser("sweep", help="run a grid of studies (resumable)")
@@ -918,7 +947,6 @@ def _parser() -> argparse.ArgumentParser:
     marg.add_argument(
         "--quick", action="store_true", help="3 bisection steps per axis instead of 5"
     )
-    marg.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_sweep_options(marg, keep_results=False)
     marg.set_defaults(func=_margins)
 

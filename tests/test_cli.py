@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import io
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -450,3 +452,41 @@ def test_run_warns_of_a_fault_that_a_shorter_run_never_reaches(tmp_path, capsys)
     assert "fault_time: the fault at 3 s is at or after the end of the run (2 s)" in (
         capsys.readouterr().err
     )
+
+
+class _Terminal(io.StringIO):
+    """A stderr that says it is a terminal, and keeps what is written to it."""
+
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_bars_show_on_a_terminal_and_not_in_ci_or_a_pipe(tmp_path, monkeypatch):
+    """The default: bars on a terminal; none when piped or with CI set; the flags force them."""
+    path = _study_file(tmp_path, name="tiny", **{"outputs.replay": False})
+    shown = {}
+    for label, terminal, ci, flag in (
+        ("terminal", True, None, []),
+        ("ci", True, "true", []),
+        ("pipe", False, None, []),
+        ("forced", False, "true", ["--progress"]),
+        ("refused", True, None, ["--no-progress"]),
+    ):
+        err = _Terminal() if terminal else io.StringIO()
+        monkeypatch.setattr(sys, "stderr", err)
+        if ci is None:
+            monkeypatch.delenv("CI", raising=False)
+        else:
+            monkeypatch.setenv("CI", ci)
+        assert main(["run", str(path), "--out", str(tmp_path / label), *flag]) == 0
+        sweep = ["sweep", "study", str(path), "--vary", "seed=0,1", "--executor", "serial"]
+        assert main([*sweep, "--out", str(tmp_path / f"{label}_sweep"), *flag]) == 0
+        text = err.getvalue()
+        shown[label] = [bar for bar in ("simulate", "writing:", "sweep:") if bar in text]
+    assert shown == {
+        "terminal": ["simulate", "writing:", "sweep:"],
+        "ci": [],
+        "pipe": [],
+        "forced": ["simulate", "writing:", "sweep:"],
+        "refused": [],
+    }

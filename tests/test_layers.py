@@ -1,9 +1,10 @@
 """The package's folders are its layers, and no module imports a layer above its own.
 
-Bottom to top: the shared modules (``exceptions``, ``_numba``), ``model``, ``control``, ``sim``,
-``viz``, ``studies``, and the command (``cli``). The package's ``__init__`` is the facade above
-them all. Every import is checked, including those inside functions and under ``TYPE_CHECKING``,
-both statically (the source) and at run time (what importing a layer loads).
+Bottom to top: the shared modules (``exceptions``, ``_numba``, ``_progress``), ``model``,
+``control``, ``sim``, ``viz``, ``studies``, and the command (``cli``). The package's ``__init__``
+is the facade above them all. Every import is checked, including those inside functions and
+under ``TYPE_CHECKING``, both statically (the source) and at run time (what importing a layer
+loads).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import adaptive_ctrl
 PACKAGE = Path(adaptive_ctrl.__file__).resolve().parent
 ROOT = PACKAGE.parent
 LAYERS = ("model", "control", "sim", "viz", "studies")
-SHARED = ("exceptions", "_numba")
+SHARED = ("exceptions", "_numba", "_progress")
 RANK = {**dict.fromkeys(SHARED, 0), **{name: i + 1 for i, name in enumerate(LAYERS)}, "cli": 6}
 FACADE = 7  # adaptive_ctrl/__init__.py
 

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import math
 import numbers
-import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from .._progress import progress_bar
 from ..control.base import Controller, Measurement, Reference
 from ..exceptions import (
     SensorError,
@@ -115,8 +115,8 @@ def simulate(
             digital mode; it is stepped by its ``advance`` with ``substeps`` as given (``None``:
             its own choice), and ``integrator`` must stay ``"rk4"``. Its actuator must be
             ``actuator``.
-        progress: a tqdm progress bar: ``None`` shows one when stderr is a terminal, ``True``
-            always, ``False`` never.
+        progress: a tqdm progress bar: ``None`` shows one when stderr is a terminal and the
+            environment variable ``CI`` is unset, ``True`` always, ``False`` never.
         max_state: divergence threshold on every entry of the plant state, > 0.
         ivp_options: keyword arguments for ``scipy.integrate.solve_ivp``.
         callback: called as ``callback(t, q, q_d)`` at every logged sample, with the true q and
@@ -194,8 +194,7 @@ def simulate(
     )  # fmt: skip
     log = _Log(K + 1, n, with_torque, arm.name, settings)
     run = _Run(T, K, order, substeps, integrator, ivp_options, max_state, callback)
-    show = sys.stderr.isatty() if progress is None else bool(progress)
-    bar = _progress(K, show, controller)
+    bar = progress_bar(K, f"simulate {controller.name}", "period", progress, leave=False)
     try:
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             if mode == "digital":
@@ -922,11 +921,3 @@ def _settings(
         "mode": timing["mode"],
         "max_state": float(timing["max_state"]),
     }
-
-
-def _progress(K: int, show: bool, controller: Controller) -> Any:
-    if not show:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=K, unit="period", desc=f"simulate {controller.name}", leave=False)

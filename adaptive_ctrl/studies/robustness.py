@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
+from .._progress import progress_bar
 from ..exceptions import SimulationDiverged, StudyError
 from ..sim.uncertainty import Perturbation, Uncertainty
 from .study import Study, write_atomic
@@ -559,7 +560,7 @@ def margins(
     workers: int | None = None,
     executor: str = "process",
     scheduler: Any = None,
-    progress: bool = True,
+    progress: bool | None = None,
 ) -> MarginsReport:
     """The margins of a study's controller, the corners of its uncertainty set, a linear estimate.
 
@@ -577,7 +578,8 @@ def margins(
         workers: worker processes (``"process"``, local Dask); default the CPU count.
         executor: ``"process"``, ``"dask"`` or ``"serial"`` (as :func:`run_sweep`).
         scheduler: for ``"dask"``: see :func:`run_sweep`.
-        progress: a progress bar over the axes and corners.
+        progress: a progress bar over the axes and corners: ``None`` (the default) on a
+            terminal outside CI (see :func:`~adaptive_ctrl.studies.run_sweep`).
 
     Raises:
         StudyError: the study is not in digital mode on the built-in plant, ``bound`` is not a
@@ -614,23 +616,17 @@ def margins(
         for label, p in corners
     ]
     done: dict[int, dict[str, Any]] = {}
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(jobs), unit="task", desc="margins")
+    bar = progress_bar(len(jobs), "margins", "task", progress)
     stream = _map_unordered(
         _task, jobs, executor=executor, scheduler=scheduler, max_workers=workers
     )
     try:
         for i, record in stream:
             done[i] = record
-            if bar is not None:
-                bar.update(1)
+            bar.update(1)
     finally:
         stream.close()
-        if bar is not None:
-            bar.close()
+        bar.close()
     records = [done[i] for i in range(len(jobs))]
     axis_records, corner_records = records[: len(axes)], records[len(axes) :]
     linear_nominal = None

@@ -582,7 +582,7 @@ class Study(StudyModel):
             )
 
     def run(
-        self, *, progress: bool | None = False, perturbation: Perturbation | None = None
+        self, *, progress: bool | None = None, perturbation: Perturbation | None = None
     ) -> Result:
         """Build and simulate the study; the Result's settings get ``study`` = :meth:`to_dict`.
 

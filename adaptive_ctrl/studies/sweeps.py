@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from .._progress import progress_bar
 from ..exceptions import (
     AdaptiveCtrlError,
     MissingExtraError,
@@ -523,7 +524,7 @@ def run_sweep(
     max_workers: int | None = None,
     keep_results: bool = False,
     on_result: Callable[[dict[str, Any]], None] | None = None,
-    progress: bool = False,
+    progress: bool | None = None,
 ) -> pd.DataFrame:
     """Run the sweep's runs that are not in the store yet; return every run's metrics.
 
@@ -556,7 +557,8 @@ def run_sweep(
         on_result: called in this process with each newly stored record (a dict with ``index``,
             ``key``, ``values``, ``status``, ``metrics``, ...), after it is written; an exception
             raised there stops the sweep.
-        progress: show a tqdm progress bar.
+        progress: a tqdm progress bar of the runs on stderr: ``None`` (the default) shows one
+            when stderr is a terminal and the environment variable ``CI`` is unset.
 
     Returns:
         A DataFrame, one row per run in sweep order: ``index``, ``key``, one column per grid
@@ -597,7 +599,7 @@ def _run_sweep(
     max_workers: int | None,
     keep_results: bool,
     on_result: Callable[[dict[str, Any]], None] | None,
-    progress: bool,
+    progress: bool | None,
 ) -> pd.DataFrame:
     import pandas as pd
 
@@ -630,11 +632,7 @@ def _run_sweep(
             todo.setdefault(run.key, []).append(run)
     keys = list(todo)
     jobs = [(todo[k][0].study.to_dict(), windows, keep_results) for k in keys]
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(runs), initial=len(records), unit="run", desc="sweep")
+    bar = progress_bar(len(runs), "sweep", "run", progress, initial=len(records))
     stream = _map_unordered(
         _execute, jobs, executor=executor, scheduler=scheduler, max_workers=max_workers
     )
@@ -650,12 +648,10 @@ def _run_sweep(
                 records[run.index] = {**record, "cached": False}
                 if on_result is not None:
                     on_result({**record, "index": run.index, "values": dict(run.values)})
-            if bar is not None:
-                bar.update(len(todo[key]))
+            bar.update(len(todo[key]))
     finally:
         stream.close()
-        if bar is not None:
-            bar.close()
+        bar.close()
     rows = []
     for run in runs:
         record = records[run.index]
@@ -681,6 +677,7 @@ def run_studies(
     executor: str = "process",
     scheduler: Any = None,
     max_workers: int | None = None,
+    progress: bool | None = None,
 ) -> list[Result]:
     """Run several studies side by side and return their Results, in order (nothing stored).
 
@@ -689,6 +686,7 @@ def run_studies(
         executor: ``"process"``, ``"dask"`` or ``"serial"``.
         scheduler: see :func:`run_sweep`.
         max_workers: worker processes; default the CPU count.
+        progress: a progress bar of the runs (see :func:`run_sweep`).
 
     Raises:
         SimulationDiverged: a run diverged.
@@ -698,11 +696,14 @@ def run_studies(
     stream = _map_unordered(
         _run_one, jobs, executor=executor, scheduler=scheduler, max_workers=max_workers
     )
+    bar = progress_bar(len(jobs), "runs", "run", progress)
     try:
         for i, result in stream:
             out[i] = result
+            bar.update(1)
     finally:
         stream.close()
+        bar.close()
     return [out[i] for i in range(len(studies))]
 
 
