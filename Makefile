@@ -1,35 +1,49 @@
 # The two quick-start commands: `make demo` (the paper reproduction) and `make test`.
-# Both create or reuse the virtual environment in .venv and install the package into it.
+# Both create or reuse the virtual environment in .venv and install the package into it: `demo`
+# with its core dependencies only, `test` with the dev tools too. They install with uv (put into
+# the environment by pip first, much faster than pip at resolving and unpacking), or with pip
+# where uv cannot be installed.
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.adaptive-ctrl-installed
+CORE := $(VENV)/.adaptive-ctrl-core
+DEV := $(VENV)/.adaptive-ctrl-dev
+# pip install SPEC, by uv when the environment has it.
+INSTALL = if $(BIN)/python -m uv --version >/dev/null 2>&1; then \
+	$(BIN)/python -m uv pip install --quiet --python $(BIN)/python; \
+	else $(BIN)/python -m pip install --quiet; fi
 
 .PHONY: demo test lint typecheck pytest bench clean-venv
 
-$(STAMP): pyproject.toml
-	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[dev]"
-	touch $(STAMP)
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet uv || echo "uv not installed: installing with pip"
 
-demo: $(STAMP)
+$(CORE): pyproject.toml | $(BIN)/python
+	$(INSTALL) -e .
+	touch $(CORE)
+
+$(DEV): pyproject.toml | $(BIN)/python
+	$(INSTALL) -e ".[dev]"
+	touch $(DEV) $(CORE)
+
+demo: $(CORE)
 	$(BIN)/adaptive-ctrl reproduce
 
 test: lint typecheck pytest
 
-lint: $(STAMP)
+lint: $(DEV)
 	$(BIN)/ruff check adaptive_ctrl tests benchmarks
 	$(BIN)/ruff format --check adaptive_ctrl tests benchmarks
 
-typecheck: $(STAMP)
+typecheck: $(DEV)
 	$(BIN)/mypy
 
-pytest: $(STAMP)
+pytest: $(DEV)
 	$(BIN)/adaptive-ctrl warmup
 	$(BIN)/python -m pytest
 
-bench: $(STAMP)
+bench: $(DEV)
 	for f in benchmarks/bench_*.py; do $(BIN)/python $$f || exit 1; done
 
 clean-venv:
