@@ -8,10 +8,10 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 CORE := $(VENV)/.adaptive-ctrl-core
 DEV := $(VENV)/.adaptive-ctrl-dev
-# pip install SPEC, by uv when the environment has it.
-INSTALL = if $(BIN)/python -m uv --version >/dev/null 2>&1; then \
-	$(BIN)/python -m uv pip install --quiet --python $(BIN)/python; \
-	else $(BIN)/python -m pip install --quiet; fi
+# $(call install,SPEC): pip install SPEC, by uv when the environment has it.
+install = if $(BIN)/python -m uv --version >/dev/null 2>&1; then \
+	$(BIN)/python -m uv pip install --quiet --python $(BIN)/python $(1); \
+	else $(BIN)/python -m pip install --quiet $(1); fi
 
 .PHONY: demo test lint typecheck pytest bench clean-venv
 
@@ -20,11 +20,11 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet uv || echo "uv not installed: installing with pip"
 
 $(CORE): pyproject.toml | $(BIN)/python
-	$(INSTALL) -e .
+	$(call install,-e .)
 	touch $(CORE)
 
 $(DEV): pyproject.toml | $(BIN)/python
-	$(INSTALL) -e ".[dev]"
+	$(call install,-e ".[dev]")
 	touch $(DEV) $(CORE)
 
 demo: $(CORE)

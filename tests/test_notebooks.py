@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 
@@ -55,3 +56,49 @@ def test_notebook_runs(path, monkeypatch):
     images = [out for out in outputs if "image/png" in out.get("data", {})]
     assert len(images) >= 2
     assert nb.cells[-1].outputs[0].text.strip() == sys.prefix  # the kernel runs in this venv
+
+
+def _requirement_names(specs: list[str]) -> set[str]:
+    return {
+        re.split(r"[<>=!~;\[ ]", spec, maxsplit=1)[0].lower().replace("_", "-") for spec in specs
+    }
+
+
+def test_the_notebooks_extra_installs_what_nbconvert_and_the_notebooks_need():
+    """`pip install -e ".[notebooks]"`: nbconvert, a kernel, and every library a notebook uses."""
+    import ast
+    import importlib.metadata
+    import json
+    import tomllib
+
+    project = tomllib.loads((NOTEBOOKS[0].parents[1] / "pyproject.toml").read_text())["project"]
+    extra = _requirement_names(project["optional-dependencies"]["notebooks"])
+    installed = _requirement_names(project["dependencies"]) | extra
+    assert {"nbconvert", "ipykernel"} <= extra
+    assert extra <= _requirement_names(project["optional-dependencies"]["dev"])
+    distributions = importlib.metadata.packages_distributions()
+    needed: dict[str, str] = {}
+    for path in NOTEBOOKS:
+        cells = json.loads(path.read_text())["cells"]
+        code = "\n".join("".join(c["source"]) for c in cells if c["cell_type"] == "code")
+        code = re.sub(r"^[%!].*$", "", code, flags=re.MULTILINE)  # IPython's magics
+        for node in ast.walk(ast.parse(code)):
+            if isinstance(node, ast.Import):
+                modules = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                modules = [node.module]
+            else:
+                continue
+            for module in modules:
+                top = module.split(".")[0]
+                if top not in sys.stdlib_module_names and top != "adaptive_ctrl":
+                    needed[top] = path.name
+        if "export_html" in code:  # the replay: the viewer extra's meshcat
+            needed["meshcat"] = path.name
+    assert {"mujoco", "numpy", "meshcat"} <= set(needed)
+    for module, notebook in needed.items():
+        # Pinocchio's wheel (pin) installs the module through a .pth file, unmapped.
+        names = _requirement_names(
+            distributions.get(module, [{"pinocchio": "pin"}.get(module, module)])
+        )
+        assert names & installed, f"{notebook} imports {module}, which no requirement installs"
