@@ -291,11 +291,15 @@ def _reproduce(args: argparse.Namespace) -> int:
 
     controller_a = studies["a"].build().controller
     figures["fig4_lyapunov"] = fig_lyapunov(lyapunov_terms(ra, controller_a), ra.t)
+    steps = len(figures) + 1 + (0 if args.no_replay else 2)
+    bar = progress_bar(steps, "writing", "output", args.progress, leave=False)
     for name, fig in figures.items():
         written.extend(save_figure(fig, out / name))
+        bar.update(1)
     # (a)'s figures from the exact-sensor run, compared byte for byte with the ones above.
     same_figures = _same_png(fig_torque_estimation_error(ra), fig_torque_estimation_error(ra_clean))
     same_figures &= _same_png(fig_tracking_errors(ra, rb), fig_tracking_errors(ra_clean, rb))
+    bar.update(1)
 
     t_end = float(ra.t[-1])
     windows = ((0.0, t_end), (0.5 * t_end, t_end))
@@ -327,6 +331,8 @@ def _reproduce(args: argparse.Namespace) -> int:
             )
             if path is not None:
                 written.append(path)
+            bar.update(1)
+    bar.close()
 
     blocks = comparison["windows"]
     whole, last = blocks[list(blocks)[0]], blocks[late]

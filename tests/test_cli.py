@@ -490,3 +490,15 @@ def test_progress_bars_show_on_a_terminal_and_not_in_ci_or_a_pipe(tmp_path, monk
         "forced": ["simulate", "writing:", "sweep:"],
         "refused": [],
     }
+
+
+def test_reproduce_shows_its_runs_and_what_it_writes_on_a_terminal(tmp_path, monkeypatch):
+    """Two bars: the four runs, then the figures and the check of (a) without noise."""
+    err = _Terminal()
+    monkeypatch.setattr(sys, "stderr", err)
+    monkeypatch.delenv("CI", raising=False)
+    argv = ["reproduce", "--out", str(tmp_path), "--duration", "0.2", "--workers", "1"]
+    assert main([*argv, "--no-replay"]) == 0
+    text = err.getvalue()
+    assert "runs: 100%" in text and "4/4" in text
+    assert "writing: 100%" in text and "5/5" in text
