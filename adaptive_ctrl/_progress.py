@@ -22,7 +22,15 @@ def wanted(progress: bool | None) -> bool:
 
 
 def progress_bar(total: int, desc: str, unit: str, progress: bool | None, **options: Any) -> Any:
-    """A tqdm bar on stderr (disabled unless :func:`wanted`); ``options`` go to tqdm."""
+    """A tqdm bar on stderr (disabled unless :func:`wanted`); ``options`` go to tqdm.
+
+    ``tqdm.auto`` (a widget in Jupyter) is imported only for a bar that shows: in a notebook
+    without ipywidgets, importing it warns on stderr.
+    """
+    if not wanted(progress):
+        from tqdm import tqdm as disabled
+
+        return disabled(total=total, disable=True)
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, desc=desc, unit=unit, disable=not wanted(progress), **options)
+    return tqdm(total=total, desc=desc, unit=unit, **options)
