@@ -1,12 +1,12 @@
 # The two quick-start commands: `make demo` (the paper reproduction) and `make test`.
 # Both create or reuse the virtual environment in .venv and install the package into it: `demo`
-# with its core dependencies only, `test` with the dev tools too. They install with uv (put into
+# with its core dependencies and the viewer (for the HTML replays) only, `test` with the dev tools. They install with uv (put into
 # the environment by pip first, much faster than pip at resolving and unpacking), or with pip
 # where uv cannot be installed.
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-CORE := $(VENV)/.adaptive-ctrl-core
+DEMO := $(VENV)/.adaptive-ctrl-demo
 DEV := $(VENV)/.adaptive-ctrl-dev
 # $(call install,SPEC): pip install SPEC, by uv when the environment has it.
 install = if $(BIN)/python -m uv --version >/dev/null 2>&1; then \
@@ -19,15 +19,15 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet uv || echo "uv not installed: installing with pip"
 
-$(CORE): pyproject.toml | $(BIN)/python
-	$(call install,-e .)
-	touch $(CORE)
+$(DEMO): pyproject.toml | $(BIN)/python
+	$(call install,-e ".[viewer]")
+	touch $(DEMO)
 
 $(DEV): pyproject.toml | $(BIN)/python
 	$(call install,-e ".[dev]")
-	touch $(DEV) $(CORE)
+	touch $(DEV) $(DEMO)
 
-demo: $(CORE)
+demo: $(DEMO)
 	$(BIN)/adaptive-ctrl reproduce
 
 test: lint typecheck pytest
