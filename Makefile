@@ -1,8 +1,8 @@
 # The two quick-start commands: `make demo` (the paper reproduction) and `make test`.
 # Both create or reuse the virtual environment in .venv and install the package into it: `demo`
-# with its core dependencies and the viewer (for the HTML replays) only, `test` with the dev tools. They install with uv (put into
-# the environment by pip first, much faster than pip at resolving and unpacking), or with pip
-# where uv cannot be installed.
+# with its core dependencies and the viewer (for the HTML replays) only, `test` with the dev
+# tools. They install with uv (put into the environment by pip first, much faster than pip at
+# resolving and unpacking), or with pip where uv cannot be installed.
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
