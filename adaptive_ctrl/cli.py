@@ -35,10 +35,11 @@ import re
 import sys
 import time
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ._progress import progress_bar
 from .exceptions import AdaptiveCtrlError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -302,6 +303,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         "a_clean": paper_study("a", noisy=False, **timing),
         "b_clean": paper_study("b", noisy=False, **timing),
     }
+    _warn_missed_events(*studies.values())
     workers = _workers(args.workers)
     print(
         f"Reproducing the paper's Section V: controllers (a) and (b), {args.duration:g} s at "
@@ -314,6 +316,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         list(studies.values()),
         executor="serial" if workers == 1 else "process",
         max_workers=workers,
+        progress=args.progress,
     )
     elapsed = time.perf_counter() - start
     results = dict(zip(studies, runs, strict=True))
@@ -335,11 +338,15 @@ def _reproduce(args: argparse.Namespace) -> int:
 
     controller_a = studies["a"].build().controller
     figures["fig4_lyapunov"] = fig_lyapunov(lyapunov_terms(ra, controller_a), ra.t)
+    steps = len(figures) + 1 + (0 if args.no_replay else 2)
+    bar = progress_bar(steps, "writing", "output", args.progress, leave=False)
     for name, fig in figures.items():
         written.extend(save_figure(fig, out / name))
+        bar.update(1)
     # (a)'s figures from the exact-sensor run, compared byte for byte with the ones above.
     same_figures = _same_png(fig_torque_estimation_error(ra), fig_torque_estimation_error(ra_clean))
     same_figures &= _same_png(fig_tracking_errors(ra, rb), fig_tracking_errors(ra_clean, rb))
+    bar.update(1)
 
     t_end = float(ra.t[-1])
     windows = ((0.0, t_end), (0.5 * t_end, t_end))
@@ -371,6 +378,8 @@ def _reproduce(args: argparse.Namespace) -> int:
             )
             if path is not None:
                 written.append(path)
+            bar.update(1)
+    bar.close()
 
     blocks = comparison["windows"]
     whole, last = blocks[list(blocks)[0]], blocks[late]
@@ -436,6 +445,12 @@ def _same_png(first: Any, second: Any) -> bool:
 
 
 # -- run ----------------------------------------------------------------------------------------
+def _warn_missed_events(*studies: Study) -> None:
+    """One warning line per event past the end of a run (a fault or payload that never comes)."""
+    for message in dict.fromkeys(m for study in studies for m in study.missed_events()):
+        print(f"adaptive-ctrl: warning: {message}", file=sys.stderr, flush=True)
+
+
 def _study_overrides(study: Study, args: argparse.Namespace) -> Study:
     changes = {
         key: getattr(args, key)
@@ -547,6 +562,7 @@ def _run(args: argparse.Namespace) -> int:
         written.append(write_atomic(out / "study.toml", study.to_toml()))
     except OSError as err:
         raise _write_failed(err, out, written, None, study, "") from err
+    _warn_missed_events(study)
     print(f"Running {study!r} ...", flush=True)
     start = time.perf_counter()
     try:
@@ -604,27 +620,43 @@ def _write_run(
     from .viz.plotting import fig_parameter_error, plot_result, save_figure
 
     outputs = study.outputs
-    if outputs.result:
-        written.append(result.save(out / "result.npz"))
     t_end = float(result.t[-1])
     metrics = {}
     for t0, t1 in study.metric_windows():
         window = (t0, min(t1, t_end))
         metrics[f"[{window[0]:g}, {window[1]:g}] s"] = summary_metrics(result, window)
     parameters = parameter_metrics(result)
-    if outputs.metrics:
+
+    def write_metrics() -> list[Path]:
         document = metrics if parameters is None else {**metrics, "parameters": parameters}
-        written.append(write_atomic(out / "metrics.json", json.dumps(document, indent=2) + "\n"))
         markdown = _metrics_markdown(study, metrics) + _parameters_markdown(parameters)
-        written.append(write_atomic(out / "metrics.md", markdown))
-    if outputs.figures:
-        written.extend(save_figure(plot_result(result, t_from=0.05), out / "overview"))
-        if parameters is not None:
-            written.extend(save_figure(fig_parameter_error(result), out / "parameters"))
-    if outputs.replay and not args.no_replay:
+        return [
+            write_atomic(out / "metrics.json", json.dumps(document, indent=2) + "\n"),
+            write_atomic(out / "metrics.md", markdown),
+        ]
+
+    def replay() -> list[Path]:
         path = _save_replay(result, out / "replay.html", study.name)
-        if path is not None:
-            written.append(path)
+        return [] if path is None else [path]
+
+    tasks: list[tuple[str, Callable[[], list[Path]]]] = []
+    if outputs.result:
+        tasks.append(("result.npz", lambda: [result.save(out / "result.npz")]))
+    if outputs.metrics:
+        tasks.append(("metrics", write_metrics))
+    if outputs.figures:
+        overview = out / "overview"
+        tasks.append(("overview", lambda: save_figure(plot_result(result, t_from=0.05), overview)))
+        if parameters is not None:
+            figure = out / "parameters"
+            tasks.append(("parameters", lambda: save_figure(fig_parameter_error(result), figure)))
+    if outputs.replay and not args.no_replay:
+        tasks.append(("replay.html", replay))
+    with progress_bar(len(tasks), "writing", "output", args.progress, leave=False) as bar:
+        for label, task in tasks:
+            bar.set_postfix_str(label, refresh=True)
+            written.extend(task())
+            bar.update(1)
     return metrics, parameters
 
 
@@ -670,6 +702,7 @@ def _margins(args: argparse.Namespace) -> int:
     from .studies.robustness import margins
 
     study = Study.from_toml(args.study)
+    _warn_missed_events(study)
     out = _out_dir(args.out if args.out else Path("results") / f"{study.name}_margins")
     steps = 3 if args.quick else 5
     print(f"Margins of {study!r} ({steps} bisection steps per axis) ...", flush=True)
@@ -680,7 +713,7 @@ def _margins(args: argparse.Namespace) -> int:
         workers=args.workers,
         executor=_executor(args),
         scheduler=args.scheduler,
-        progress=not args.no_progress,
+        progress=args.progress,
         security=args.scheduler_security,
     )
     written = report.write(out)
@@ -750,7 +783,7 @@ def _run_sweep_command(
             scheduler=args.scheduler,
             max_workers=args.workers,
             keep_results=args.keep_results,
-            progress=sys.stderr.isatty(),
+            progress=args.progress,
             security=args.scheduler_security,
         )
     except KeyboardInterrupt as err:
@@ -883,6 +916,7 @@ def _sweep_study(args: argparse.Namespace) -> int:
     out = _out_dir(args.out or Path("results") / f"{base.name}_sweep")
     windows = {f"w{i}": w for i, w in enumerate(base.metric_windows())}
     sweep = Sweep(base, _parse_vary(args.vary), seeds=args.seeds, windows=windows)
+    _warn_missed_events(*(run.study for run in sweep.runs()))
     df, written, _ = _run_sweep_command(sweep, out, args)
     columns = [c for c in df.columns if c.endswith("rms_e_q_norm") or c.endswith("chatter_total")]
     show = ["seed", *sweep.grid, "status", *columns]
@@ -942,6 +976,16 @@ def _add_sweep_options(p: argparse.ArgumentParser, *, keep_results: bool = True)
     )
     if keep_results:
         p.add_argument("--keep-results", action="store_true", help="store every run's Result too")
+    _add_progress_option(p)
+
+
+def _add_progress_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="progress bars on stderr (default: on a terminal, off in CI or when piped)",
+    )
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -970,6 +1014,7 @@ def _parser() -> argparse.ArgumentParser:
         help="processes (default: up to 4, and 1, in process, on 2 cores or fewer)",
     )
     rep.add_argument("--no-replay", action="store_true", help="skip the HTML replays")
+    _add_progress_option(rep)
     rep.set_defaults(func=_reproduce)
 
     run = sub.add_parser(
@@ -986,7 +1031,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, default=None, help="override the duration [s]")
     run.add_argument("--rate", type=float, default=None, help="override the control rate [Hz]")
     run.add_argument("--no-replay", action="store_true", help="skip the HTML replay")
-    run.add_argument("--progress", action="store_true", help="show a progress bar")
+    _add_progress_option(run)
     run.set_defaults(func=_run)
 
     sweep = sub.add_parser("sweep", help="run a grid of studies (resumable)")
@@ -1080,7 +1125,6 @@ def _parser() -> argparse.ArgumentParser:
     marg.add_argument(
         "--quick", action="store_true", help="3 bisection steps per axis instead of 5"
     )
-    marg.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_sweep_options(marg, keep_results=False)
     marg.set_defaults(func=_margins)
 

@@ -171,6 +171,44 @@ def _rescale_windows(d: dict[str, Any], old_duration: float) -> None:
         d["outputs"]["windows"] = [[float(t0) * scale, float(t1) * scale] for t0, t1 in windows]
 
 
+def _keep_time_scale(d: dict[str, Any], old: Study) -> None:
+    """Pin a random spline that spans the run to ``old``'s duration when ``d`` has another.
+
+    A random spline's waypoints are spread over its ``duration``, by default the run's: without
+    this, a shorter run would be a faster motion, not the start of the same one.
+    """
+    spec = old.trajectory
+    if spec.kind != "random_spline" or "duration" in spec.parameters:
+        return
+    if d.get("duration", old.duration) == old.duration:
+        return
+    trajectory = d.get("trajectory")
+    if isinstance(trajectory, dict) and trajectory.get("kind") == "random_spline":
+        parameters = trajectory.setdefault("parameters", {})
+        if isinstance(parameters, dict):
+            parameters.setdefault("duration", old.duration)
+
+
+def _urdf_path(value: str, study_file: Path, key: str) -> str:
+    """A URDF path of a study file, absolute: relative to the file's folder, else to the cwd."""
+    if not value.lower().endswith(".urdf") or Path(value).is_absolute():
+        return value
+    places = [study_file.parent / value, Path.cwd() / value]
+    for place in places:
+        if place.is_file():
+            return str(place.resolve())
+    beside, here = os.path.abspath(places[0]), places[1]
+    looked = (
+        f"'{beside}' (next to the study file, in the current folder)"
+        if os.path.normpath(beside) == os.path.normpath(here)
+        else f"'{beside}' (next to the study file) and '{here}' (the current folder)"
+    )
+    raise StudyError(
+        f"{study_file}: {key}: the URDF file {value!r} is not found; looked for {looked}. "
+        "Give a path relative to the study file, or an absolute one."
+    )
+
+
 class Study(StudyModel):
     """One run, described by values: robot, actuator, controller, trajectory, sensors, timing.
 
@@ -221,11 +259,13 @@ class Study(StudyModel):
     def from_toml(cls, path: str | os.PathLike[str]) -> Study:
         """Read a study file.
 
-        A relative URDF path in ``robot.source`` is taken relative to the file's folder.
+        A relative URDF path (``robot.source``, ``plant.urdf``) is looked up next to the file,
+        then in the current folder, and kept as the absolute path of the file found: the study
+        (and the ``study.toml`` that ``adaptive-ctrl run`` saves) then runs from any folder.
 
         Raises:
-            StudyError: the file cannot be read or parsed, or its content is invalid (the
-                message names the file and the key path).
+            StudyError: the file cannot be read or parsed, its content is invalid (the message
+                names the file and the key path), or a relative URDF path is in neither place.
         """
         path = Path(path)
         try:
@@ -247,13 +287,10 @@ class Study(StudyModel):
                 f"'{path}' holds no settings: a study file sets at least its robot "
                 "([robot] source = ...); see the files in studies/ for examples."
             )
-        robot = data.get("robot")
-        if isinstance(robot, dict) and isinstance(robot.get("source"), str):
-            source = robot["source"]
-            if source.endswith(".urdf") and not Path(source).is_absolute():
-                candidate = path.parent / source
-                if candidate.exists():
-                    robot["source"] = str(candidate)
+        for section, key in (("robot", "source"), ("plant", "urdf")):
+            table = data.get(section)
+            if isinstance(table, dict) and isinstance(table.get(key), str):
+                table[key] = _urdf_path(table[key], path, f"{section}.{key}")
         try:
             return cls.from_dict(data)
         except StudyError as err:
@@ -285,7 +322,10 @@ class Study(StudyModel):
 
         Missing tables on the way are created. A new ``duration`` rescales the metric windows
         ``outputs.windows`` by new / old duration (a window [1, 2] of a 2 s run becomes [0.5, 1]
-        of a 1 s run: the same part of the run), unless the values set the windows too. Setting
+        of a 1 s run: the same part of the run), unless the values set the windows too. It keeps
+        the reference's time scale: a random spline that spans the run (no
+        ``trajectory.parameters.duration``) keeps the old duration, so that a shorter run is the
+        start of the same motion and a longer one holds its last waypoint. Setting
         a sensor's ``noise_std`` drops its ``variance`` and the other way round (two spellings of
         one setting). The result is
         checked as :meth:`from_dict` does.
@@ -309,22 +349,48 @@ class Study(StudyModel):
                 node.pop(_SPELLINGS[parts[-1]], None)  # one setting, two spellings
         if not explicit_windows:
             _rescale_windows(d, self.duration)
+        _keep_time_scale(d, self)
         return Study.from_dict(d)
 
     def replace(self, **changes: Any) -> Study:
         """A copy with top-level fields replaced (``dataclasses.replace``), checked.
 
-        A new duration rescales the metric windows, as in :meth:`with_values`.
+        A new duration rescales the metric windows and keeps a random spline's time scale, as
+        in :meth:`with_values`.
         """
         d = {**self.to_dict(), **_thaw_sections(changes)}
         if "outputs" not in changes:
             _rescale_windows(d, self.duration)
+        _keep_time_scale(d, self)
         return Study.from_dict(d)
 
     @property
     def control_period(self) -> float:
         """T = 1 / rate [s]."""
         return 1.0 / self.rate
+
+    def missed_events(self) -> tuple[str, ...]:
+        """The events the study sets at or after the end of its run, which never happen.
+
+        One sentence per event, starting with its key path: a sensor's bias step
+        (``sensors.tau.bias_time``) or the plant's payload (``plant.payload.time``).
+        """
+        late = []
+        for name in ("q", "q_dot", "tau"):
+            channel = getattr(self.sensors, name)
+            if not channel or "bias_time" not in channel:
+                continue
+            step = np.asarray(channel.get("bias_step", 0.0), dtype=float)
+            if np.any(step != 0.0) and channel["bias_time"] >= self.duration:
+                late.append((f"sensors.{name}.bias_time", channel["bias_time"], "bias step"))
+        payload = getattr(self.plant, "payload", None)
+        if payload and payload.get("time", 0.0) >= self.duration:
+            late.append(("plant.payload.time", payload["time"], "payload"))
+        return tuple(
+            f"{key}: the {what} at {t:g} s is at or after the end of the run ({self.duration:g} "
+            "s), so it never happens; run longer or move it earlier."
+            for key, t, what in late
+        )
 
     def metric_windows(self) -> tuple[tuple[float, float], ...]:
         """The metric windows: ``outputs.windows`` or the whole run and its second half."""
@@ -521,7 +587,7 @@ class Study(StudyModel):
             )
 
     def run(
-        self, *, progress: bool | None = False, perturbation: Perturbation | None = None
+        self, *, progress: bool | None = None, perturbation: Perturbation | None = None
     ) -> Result:
         """Build and simulate the study; the Result's settings get ``study`` = :meth:`to_dict`.
 

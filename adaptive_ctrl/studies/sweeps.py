@@ -53,6 +53,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from .._progress import progress_bar
 from .._version import __version__
 from ..exceptions import (
     AdaptiveCtrlError,
@@ -818,7 +819,7 @@ def run_sweep(
     max_workers: int | None = None,
     keep_results: bool = False,
     on_result: Callable[[dict[str, Any]], None] | None = None,
-    progress: bool = False,
+    progress: bool | None = None,
     security: Any = None,
 ) -> pd.DataFrame:
     """Run the sweep's runs that are not in the store yet; return every run's metrics.
@@ -852,7 +853,8 @@ def run_sweep(
         on_result: called in this process with each newly stored record (a dict with ``index``,
             ``key``, ``values``, ``status``, ``metrics``, ...), after it is written; an exception
             raised there stops the sweep.
-        progress: show a tqdm progress bar.
+        progress: a tqdm progress bar of the runs on stderr: ``None`` (the default) shows one
+            when stderr is a terminal and the environment variable ``CI`` is unset.
         security: for a scheduler address: a ``distributed.security.Security``, or the path of
             a security file (:func:`load_security`); default Dask's configuration
             (``distributed.comm.tls.*``). A ``tls://`` address needs certificates from one or
@@ -902,7 +904,7 @@ def _run_sweep(
     max_workers: int | None,
     keep_results: bool,
     on_result: Callable[[dict[str, Any]], None] | None,
-    progress: bool,
+    progress: bool | None,
     security: Any,
 ) -> pd.DataFrame:
     import pandas as pd
@@ -949,11 +951,7 @@ def _run_sweep(
             )
     keys = list(todo)
     jobs = [(todo[k][0].study.to_dict(), windows, keep_results) for k in keys]
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(runs), initial=len(records), unit="run", desc="sweep")
+    bar = progress_bar(len(runs), "sweep", "run", progress, initial=len(records))
     stream = _map_unordered(
         _execute,
         jobs,
@@ -980,12 +978,10 @@ def _run_sweep(
                 records[run.index] = {**record, "cached": False}
                 if on_result is not None:
                     on_result({**record, "index": run.index, "values": dict(run.values)})
-            if bar is not None:
-                bar.update(len(todo[key]))
+            bar.update(len(todo[key]))
     finally:
         stream.close()
-        if bar is not None:
-            bar.close()
+        bar.close()
     rows = []
     for run in runs:
         record = records[run.index]
@@ -1012,6 +1008,7 @@ def run_studies(
     scheduler: Any = None,
     max_workers: int | None = None,
     security: Any = None,
+    progress: bool | None = None,
 ) -> list[Result]:
     """Run several studies side by side and return their Results, in order (nothing stored).
 
@@ -1021,6 +1018,7 @@ def run_studies(
         scheduler: see :func:`run_sweep`.
         max_workers: worker processes; default the CPU count.
         security: see :func:`run_sweep`.
+        progress: a progress bar of the runs (see :func:`run_sweep`).
 
     Raises:
         SimulationDiverged: a run diverged.
@@ -1036,11 +1034,14 @@ def run_studies(
         max_workers=max_workers,
         security=security,
     )
+    bar = progress_bar(len(jobs), "runs", "run", progress)
     try:
         for i, result in stream:
             out[i] = result
+            bar.update(1)
     finally:
         stream.close()
+        bar.close()
     return [out[i] for i in range(len(studies))]
 
 
@@ -1086,7 +1087,18 @@ def noise_sensitivity(
 
     Returns:
         The :class:`Sweep` (run it with :func:`run_sweep`).
+
+    Raises:
+        StudyError: a non-zero fault size with ``fault_time`` at or after ``duration`` (its runs
+            would be the fault-free ones).
     """
+    if fault_time >= duration and any(float(f) != 0.0 for f in fault_sizes):
+        raise StudyError(
+            f"fault_time: the fault at {fault_time:g} s is at or after the end of the run "
+            f"({duration:g} s), so it never happens and the fault rows would repeat the "
+            f"fault-free ones; give a fault time below {duration:g} s (--fault-time) or a "
+            "longer duration."
+        )
     base = paper_study("a", duration=duration, rate=rate).with_values(
         {
             "name": "noise_sensitivity",
@@ -1186,16 +1198,18 @@ def any_arm_sweep(
 ) -> Sweep:
     """Every arm against every controller of :data:`ANY_ARM_CONTROLLERS`.
 
-    The base is :func:`any_arm_study`; the windows are ``"all"`` and ``"late"`` = [duration / 2,
-    duration].
+    The base is :func:`any_arm_study` at its own duration (5 s), then set to ``duration``: the
+    reference keeps its time scale (a shorter run is the start of the same motion, a longer one
+    holds its end). The windows are ``"all"`` and ``"late"`` = [duration / 2, duration].
     """
     unknown = [c for c in controllers if c not in ANY_ARM_CONTROLLERS]
     if unknown:
         raise StudyError(
             f"controllers: unknown {unknown}; allowed values: {list(ANY_ARM_CONTROLLERS)}."
         )
+    base = any_arm_study(arms[0], rate=rate)  # the spline of the default run, and its pace
     return Sweep(
-        any_arm_study(arms[0], duration=duration, rate=rate),
+        base if duration == base.duration else base.with_values({"duration": duration}),
         {
             "robot.source": list(arms),
             "controller": [ANY_ARM_CONTROLLERS[c] for c in controllers],
