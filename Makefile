@@ -1,35 +1,49 @@
 # The two quick-start commands: `make demo` (the paper reproduction) and `make test`.
-# Both create or reuse the virtual environment in .venv and install the package into it.
+# Both create or reuse the virtual environment in .venv and install the package into it: `demo`
+# with its core dependencies and the viewer (for the HTML replays) only, `test` with the dev
+# tools. They install with uv (put into the environment by pip first, much faster than pip at
+# resolving and unpacking), or with pip where uv cannot be installed.
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.adaptive-ctrl-installed
+DEMO := $(VENV)/.adaptive-ctrl-demo
+DEV := $(VENV)/.adaptive-ctrl-dev
+# $(call install,SPEC): pip install SPEC, by uv when the environment has it.
+install = if $(BIN)/python -m uv --version >/dev/null 2>&1; then \
+	$(BIN)/python -m uv pip install --quiet --python $(BIN)/python $(1); \
+	else $(BIN)/python -m pip install --quiet $(1); fi
 
 .PHONY: demo test lint typecheck pytest bench clean-venv
 
-$(STAMP): pyproject.toml
-	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[dev]"
-	touch $(STAMP)
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet uv || echo "uv not installed: installing with pip"
 
-demo: $(STAMP)
+$(DEMO): pyproject.toml | $(BIN)/python
+	$(call install,-e ".[viewer]")
+	touch $(DEMO)
+
+$(DEV): pyproject.toml | $(BIN)/python
+	$(call install,-e ".[dev]")
+	touch $(DEV) $(DEMO)
+
+demo: $(DEMO)
 	$(BIN)/adaptive-ctrl reproduce
 
 test: lint typecheck pytest
 
-lint: $(STAMP)
+lint: $(DEV)
 	$(BIN)/ruff check adaptive_ctrl tests benchmarks
 	$(BIN)/ruff format --check adaptive_ctrl tests benchmarks
 
-typecheck: $(STAMP)
+typecheck: $(DEV)
 	$(BIN)/mypy
 
-pytest: $(STAMP)
+pytest: $(DEV)
 	$(BIN)/adaptive-ctrl warmup
 	$(BIN)/python -m pytest
 
-bench: $(STAMP)
+bench: $(DEV)
 	for f in benchmarks/bench_*.py; do $(BIN)/python $$f || exit 1; done
 
 clean-venv:

@@ -5,8 +5,10 @@ from __future__ import annotations
 import contextlib
 import errno
 import html
+import io
 import json
 import re
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -15,6 +17,7 @@ import numpy as np
 import pytest
 
 from adaptive_ctrl.cli import main
+from adaptive_ctrl.exceptions import StudyError
 from adaptive_ctrl.sim.results import Result
 from adaptive_ctrl.studies import Study, paper_study
 
@@ -167,6 +170,13 @@ def test_a_study_name_never_writes_outside_results(tmp_path, monkeypatch, capsys
     assert sorted(p.name for p in work.iterdir()) == ["study.toml"]
 
 
+def _without_warnings(err: str) -> str:
+    """Standard error less the warnings (the tiny study's fault at 3 s is after its end)."""
+    return "".join(
+        line for line in err.splitlines(True) if not line.startswith("adaptive-ctrl: warning:")
+    )
+
+
 def _full_disk(monkeypatch, full: list[Path]) -> None:
     """Every write into the folders of ``full`` (but a study.toml) fails: No space left."""
     from adaptive_ctrl import _files
@@ -190,7 +200,7 @@ def test_a_full_disk_keeps_the_computed_run_elsewhere(tmp_path, monkeypatch, cap
     monkeypatch.setattr(tempfile, "tempdir", str(spare))
     _full_disk(monkeypatch, [out])
     assert main(["run", str(path), "--out", str(out), "--no-replay"]) == 2
-    err = capsys.readouterr().err
+    err = _without_warnings(capsys.readouterr().err)
     assert err.count("\n") == 1 and err.startswith("adaptive-ctrl: error: cannot write into ")
     assert "(No space left on device); the computed run is saved to '" in err
     assert err.endswith(" Written before the error: study.toml.\n")
@@ -209,7 +219,7 @@ def test_a_full_disk_everywhere_says_the_run_is_lost(tmp_path, monkeypatch, caps
     monkeypatch.setattr(tempfile, "tempdir", str(spare))
     _full_disk(monkeypatch, [out, spare])
     assert main(["run", str(path), "--out", str(out), "--no-replay"]) == 2
-    err = capsys.readouterr().err
+    err = _without_warnings(capsys.readouterr().err)
     assert err.count("\n") == 1
     assert "the computed run (201 samples) is lost: it cannot be saved in '" in err
     assert "either (No space left on device). Written before the error: study.toml." in err
@@ -243,14 +253,14 @@ def test_a_full_disk_under_any_command_is_one_line(tmp_path, monkeypatch, capsys
     argv = ["sweep", "study", str(path), "--vary", "seed=0", "--out", str(tmp_path / "out"),
             "--executor", "serial"]  # fmt: skip
     assert main(argv) == 2
-    err = capsys.readouterr().err
+    err = _without_warnings(capsys.readouterr().err)
     assert err == (
         "adaptive-ctrl: error: the disk is full (No space left on device); the files written "
         "before stay as they are, and no file was left half-written.\n"
     )
     out = tmp_path / "heavy.urdf"
     assert main(["modify-urdf", "paper_2dof", "--mass-scale", "1.2", "--out", str(out)]) == 2
-    err = capsys.readouterr().err
+    err = _without_warnings(capsys.readouterr().err)
     assert err.count("\n") == 1 and f"cannot write '{out}'" in err and not out.exists()
 
 
@@ -572,3 +582,140 @@ def test_schema_prints_a_json_schema_that_every_shipped_study_file_meets(capsys)
         {**base, "seed": 1.5},
     ):
         assert list(validator.iter_errors(bad)), bad
+
+
+def _keywords(node, names=False):
+    """Every keyword of a JSON Schema (the keys of properties and $defs are names, skipped)."""
+    if isinstance(node, list):
+        return {k for v in node for k in _keywords(v)}
+    if not isinstance(node, dict):
+        return set()
+    if names:
+        return {k for v in node.values() for k in _keywords(v)}
+    found = set(node)
+    for key, value in node.items():
+        found |= _keywords(value, names=key in ("properties", "$defs"))
+    return found
+
+
+def test_the_schema_bounds_values_with_json_schemas_own_keywords(capsys):
+    """Bounds are minimum/exclusiveMinimum/..., so a checker refuses duration = -5 or rate = 0."""
+    import tomllib
+
+    import jsonschema
+
+    assert main(["schema"]) == 0
+    schema = json.loads(capsys.readouterr().out)
+    keywords = _keywords(schema)
+    assert not keywords & {"gt", "ge", "lt", "le"}
+    assert {"exclusiveMinimum", "minimum", "exclusiveMaximum"} <= keywords
+    validator = jsonschema.Draft202012Validator(schema)
+    base = tomllib.loads((ROOT / "studies" / "paper_a.toml").read_text())
+    assert not list(validator.iter_errors(base))
+    for key, value in (("duration", -5.0), ("rate", 0.0), ("seed", -1), ("substeps", 0)):
+        bad = {**base, key: value}
+        with pytest.raises(StudyError):
+            Study.from_dict(bad)
+        errors = list(validator.iter_errors(bad))
+        assert [list(e.path) for e in errors] == [[key]], (key, errors)
+    noisy = {**base, "sensors": {"tau": {"variance": -0.05}}}
+    assert list(validator.iter_errors(noisy))
+
+
+def test_a_saved_study_reruns_from_any_folder(tmp_path, monkeypatch, capsys):
+    """`run` saves URDF paths (robot.source, plant.urdf) absolute; the copy runs elsewhere."""
+    from adaptive_ctrl.model import modified_urdf
+
+    project, elsewhere = tmp_path / "project", tmp_path / "elsewhere"
+    project.mkdir()
+    elsewhere.mkdir()
+    modified_urdf("paper_2dof", mass_scale=1.2, out=project / "heavy.urdf")
+    study = paper_study("a", duration=0.05).with_values(
+        {"robot.source": "heavy.urdf", "plant.urdf": "heavy.urdf", "outputs.replay": False}
+    )
+    (project / "study.toml").write_text(study.to_toml())
+    monkeypatch.chdir(project)
+    assert main(["run", "study.toml", "--out", "out"]) == 0
+    saved = Study.from_toml(project / "out" / "study.toml")
+    assert saved.robot.source == saved.plant.urdf == str((project / "heavy.urdf").resolve())
+    monkeypatch.chdir(elsewhere)
+    assert main(["run", str(project / "out" / "study.toml"), "--out", "again"]) == 0
+    first = Result.load(project / "out" / "result.npz")
+    again = Result.load(elsewhere / "again" / "result.npz")
+    np.testing.assert_array_equal(first.q, again.q)
+    capsys.readouterr()
+    (tmp_path / "lost.toml").write_text(study.to_toml())
+    assert main(["run", "../lost.toml", "--out", "lost"]) == 2
+    err = capsys.readouterr().err
+    assert "robot.source: the URDF file 'heavy.urdf' is not found" in err
+    assert f"'{elsewhere.parent / 'heavy.urdf'}' (next to the study file)" in err
+    assert f"'{elsewhere / 'heavy.urdf'}' (the current folder)" in err
+
+
+def test_run_warns_of_a_fault_that_a_shorter_run_never_reaches(tmp_path, capsys):
+    """`run --duration 0.3` of the paper's study names the fault at 3 s that never happens."""
+    out = tmp_path / "out"
+    argv = ["run", str(ROOT / "studies" / "paper_a.toml"), "--out", str(out), "--no-replay"]
+    assert main([*argv, "--duration", "0.3"]) == 0
+    err = capsys.readouterr().err
+    assert (
+        "adaptive-ctrl: warning: sensors.tau.bias_time: the bias step at 3 s is at or after the "
+        "end of the run (0.3 s), so it never happens" in err
+    )
+    assert main([*argv, "--duration", "3.2"]) == 0
+    assert "warning" not in capsys.readouterr().err
+    argv = ["sweep", "noise", "--duration", "2", "--out", str(tmp_path / "noise")]
+    assert main(argv) == 2
+    assert "fault_time: the fault at 3 s is at or after the end of the run (2 s)" in (
+        capsys.readouterr().err
+    )
+
+
+class _Terminal(io.StringIO):
+    """A stderr that says it is a terminal, and keeps what is written to it."""
+
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_bars_show_on_a_terminal_and_not_in_ci_or_a_pipe(tmp_path, monkeypatch):
+    """The default: bars on a terminal; none when piped or with CI set; the flags force them."""
+    path = _study_file(tmp_path, name="tiny", **{"outputs.replay": False})
+    shown = {}
+    for label, terminal, ci, flag in (
+        ("terminal", True, None, []),
+        ("ci", True, "true", []),
+        ("pipe", False, None, []),
+        ("forced", False, "true", ["--progress"]),
+        ("refused", True, None, ["--no-progress"]),
+    ):
+        err = _Terminal() if terminal else io.StringIO()
+        monkeypatch.setattr(sys, "stderr", err)
+        if ci is None:
+            monkeypatch.delenv("CI", raising=False)
+        else:
+            monkeypatch.setenv("CI", ci)
+        assert main(["run", str(path), "--out", str(tmp_path / label), *flag]) == 0
+        sweep = ["sweep", "study", str(path), "--vary", "seed=0,1", "--executor", "serial"]
+        assert main([*sweep, "--out", str(tmp_path / f"{label}_sweep"), *flag]) == 0
+        text = err.getvalue()
+        shown[label] = [bar for bar in ("simulate", "writing:", "sweep:") if bar in text]
+    assert shown == {
+        "terminal": ["simulate", "writing:", "sweep:"],
+        "ci": [],
+        "pipe": [],
+        "forced": ["simulate", "writing:", "sweep:"],
+        "refused": [],
+    }
+
+
+def test_reproduce_shows_its_runs_and_what_it_writes_on_a_terminal(tmp_path, monkeypatch):
+    """Two bars: the four runs, then the figures and the check of (a) without noise."""
+    err = _Terminal()
+    monkeypatch.setattr(sys, "stderr", err)
+    monkeypatch.delenv("CI", raising=False)
+    argv = ["reproduce", "--out", str(tmp_path), "--duration", "0.2", "--workers", "1"]
+    assert main([*argv, "--no-replay"]) == 0
+    text = err.getvalue()
+    assert "runs: 100%" in text and "4/4" in text
+    assert "writing: 100%" in text and "5/5" in text
