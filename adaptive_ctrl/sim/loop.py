@@ -41,6 +41,7 @@ from __future__ import annotations
 import math
 import numbers
 import os
+import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from time import perf_counter
@@ -85,6 +86,8 @@ _PROGRAMMING_ERRORS: tuple[type[BaseException], ...] = (
     NotImplementedError,
     ImportError,
 )
+#: The largest float: the bound of a joint without a limit in :func:`_bounds`.
+_LARGEST = sys.float_info.max
 _UNITS = {"q": "rad", "q_dot": "rad/s", "tau": "N m", "u": "(unit of u)"}
 
 
@@ -257,6 +260,9 @@ class ControlLoop:
         self._q_dot_window = self.limits.get("q_dot")
         self._tau_window = self.limits.get("tau")
         self._u_window = self.limits.get("u")
+        self._q_bounds = _bounds(self._q_window, n)
+        self._q_dot_bounds = _bounds(self._q_dot_window, n)
+        self._tau_bounds = _bounds(self._tau_window, n)
         if self.preallocate:
             _check_memory(self.max_samples, n, controller)
         #: Why the watchdog of :meth:`safe_step` tripped (``None`` while it has not).
@@ -316,8 +322,8 @@ class ControlLoop:
             )
         n = self.n
         t = self._check_time(t)
-        q = _reading(q, "q", n, self._q_window)
-        q_dot = _reading(q_dot, "q_dot", n, self._q_dot_window)
+        q = _reading(q, "q", n, self._q_window, self._q_bounds)
+        q_dot = _reading(q_dot, "q_dot", n, self._q_dot_window, self._q_dot_bounds)
         k = self._k
         if k == 0:
             self._first_call(tau)
@@ -327,7 +333,7 @@ class ControlLoop:
                     "tau was not given at the first call, so the loop logs no torque channel: "
                     "pass tau at every call or at none."
                 )
-            tau = _reading(tau, "tau", n, self._tau_window)
+            tau = _reading(tau, "tau", n, self._tau_window, self._tau_bounds)
         elif self._with_torque:
             raise SensorError(
                 f"tau is missing at t = {t:.6g} s, but it was given at the first call"
@@ -637,27 +643,58 @@ def _positive(value: Any, name: str, unit: str) -> float:
     return value
 
 
+def _bounds(
+    window: tuple[np.ndarray, np.ndarray, str] | None, n: int
+) -> tuple[list[float], list[float]]:
+    """A window's bounds as Python lists, +-inf replaced by the largest float.
+
+    One comparison per entry, ``low <= v <= high``, then refuses a reading beyond the window and
+    a non-finite one alike (NaN compares false, +-inf lies beyond the largest float), which for a
+    handful of joints costs less than numpy's calls.
+    """
+    if window is None:
+        return [-_LARGEST] * n, [_LARGEST] * n
+    low, high, _ = window
+    return (
+        np.clip(low, -_LARGEST, _LARGEST).tolist(),
+        np.clip(high, -_LARGEST, _LARGEST).tolist(),
+    )
+
+
 def _reading(
-    value: Any, name: str, n: int, window: tuple[np.ndarray, np.ndarray, str] | None
+    value: Any,
+    name: str,
+    n: int,
+    window: tuple[np.ndarray, np.ndarray, str] | None,
+    bounds: tuple[list[float], list[float]],
 ) -> np.ndarray:
-    """A measured vector as a new float array (n,), refused unless finite and within window."""
+    """A measured vector as a new float array (n,), refused unless finite and within window.
+
+    ``bounds`` is :func:`_bounds` of ``window``: the one check of the common case.
+    """
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
         raise ShapeError(f"{name} must be an array of {n} numbers; got {value!r}.") from None
     if arr.shape != (n,):
         raise ShapeError(f"{name} has shape {arr.shape}; expected ({n},), one entry per joint.")
+    low, high = bounds
+    for v, lo, hi in zip(arr.tolist(), low, high, strict=True):
+        if not lo <= v <= hi:
+            break
+    else:
+        return arr
     if not np.isfinite(arr).all():
         bad = [int(i) for i in np.flatnonzero(~np.isfinite(arr))]
         raise SensorError(
             f"{name} has non-finite entries at joints {bad}: {arr}; every reading must be "
             "finite (a sensor fault? hold the robot, or skip the sample)."
         )
-    if window is not None:
-        message = _beyond(arr, name, window)
-        if message is not None:
-            raise SensorError(f"{message}: a sensor fault? hold the robot.")
-    return arr
+    # Finite and outside the bounds: beyond the window (which then exists).
+    message = None if window is None else _beyond(arr, name, window)
+    raise SensorError(
+        f"{message or f'{name} = {arr} is beyond its limit'}: a sensor fault? hold the robot."
+    )
 
 
 def _beyond(arr: np.ndarray, name: str, window: tuple[np.ndarray, np.ndarray, str]) -> str | None:
