@@ -588,7 +588,7 @@ def margins(
             positive number, an unknown executor, or ``workers`` < 1.
         SimulationDiverged: the nominal run (the study as given) diverged.
     """
-    from .sweeps import _check_executor, _check_scheduler, _check_workers, _map_unordered
+    from .sweeps import _check_executor, _check_scheduler, _check_workers, _map_in_order
 
     _check_executor(executor)
     _check_workers(workers)
@@ -618,24 +618,15 @@ def margins(
         (study_dict, "corner", {"label": label, "perturbation": p.to_dict()}, window, bound, 0)
         for label, p in corners
     ]
-    done: dict[int, dict[str, Any]] = {}
-    bar = progress_bar(len(jobs), "margins", "task", progress)
-    stream = _map_unordered(
+    records = _map_in_order(
         _task,
         jobs,
+        progress_bar(len(jobs), "margins", "task", progress),
         executor=executor,
         scheduler=scheduler,
         max_workers=workers,
         security=security,
     )
-    try:
-        for i, record in stream:
-            done[i] = record
-            bar.update(1)
-    finally:
-        stream.close()
-        bar.close()
-    records = [done[i] for i in range(len(jobs))]
     axis_records, corner_records = records[: len(axes)], records[len(axes) :]
     linear_nominal = None
     if linear:

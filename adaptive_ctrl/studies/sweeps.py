@@ -385,6 +385,32 @@ def _map_unordered(
     yield from _map_dask(fn, jobs, scheduler=scheduler, max_workers=max_workers, security=security)
 
 
+def _map_in_order(
+    fn: Callable[..., Any],
+    jobs: Sequence[tuple[Any, ...]],
+    bar: Any,
+    *,
+    executor: str,
+    scheduler: Any,
+    max_workers: int | None,
+    security: Any = None,
+) -> list[Any]:
+    """[fn(*job) for job in jobs], run by :func:`_map_unordered`, ticking ``bar`` per job."""
+    done: dict[int, Any] = {}
+    stream = _map_unordered(
+        fn, jobs, executor=executor, scheduler=scheduler, max_workers=max_workers,
+        security=security,
+    )  # fmt: skip
+    try:
+        for i, value in stream:
+            done[i] = value
+            bar.update(1)
+    finally:
+        stream.close()
+        bar.close()
+    return [done[i] for i in range(len(jobs))]
+
+
 #: How often [s] a worker checks that the sweep that started it is still alive.
 _PARENT_POLL = 0.5
 
@@ -1025,24 +1051,15 @@ def run_studies(
     """
     _check_scheduler(executor, scheduler, security)
     jobs = [(s.to_dict(),) for s in studies]
-    out: dict[int, Result] = {}
-    stream = _map_unordered(
+    return _map_in_order(
         _run_one,
         jobs,
+        progress_bar(len(jobs), "runs", "run", progress),
         executor=executor,
         scheduler=scheduler,
         max_workers=max_workers,
         security=security,
     )
-    bar = progress_bar(len(jobs), "runs", "run", progress)
-    try:
-        for i, result in stream:
-            out[i] = result
-            bar.update(1)
-    finally:
-        stream.close()
-        bar.close()
-    return [out[i] for i in range(len(studies))]
 
 
 def _run_one(study_dict: dict[str, Any]) -> Result:
