@@ -229,30 +229,31 @@ def test_controller_a_identifies_the_masses_on_an_exciting_trajectory() -> None:
 
 @pytest.mark.slow
 def test_controller_a_identifies_five_panda_masses_on_an_exciting_trajectory() -> None:
-    """studies/identify_panda.toml: the masses of links 3-7 within 1 % of the URDF's after 10 s.
+    """studies/identify_panda.toml, digital at 1 kHz: the masses of links 3-7 within 2 %.
 
-    The bound is justified by what the loop is: continuous time, exact measurements, and a model
-    that is exact but for the five adapted masses (gyroscopic term on, no friction in the plant),
-    so that under persistent excitation theory has theta_hat -> theta and the only error left at
-    10 s is the transient. Measured: 0.34, 0.20, 0.21, 0.17 and 0.04 % at 10 s, from 0.42 %
-    at most at 5 s, so the bound leaves a factor of 3 and is 30 times below the start. It fails
-    on the known ways to get this wrong: without the gyroscopic term the estimates settle 3 % off
-    (links 3 and 4), and with the rule's default c1 = 1 1/s link 5 is 18 % off at 10 s.
+    The loop is the robot's: 1 kHz, the trapezoidal step (docs/theory.md, section 12), exact
+    measurements, a model exact but for the five adapted masses (gyroscopic term on, no friction
+    in the plant). Measured at 10 s: 1.52, 0.74, 0.81, 0.47 and 0.66 % (in continuous time 0.34 %
+    at most: the digital loop settles on a point of the order of T^2 away). The same run with
+    the semi-implicit step ends 6.6 % off (link 5) and must be at least 3 times worse, which
+    is the bias this step removes. It fails on the known ways to get this wrong: without the
+    gyroscopic term the estimates settle 3 % off (links 3 and 4), and with the rule's default
+    c1 = 1 1/s link 5 is 18 % off at 10 s.
     """
     from pathlib import Path
 
     path = Path(__file__).resolve().parents[1] / "studies" / "identify_panda.toml"
-    result = ac.Study.from_toml(path).run()
-    metrics = parameter_metrics(result)
-    assert metrics is not None
-    errors = {k: v["relative_error"] for k, v in metrics["parameters"].items()}
-    assert len(errors) == 5
-    assert max(errors.values()) < 0.01, errors
-    # Still converging, not settled on a biased point: the error norm shrinks over the second half.
-    truth = np.array(list(result.settings["theta_true"].values()))
-    relative = np.abs(result.signals["theta_hat"] / truth - 1.0)
-    half = np.searchsorted(result.t, 5.0)
-    assert np.linalg.norm(relative[-1]) < np.linalg.norm(relative[half])
+    study = ac.Study.from_toml(path)
+    worst = {}
+    for step in ("trapezoidal", "semi-implicit"):
+        result = study.with_values({"controller.options.discretization": step}).run()
+        metrics = parameter_metrics(result)
+        assert metrics is not None
+        errors = {k: v["relative_error"] for k, v in metrics["parameters"].items()}
+        assert len(errors) == 5
+        worst[step] = max(errors.values())
+    assert worst["trapezoidal"] < 0.02, worst
+    assert worst["semi-implicit"] > 3 * worst["trapezoidal"], worst
 
 
 def test_a_fourier_study_takes_parameter_names_and_refuses_unknown_ones() -> None:

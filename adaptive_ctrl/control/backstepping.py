@@ -71,6 +71,7 @@ __all__ = [
 
 _OBSERVERS = ("range", "paper")
 _FRICTION = ("nominal", "adapt", "none")
+_DISCRETIZATIONS = ("semi-implicit", "trapezoidal", "euler")
 
 
 def _cholesky(gram: np.ndarray) -> tuple[np.ndarray, bool]:  # (factor, lower), for cho_solve
@@ -176,7 +177,7 @@ class _BacksteppingBase(Controller):
         _check_choice("observer", observer, _OBSERVERS)
         _check_choice("friction", friction, _FRICTION)
         _check_choice("rho_velocity", rho_velocity, ("observer", "measured"))
-        _check_choice("discretization", discretization, ("semi-implicit", "euler"))
+        _check_choice("discretization", discretization, _DISCRETIZATIONS)
         _check_choice("kernel", kernel, ("auto", "numba", "numpy"))
         _check_choice("adaptation", adaptation, _ADAPTATIONS)
         self.model = model
@@ -232,9 +233,16 @@ class _BacksteppingBase(Controller):
             raise GainError(f"gyroscopic must be True, False or None (auto); got {gyroscopic!r}.")
         self.gyroscopic = bool(gyroscopic)
         self.discretization = discretization
+        self._trapezoid: dict[str, Any] | None = None  # the last stage of the trapezoidal step
         self._A = np.asarray(actuator.A, dtype=float)
         self._layout = self._state_layout()
         self._setup_adaptation(adaptation, physical, natural_gain)
+        if discretization == "trapezoidal" and (adaptation == "natural" or self.adapt_actuator):
+            raise GainError(
+                "discretization='trapezoidal' steps the gradient law (20) and a known actuator; "
+                f"with {'adaptation=natural' if adaptation == 'natural' else 'adapt_actuator'} "
+                "use discretization='semi-implicit'."
+            )
         self.kernel = self._resolve_kernel(kernel)
         self._compiled: CompiledStep | None = None
         self.signal_row: np.ndarray | None = None
@@ -447,6 +455,8 @@ class _BacksteppingBase(Controller):
         M_hat v_hat + dt (...) (range form: (M_q + dt J^T K_o2 J) w_next = M_q w + dt (...)),
         whose increment is also the v_hat_dot used in (20) and in tau_d_dot.
         """
+        if self.discretization == "trapezoidal":
+            return self._trapezoidal_step(t, meas, ref, dt)
         # The natural law steps from the estimate before the update; the others need no copy.
         theta_before = (
             self.state[self._theta_slice].copy() if self.adaptation == "natural" else None
@@ -471,6 +481,103 @@ class _BacksteppingBase(Controller):
         self, t: float, x_c: np.ndarray, meas: Measurement, ref: Reference, dt: float | None
     ) -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError
+
+    # -- the trapezoidal step (docs/theory.md, section 12) --------------------------------------
+    def _trapezoidal_step(
+        self, t: float, meas: Measurement, ref: Reference, dt: float
+    ) -> np.ndarray:
+        """Finish the step over [t - dt, t] with the sample at t, then start the next one.
+
+        The state held between samples is a predictor. At the sample t the trapezoidal
+        corrector over the last period uses the derivative at both ends: at t - dt (stored) and
+        at the predictor with the measurement taken at t and the input that was held. The
+        observer's stiff term K_o2 (and the friction's slope) is Crank-Nicolson; the predictor
+        steps it by backward Euler. u is then computed at the corrected state.
+        """
+        prev = self._trapezoid
+        x = self.state
+        if (
+            prev is not None
+            and prev["dt"] == dt
+            and abs(t - prev["t"] - dt) <= 1e-9 * dt
+            and np.array_equal(x, prev["x_pred"])
+        ):
+            u_eval, f_pred = self.evaluate(t, x, meas, ref)
+            f_pred = f_pred.copy()
+            if self._has_torque_observer:
+                # (18) over the last period integrated the input that was held, not this one.
+                sl = self._layout["tau_hat"]
+                act = self.actuator
+                f_pred[sl] += act.tau_dot(x[sl], prev["u"], meas.q, meas.q_dot, t) - act.tau_dot(
+                    x[sl], act.saturate(u_eval), meas.q, meas.q_dot, t
+                )
+            M, L_op = self._observer_operator(x, meas)
+            ob = self._observer_slice
+            x_new = prev["x"] + 0.5 * dt * (prev["f"] + f_pred)
+            # M x_dot = r + K v - L x with its end point implicit in L x:
+            # (M + dt/2 L) x_new = M x_old + dt/2 (M (f_old + f_pred) + L x_pred).
+            x_new[ob] = np.linalg.solve(
+                M + 0.5 * dt * L_op,
+                M @ x_new[ob] + 0.5 * dt * (L_op @ x[ob]),
+            )
+            self.state = x_new
+            self._keep_physical(t, None, dt)
+            self._clip_friction()
+        else:
+            M, L_op = self._observer_operator(x, meas)
+        x = self.state
+        u, f = self.evaluate(t, x, meas, ref)
+        ob = self._observer_slice
+        x_pred = x + dt * f
+        # The predictor: backward Euler in L x, (M + dt L) x_pred = M (x + dt f) + dt L x.
+        x_pred[ob] = np.linalg.solve(M + dt * L_op, M @ x_pred[ob] + dt * (L_op @ x[ob]))
+        self._trapezoid = {
+            "t": t,
+            "dt": dt,
+            "x": x.copy(),
+            "f": f.copy(),
+            "u": self.actuator.saturate(u),
+        }
+        self.state = x_pred
+        self._keep_physical(t, None, dt)
+        self._clip_friction()
+        self._trapezoid["x_pred"] = self.state.copy()
+        return u
+
+    @property
+    def _observer_slice(self) -> slice:
+        return self._layout["w" if self.observer == "range" else "v_hat"]
+
+    def _observer_operator(
+        self, x_c: np.ndarray, meas: Measurement
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(M, L) of the observer's form M x_dot = r + K v - L x at this state.
+
+        Range form: M = J^T M_hat J, K = J^T K_o2 J, L = K + diag(F_hat'(w)), v = q_dot. Paper
+        form: M = M_hat, K = K_o2, L = K + J+^T diag(F_hat'(J+ v_hat)) J+, v = J q_dot.
+        """
+        model, lay = self.model, self._layout
+        theta = self.theta_nominal.copy()
+        theta[self.adapted_index] = x_c[lay["theta_hat"]]
+        friction = self.friction_nominal
+        if self.friction_mode == "adapt":
+            friction = friction.with_parameters(x_c[lay["theta_f_hat"]])
+        J = model.kinematics(meas.q, meas.q_dot)[0]
+        M_hat = model.inertia(theta)
+        K_o2 = self.g.K_o2
+        if self.observer == "range":
+            w = x_c[lay["w"]]
+            K = J.T @ K_o2 @ J
+            return M_hat.congruence(J), K + np.diag(friction.slope(w))
+        J_plus = np.linalg.solve(J.T @ J, J.T)
+        slope = friction.slope(J_plus @ x_c[lay["v_hat"]])
+        K = np.asarray(K_o2, dtype=float)
+        return M_hat.dense(), K + J_plus.T @ (slope[:, None] * J_plus)
+
+    def _clip_friction(self) -> None:
+        if self.friction_mode == "adapt":
+            friction = self.state[self._layout["theta_f_hat"]]
+            np.maximum(friction, 0.0, out=friction)  # the projection of the friction estimates
 
     # -- the adaptation law ---------------------------------------------------------------------
     def _theta_rate(
@@ -825,8 +932,12 @@ class ObserverBacksteppingController(_BacksteppingBase):
             bodies have the joint axis as a principal axis, such as the paper's), where
             leaving it out changes nothing. The paper's model omits it; without it the model of
             a 3-D arm is wrong, and adapted parameters absorb the missing torque.
-        discretization: ``"semi-implicit"`` (stable at 1 kHz) or ``"euler"`` (forward Euler, for
-            comparison: it diverges at 1 kHz on the paper's example).
+        discretization: the digital step (docs/theory.md, section 12). ``"semi-implicit"``
+            (the default: one evaluation per period, stable at 1 kHz, its estimates biased by
+            O(T)), ``"trapezoidal"`` (two evaluations per period: the trapezoidal rule over
+            each period with the samples at both ends, Crank-Nicolson in the observer's stiff
+            term; its estimates converge near the continuous-time ones) or ``"euler"`` (forward
+            Euler, for comparison: it diverges at 1 kHz on the paper's example).
         adapt_actuator: adapt the actuator parameters theta_a (D_hat, h_hat) by (21). The
             adaptation needs the torque error tau - tau_hat, so this option reads a torque
             sensor (``needs_torque`` becomes true) and needs ``gains.Gamma2``. Off by default:

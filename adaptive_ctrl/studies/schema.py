@@ -872,7 +872,7 @@ class BacksteppingOptions(Table):
     friction: Literal["nominal", "adapt", "none"] | None = None
     rho_velocity: Literal["observer", "measured"] | None = None
     gyroscopic: Bool | None = None
-    discretization: Literal["semi-implicit", "euler"] | None = None
+    discretization: Literal["semi-implicit", "trapezoidal", "euler"] | None = None
     adaptation: Literal["projected", "gradient", "natural"] | None = None
     natural_gain: Positive | None = None
     bounds: Annotated[Positive, Field(lt=1.0)] | None = None

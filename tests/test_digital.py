@@ -1,0 +1,206 @@
+"""The trapezoidal digital step (docs/theory.md, section 12).
+
+Oracles: the numpy statement of the controller (the compiled kernel must agree), a fine RK4
+solution of the sampled-data system (the controller's ODE with the input held over each period),
+whose error must fall as T^2, and the continuous-time loop, whose parameter estimates the digital
+loop must approach.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from adaptive_ctrl.control.backstepping import (
+    ObserverBacksteppingController,
+    TorqueSensingBacksteppingController,
+)
+from adaptive_ctrl.control.base import Measurement, Reference
+from adaptive_ctrl.exceptions import GainError
+from adaptive_ctrl.model.actuators import Actuator
+from adaptive_ctrl.model.arm import load_arm
+from adaptive_ctrl.model.nonminimal import NonMinimalModel
+
+CLASSES = (ObserverBacksteppingController, TorqueSensingBacksteppingController)
+
+
+def _controller(cls, name, kernel="numpy", **options):
+    arm = load_arm(name)
+    model = NonMinimalModel(arm)
+    actuator = Actuator.torque_source(arm.n, 20 * np.pi)
+    nominal = 1.2 * model.true_parameters()
+    return arm, cls(model, actuator, theta_nominal=nominal, kernel=kernel, **options)
+
+
+def _samples(arm, rng, count):
+    """A smooth-ish sequence of measurements and references, one per period."""
+    q0 = arm.random_configuration(rng)
+    n = arm.n
+    out = []
+    for k in range(count):
+        q = q0 + 0.01 * k * np.ones(n)
+        out.append(
+            (
+                Measurement(q, 0.3 * np.ones(n) + 0.01 * rng.normal(size=n), np.zeros(n)),
+                Reference(q + 0.01, 0.3 * np.ones(n), np.zeros(n), np.zeros(n)),
+            )
+        )
+    return out
+
+
+@pytest.mark.parametrize("cls", CLASSES)
+@pytest.mark.parametrize(
+    ("name", "options"),
+    [
+        ("paper_2dof", {"observer": "paper", "friction": "none"}),
+        ("paper_2dof", {}),
+        ("panda", {}),
+        ("xarm7", {"friction": "adapt"}),
+    ],
+)
+def test_trapezoidal_step_on_both_kernels(cls, name, options):
+    """The compiled and the numpy kernels give the same trapezoidal run, step by step."""
+    pytest.importorskip("numba")
+    rng = np.random.default_rng(7)
+    arm, oracle = _controller(cls, name, "numpy", discretization="trapezoidal", **options)
+    _, compiled = _controller(cls, name, "numba", discretization="trapezoidal", **options)
+    assert compiled.kernel == "numba"
+    samples = _samples(arm, rng, 6)
+    for c in (oracle, compiled):
+        c.reset(0.0, *samples[0])
+    for k, (meas, ref) in enumerate(samples):
+        u_o = oracle.step(k * 1e-3, meas, ref, 1e-3)
+        u_c = compiled.step(k * 1e-3, meas, ref, 1e-3)
+        scale = np.linalg.norm(oracle.state)
+        assert np.linalg.norm(compiled.state - oracle.state) <= 1e-12 * scale, k
+        assert np.linalg.norm(u_c - u_o) <= 1e-12 * np.linalg.norm(u_o), k
+
+
+def _sampled_data_solution(controller, meas, ref, x0, period, steps, h=2.5e-5):
+    """The controller's ODE by fine RK4, its input held over each period (the oracle)."""
+    act = controller.actuator
+    tau = controller._layout.get("tau_hat")
+    x = x0.copy()
+    substeps = round(period / h)
+    h = period / substeps
+    for _ in range(steps):
+        u_held = act.saturate(controller.evaluate(0.0, x, meas, ref)[0])
+
+        def f(y):
+            u, y_dot = controller.evaluate(0.0, y, meas, ref)
+            if tau is not None:
+                y_dot = y_dot.copy()
+                y_dot[tau] += act.tau_dot(y[tau], u_held, meas.q, meas.q_dot, 0.0) - act.tau_dot(
+                    y[tau], act.saturate(u), meas.q, meas.q_dot, 0.0
+                )
+            return y_dot
+
+        for _ in range(substeps):
+            k1 = f(x)
+            k2 = f(x + h / 2 * k1)
+            k3 = f(x + h / 2 * k2)
+            k4 = f(x + h * k3)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+def _digital_error(cls, discretization, period, horizon=0.016):
+    arm, c = _controller(cls, "paper_2dof", "numpy", discretization=discretization, friction="none")
+    rng = np.random.default_rng(3)
+    ((meas, ref),) = _samples(arm, rng, 1)
+    c.reset(0.0, meas, ref)
+    x0 = c.state.copy()
+    x0[c._layout["w"]] += 0.2  # an observer error to settle
+    steps = round(horizon / period)
+    c.state = x0.copy()
+    for k in range(steps):
+        c.step(k * period, meas, ref, period)
+    if discretization == "trapezoidal":
+        # The state held between samples is the predictor: finish the last period.
+        c.step(steps * period, meas, ref, period)
+        c.state = c._trapezoid["x"]
+    exact = _sampled_data_solution(c, meas, ref, x0, period, steps)
+    return np.linalg.norm(c.state - exact) / np.linalg.norm(exact - x0)
+
+
+@pytest.mark.parametrize("cls", CLASSES)
+def test_trapezoidal_step_is_second_order(cls):
+    """Against the exact sampled-data solution, halving T divides the error by about 4.
+
+    The semi-implicit step, for contrast, is first order (about 2).
+    """
+    trap = [_digital_error(cls, "trapezoidal", T) for T in (1e-3, 5e-4)]
+    semi = [_digital_error(cls, "semi-implicit", T) for T in (1e-3, 5e-4)]
+    assert trap[0] / trap[1] > 3.5  # measured 3.8 (a) and 4.0 (b)
+    assert semi[0] / semi[1] < 2.1  # measured 1.97
+    assert trap[1] < 0.05 * semi[1]
+
+
+def test_trapezoidal_step_refuses_what_it_does_not_step():
+    """The natural law and the actuator adaptation have their own steps: a clear refusal."""
+    with pytest.raises(GainError, match="trapezoidal.*adaptation=natural.*semi-implicit"):
+        _controller(
+            ObserverBacksteppingController,
+            "paper_2dof",
+            discretization="trapezoidal",
+            adaptation="natural",
+        )
+    with pytest.raises(GainError, match="discretization must be one of"):
+        _controller(ObserverBacksteppingController, "paper_2dof", discretization="rk4")
+
+
+def test_a_state_set_from_outside_restarts_the_trapezoidal_step():
+    """After the caller sets the state (a reset, a restored run), the step starts afresh.
+
+    It must then equal the step of a controller that never ran: the corrector of a period that
+    ended elsewhere is not applied.
+    """
+    rng = np.random.default_rng(5)
+    arm, used = _controller(
+        ObserverBacksteppingController, "paper_2dof", discretization="trapezoidal"
+    )
+    _, fresh = _controller(
+        ObserverBacksteppingController, "paper_2dof", discretization="trapezoidal"
+    )
+    samples = _samples(arm, rng, 4)
+    used.reset(0.0, *samples[0])
+    for k, (meas, ref) in enumerate(samples[:3]):
+        used.step(k * 1e-3, meas, ref, 1e-3)
+    fresh.reset(0.0, *samples[0])
+    x = used.state.copy()
+    x[used._layout["theta_hat"]] *= 1.01  # the caller's own state
+    used.state, fresh.state = x.copy(), x.copy()
+    meas, ref = samples[3]
+    np.testing.assert_array_equal(
+        used.step(3e-3, meas, ref, 1e-3), fresh.step(3e-3, meas, ref, 1e-3)
+    )
+    np.testing.assert_array_equal(used.state, fresh.state)
+
+
+def _identify_paper(step, rate):
+    from pathlib import Path
+
+    import adaptive_ctrl as ac
+    from adaptive_ctrl.studies.tables import parameter_metrics
+
+    path = Path(__file__).resolve().parents[1] / "studies" / "identify_paper.toml"
+    study = ac.Study.from_toml(path).with_values(
+        {"mode": "digital", "rate": rate, "controller.options.discretization": step}
+    )
+    metrics = parameter_metrics(study.run())
+    assert metrics is not None
+    return metrics["max_relative_error"]
+
+
+@pytest.mark.slow
+def test_digital_identification_bias_falls_with_the_period():
+    """identify_paper in a digital loop: the trapezoidal step's bias is small and falls with T.
+
+    Measured largest relative mass errors after 10 s (continuous time: 1.1 %, the transient):
+    semi-implicit 60.7 % at 1 kHz; trapezoidal 6.5 % at 1 kHz and 2.4 % at 2 kHz.
+    """
+    semi = _identify_paper("semi-implicit", 1000.0)
+    trap = {rate: _identify_paper("trapezoidal", rate) for rate in (1000.0, 2000.0)}
+    assert trap[1000.0] < 0.08, trap
+    assert trap[2000.0] < 0.6 * trap[1000.0], trap
+    assert semi > 5 * trap[1000.0], (semi, trap)
