@@ -86,7 +86,7 @@ def _sampled_data_solution(controller, meas, ref, x0, period, steps, h=2.5e-5):
     for _ in range(steps):
         u_held = act.saturate(controller.evaluate(0.0, x, meas, ref)[0])
 
-        def f(y):
+        def f(y, u_held=u_held):
             u, y_dot = controller.evaluate(0.0, y, meas, ref)
             if tau is not None:
                 y_dot = y_dot.copy()
