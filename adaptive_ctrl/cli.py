@@ -305,10 +305,16 @@ def _reproduce(args: argparse.Namespace) -> int:
     }
     _warn_missed_events(*studies.values())
     workers = _workers(args.workers)
+    spec = studies["a"].to_dict()
+    if spec["mode"] == "digital":
+        step = spec["controller"].get("options", {}).get("discretization", "semi-implicit")
+        loop = f"a digital loop with the {step} step (docs/theory.md, section 12)"
+    else:
+        loop = "a continuous-time loop"
     print(
         f"Reproducing the paper's Section V: controllers (a) and (b), {args.duration:g} s at "
-        f"{args.rate:g} Hz, seed {args.seed}; 4 runs (noisy/faulty and exact torque sensor) on "
-        f"{workers} process{'es' if workers > 1 else ''} ...",
+        f"{args.rate:g} Hz, {loop}, seed {args.seed}; 4 runs (noisy/faulty and exact torque "
+        f"sensor) on {workers} process{'es' if workers > 1 else ''} ...",
         flush=True,
     )
     start = time.perf_counter()

@@ -27,9 +27,23 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def reproduced(tmp_path_factory):
     """`adaptive-ctrl reproduce` for 0.3 s, in process, with the HTML replays."""
+    import contextlib
+    import io
+
     out = tmp_path_factory.mktemp("paper")
-    code = main(["reproduce", "--out", str(out), "--duration", "0.3", "--workers", "1"])
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        code = main(["reproduce", "--out", str(out), "--duration", "0.3", "--workers", "1"])
+    _PRINTED["reproduce"] = printed.getvalue()
     return code, out
+
+
+_PRINTED: dict[str, str] = {}
+
+
+def test_reproduce_says_which_digital_step_it_uses(reproduced):
+    """The paper's loop is digital, and its header names the step (docs/theory.md, s. 12)."""
+    assert "a digital loop with the semi-implicit step" in _PRINTED["reproduce"]
 
 
 def test_reproduce_writes_every_output(reproduced):
