@@ -212,11 +212,13 @@ def test_the_lyapunov_function_still_decreases_with_the_projection_acting() -> N
 
 @pytest.mark.slow
 def test_controller_a_identifies_the_masses_on_an_exciting_trajectory() -> None:
-    """studies/identify_paper.toml: both masses within 3 % of the URDF's after 10 s.
+    """studies/identify_paper.toml, digital at 1 kHz: both masses within 1 % after 20 s.
 
-    From 50 % and 30 % too large; measured 1.1 % and 0.8 %, so the bound leaves a factor of 3
-    for the machine's rounding and is still 10 times below the start. Along the paper's own
-    reference, with the same gains, link 1's mass is still 4.6 % off after 10 s (measured).
+    From 50 % and 30 % too large; measured 0.77 % and 0.59 % (continuous time: 0.48 % and
+    0.93 %, the transient both share). The same study with the default semi-implicit step ends
+    41 % off, with the paper's K_o2 = 100 the trapezoidal step 6 % off (docs/theory.md,
+    section 12). Along the paper's own reference, with the same gains, link 1's mass converges
+    more slowly (measured in continuous time: 4.6 % off after 10 s).
     """
     from pathlib import Path
 
@@ -224,7 +226,7 @@ def test_controller_a_identifies_the_masses_on_an_exciting_trajectory() -> None:
     result = ac.Study.from_toml(path).run()
     metrics = parameter_metrics(result)
     assert metrics is not None
-    assert metrics["max_relative_error"] < 0.03
+    assert metrics["max_relative_error"] < 0.01
 
 
 @pytest.mark.slow
@@ -233,12 +235,11 @@ def test_controller_a_identifies_five_panda_masses_on_an_exciting_trajectory() -
 
     The loop is the robot's: 1 kHz, the trapezoidal step (docs/theory.md, section 12), exact
     measurements, a model exact but for the five adapted masses (gyroscopic term on, no friction
-    in the plant). Measured at 10 s: 1.52, 0.74, 0.81, 0.47 and 0.66 % (in continuous time 0.34 %
-    at most: the digital loop settles on a point of the order of T^2 away). The same run with
-    the semi-implicit step ends 6.6 % off (link 5) and must be at least 3 times worse, which
-    is the bias this step removes. It fails on the known ways to get this wrong: without the
-    gyroscopic term the estimates settle 3 % off (links 3 and 4), and with the rule's default
-    c1 = 1 1/s link 5 is 18 % off at 10 s.
+    in the plant). Measured at 10 s: 0.55, 0.09, 0.06, 0.16 and 0.03 % (in continuous time 0.34 %
+    at most). The same run with the semi-implicit step ends 6.6 % off (link 5) and must be at
+    least 3 times worse, which is the bias the trapezoidal step removes. It fails on the known
+    ways to get this wrong: without the gyroscopic term the estimates settle 3 % off (links 3
+    and 4), and with the rule's default c1 = 1 1/s link 5 is 18 % off at 10 s.
     """
     from pathlib import Path
 

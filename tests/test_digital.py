@@ -1,9 +1,8 @@
 """The trapezoidal digital step (docs/theory.md, section 12).
 
 Oracles: the numpy statement of the controller (the compiled kernel must agree), a fine RK4
-solution of the sampled-data system (the controller's ODE with the input held over each period),
-whose error must fall as T^2, and the continuous-time loop, whose parameter estimates the digital
-loop must approach.
+solution of the controller's continuous-time ODE, to which the step's error must fall as T^2,
+and the continuous-time loop, whose parameter estimates the digital loop must approach.
 """
 
 from __future__ import annotations
@@ -76,31 +75,19 @@ def test_trapezoidal_step_on_both_kernels(cls, name, options):
         assert np.linalg.norm(u_c - u_o) <= 1e-12 * np.linalg.norm(u_o), k
 
 
-def _sampled_data_solution(controller, meas, ref, x0, period, steps, h=2.5e-5):
-    """The controller's ODE by fine RK4, its input held over each period (the oracle)."""
-    act = controller.actuator
-    tau = controller._layout.get("tau_hat")
+def _continuous_solution(controller, meas, ref, x0, duration, h=2.5e-5):
+    """The controller's continuous-time ODE along fixed samples, by fine RK4 (the oracle)."""
     x = x0.copy()
-    substeps = round(period / h)
-    h = period / substeps
-    for _ in range(steps):
-        u_held = act.saturate(controller.evaluate(0.0, x, meas, ref)[0])
 
-        def f(y, u_held=u_held):
-            u, y_dot = controller.evaluate(0.0, y, meas, ref)
-            if tau is not None:
-                y_dot = y_dot.copy()
-                y_dot[tau] += act.tau_dot(y[tau], u_held, meas.q, meas.q_dot, 0.0) - act.tau_dot(
-                    y[tau], act.saturate(u), meas.q, meas.q_dot, 0.0
-                )
-            return y_dot
+    def f(y):
+        return controller.evaluate(0.0, y, meas, ref)[1]
 
-        for _ in range(substeps):
-            k1 = f(x)
-            k2 = f(x + h / 2 * k1)
-            k3 = f(x + h / 2 * k2)
-            k4 = f(x + h * k3)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    for _ in range(round(duration / h)):
+        k1 = f(x)
+        k2 = f(x + h / 2 * k1)
+        k3 = f(x + h / 2 * k2)
+        k4 = f(x + h * k3)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     return x
 
 
@@ -119,21 +106,23 @@ def _digital_error(cls, discretization, period, horizon=0.016):
         # The state held between samples is the predictor: finish the last period.
         c.step(steps * period, meas, ref, period)
         c.state = c._trapezoid["x"]
-    exact = _sampled_data_solution(c, meas, ref, x0, period, steps)
+    exact = _continuous_solution(c, meas, ref, x0, steps * period)
     return np.linalg.norm(c.state - exact) / np.linalg.norm(exact - x0)
 
 
 @pytest.mark.parametrize("cls", CLASSES)
 def test_trapezoidal_step_is_second_order(cls):
-    """Against the exact sampled-data solution, halving T divides the error by about 4.
+    """Against the continuous-time solution, halving T divides the error by about 4.
 
-    The semi-implicit step, for contrast, is first order (about 2).
+    Along fixed samples the digital step must approach the controller's ODE: for (a) that needs
+    the held input extrapolated to the middle of each period, since (18) integrates it. The
+    semi-implicit step, for contrast, is first order (about 2).
     """
     trap = [_digital_error(cls, "trapezoidal", T) for T in (1e-3, 5e-4)]
     semi = [_digital_error(cls, "semi-implicit", T) for T in (1e-3, 5e-4)]
-    assert trap[0] / trap[1] > 3.5  # measured 3.8 (a) and 4.0 (b)
-    assert semi[0] / semi[1] < 2.1  # measured 1.97
-    assert trap[1] < 0.05 * semi[1]
+    assert trap[0] / trap[1] > 3.5  # measured 3.72 (a) and 4.00 (b)
+    assert semi[0] / semi[1] < 2.3  # measured 2.15 (a) and 1.97 (b)
+    assert trap[1] < 0.1 * semi[1]  # measured 0.044 (a) and 0.0084 (b)
 
 
 def test_trapezoidal_step_refuses_what_it_does_not_step():
@@ -177,30 +166,35 @@ def test_a_state_set_from_outside_restarts_the_trapezoidal_step():
     np.testing.assert_array_equal(used.state, fresh.state)
 
 
-def _identify_paper(step, rate):
+def _identify_paper(values):
+    """identify_paper for 10 s with ``values``: the two mass estimates over the URDF's."""
     from pathlib import Path
 
     import adaptive_ctrl as ac
-    from adaptive_ctrl.studies.tables import parameter_metrics
 
     path = Path(__file__).resolve().parents[1] / "studies" / "identify_paper.toml"
-    study = ac.Study.from_toml(path).with_values(
-        {"mode": "digital", "rate": rate, "controller.options.discretization": step}
-    )
-    metrics = parameter_metrics(study.run())
-    assert metrics is not None
-    return metrics["max_relative_error"]
+    study = ac.Study.from_toml(path).with_values({"duration": 10.0, **values})
+    result = study.run()
+    truth = np.array(list(result.settings["theta_true"].values()))
+    return result.signals["theta_hat"][-1] / truth
 
 
 @pytest.mark.slow
 def test_digital_identification_bias_falls_with_the_period():
-    """identify_paper in a digital loop: the trapezoidal step's bias is small and falls with T.
+    """identify_paper: the trapezoidal step's estimates approach continuous time's as T^2.
 
-    Measured largest relative mass errors after 10 s (continuous time: 1.1 %, the transient):
-    semi-implicit 60.7 % at 1 kHz; trapezoidal 6.5 % at 1 kHz and 2.4 % at 2 kHz.
+    The bias is the largest distance of the two mass ratios after 10 s to those of the
+    continuous-time loop (both carry the same transient). Measured: semi-implicit 0.41 at
+    1 kHz; trapezoidal 1.25e-2 at 1 kHz and 2.7e-3 at 2 kHz (a ratio of 4.6).
     """
-    semi = _identify_paper("semi-implicit", 1000.0)
-    trap = {rate: _identify_paper("trapezoidal", rate) for rate in (1000.0, 2000.0)}
-    assert trap[1000.0] < 0.08, trap
-    assert trap[2000.0] < 0.6 * trap[1000.0], trap
-    assert semi > 5 * trap[1000.0], (semi, trap)
+    continuous = _identify_paper({"mode": "continuous"})
+
+    def bias(step, rate):
+        ratio = _identify_paper({"rate": rate, "controller.options.discretization": step})
+        return float(np.max(np.abs(ratio - continuous)))
+
+    semi = bias("semi-implicit", 1000.0)
+    trap = {rate: bias("trapezoidal", rate) for rate in (1000.0, 2000.0)}
+    assert trap[1000.0] < 0.02, trap
+    assert trap[2000.0] < 0.4 * trap[1000.0], trap
+    assert semi > 20 * trap[1000.0], (semi, trap)

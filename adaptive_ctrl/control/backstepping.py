@@ -492,25 +492,23 @@ class _BacksteppingBase(Controller):
         corrector over the last period uses the derivative at both ends: at t - dt (stored) and
         at the predictor with the measurement taken at t and the input that was held. The
         observer's stiff term K_o2 (and the friction's slope) is Crank-Nicolson; the predictor
-        steps it by backward Euler. u is then computed at the corrected state.
+        steps it by backward Euler. u is then computed at the corrected state, and the input
+        returned (held over the next period) is it extrapolated to the middle of that period.
         """
         prev = self._trapezoid
         x = self.state
-        if (
+        corrected = (
             prev is not None
             and prev["dt"] == dt
             and abs(t - prev["t"] - dt) <= 1e-9 * dt
             and np.array_equal(x, prev["x_pred"])
-        ):
+        )
+        if corrected:
+            assert prev is not None
             u_eval, f_pred = self.evaluate(t, x, meas, ref)
             f_pred = f_pred.copy()
-            if self._has_torque_observer:
-                # (18) over the last period integrated the input that was held, not this one.
-                sl = self._layout["tau_hat"]
-                act = self.actuator
-                f_pred[sl] += act.tau_dot(x[sl], prev["u"], meas.q, meas.q_dot, t) - act.tau_dot(
-                    x[sl], act.saturate(u_eval), meas.q, meas.q_dot, t
-                )
+            # (18) over the last period integrated the input that was held, not this one.
+            self._held_input(f_pred, x, prev["u"], u_eval, meas, t)
             M, L_op = self._observer_operator(x, meas)
             ob = self._observer_slice
             x_new = prev["x"] + 0.5 * dt * (prev["f"] + f_pred)
@@ -527,6 +525,13 @@ class _BacksteppingBase(Controller):
             M, L_op = self._observer_operator(x, meas)
         x = self.state
         u, f = self.evaluate(t, x, meas, ref)
+        u_law = u
+        if corrected:
+            assert prev is not None
+            # The input held over the next period is the law's, extrapolated to the middle of
+            # that period: the hold then delays it by O(T^2), not T/2.
+            u = u_law + 0.5 * (u_law - prev["u_law"])
+            self._held_input(f, x, u, u_law, meas, t)
         ob = self._observer_slice
         x_pred = x + dt * f
         # The predictor: backward Euler in L x, (M + dt L) x_pred = M (x + dt f) + dt L x.
@@ -537,12 +542,26 @@ class _BacksteppingBase(Controller):
             "x": x.copy(),
             "f": f.copy(),
             "u": self.actuator.saturate(u),
+            "u_law": u_law,
         }
         self.state = x_pred
         self._keep_physical(t, None, dt)
         self._clip_friction()
         self._trapezoid["x_pred"] = self.state.copy()
         return u
+
+    def _held_input(
+        self, f: np.ndarray, x: np.ndarray, held: np.ndarray, u: np.ndarray,
+        meas: Measurement, t: float,
+    ) -> None:  # fmt: skip
+        """Make f's tau_hat_dot (18) that of the input ``held`` in place of ``u`` (in place)."""
+        if not self._has_torque_observer:
+            return
+        sl = self._layout["tau_hat"]
+        act = self.actuator
+        f[sl] += act.tau_dot(x[sl], act.saturate(held), meas.q, meas.q_dot, t) - act.tau_dot(
+            x[sl], act.saturate(u), meas.q, meas.q_dot, t
+        )
 
     @property
     def _observer_slice(self) -> slice:
