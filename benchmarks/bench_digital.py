@@ -8,6 +8,9 @@ bias: both loops carry the same transient), and the order p of the bias fitted o
 (bias ~ T^p, least squares in logs). Also the cost of a period (``simulate`` wall time over the
 samples), as a multiple of one ``pin.aba`` call on the Panda timed in the same process.
 
+Then both identification studies at 1 kHz, both steps, with exact sensors and with a 16-bit
+encoder on q and noise of 0.01 rad/s on q_dot: each estimate's relative error at the end.
+
 Run: ``python benchmarks/bench_digital.py [--rates 250 500 1000 2000 4000]``.
 """
 
@@ -21,12 +24,15 @@ from pathlib import Path
 import numpy as np
 
 import adaptive_ctrl as ac
+from adaptive_ctrl.studies import parameter_metrics
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_controller import ready  # noqa: E402
 from bench_loop import unit_us  # noqa: E402
 
-STUDY = Path(__file__).resolve().parents[1] / "studies" / "identify_paper.toml"
+STUDIES = Path(__file__).resolve().parents[1] / "studies"
+STUDY = STUDIES / "identify_paper.toml"
+NOISE = {"sensors.q": {"resolution": 2 * np.pi / 2**16}, "sensors.q_dot": {"noise_std": 0.01}}
 
 
 def estimates(values: dict) -> tuple[np.ndarray, float]:
@@ -72,6 +78,23 @@ def main() -> None:
         if fit.sum() >= 2:
             order = -np.polyfit(np.log(rates_a[fit]), np.log(biases_a[fit]), 1)[0]
             print(f"| {step}: fitted order over 1-4 kHz | | | | p = {order:.2f} | |")
+    print("\n| study | step | sensors | relative errors at the end [%] | RMS e_q, 2nd half [rad] |")
+    print("| --- | --- | --- | --- | ---: |")
+    for name in ("identify_paper", "identify_panda"):
+        study = ac.Study.from_toml(STUDIES / f"{name}.toml")
+        for step in ("trapezoidal", "semi-implicit"):
+            for label, values in (("exact", {}), ("16-bit, 0.01 rad/s", NOISE)):
+                result = study.with_values(
+                    {**values, "controller.options.discretization": step}
+                ).run()
+                metrics = parameter_metrics(result)
+                assert metrics is not None
+                errors = ", ".join(
+                    f"{100 * p['relative_error']:.2f}" for p in metrics["parameters"].values()
+                )
+                end = result.t[-1]
+                rms = result.metrics(window=(end / 2, end))["rms_e_q_norm"]
+                print(f"| {name} | {step} | {label} | {errors} | {rms:.3g} |", flush=True)
     unit_after = unit_us(aba)
     print(f"\none pin.aba(panda): {unit:.2f} us before, {unit_after:.2f} us after the runs")
 

@@ -491,8 +491,9 @@ class _BacksteppingBase(Controller):
         The state held between samples is a predictor. At the sample t the trapezoidal
         corrector over the last period uses the derivative at both ends: at t - dt (stored) and
         at the predictor with the measurement taken at t and the input that was held. The
-        observer's stiff term K_o2 (and the friction's slope) is Crank-Nicolson; the predictor
-        steps it by backward Euler. u is then computed at the corrected state, and the input
+        observer's stiff part (K_o2 and the friction's slope) is stepped exactly, its forcing
+        linear over the period (:class:`_StiffPart`); the predictor is the exponential Euler
+        step. u is then computed at the corrected state, and the input
         returned (held over the next period) is it extrapolated to the middle of that period.
         """
         prev = self._trapezoid
@@ -509,20 +510,18 @@ class _BacksteppingBase(Controller):
             f_pred = f_pred.copy()
             # (18) over the last period integrated the input that was held, not this one.
             self._held_input(f_pred, x, prev["u"], u_eval, meas, t)
-            M, L_op = self._observer_operator(x, meas)
+            stiff = _StiffPart(*self._observer_operator(x, meas), dt)
             ob = self._observer_slice
             x_new = prev["x"] + 0.5 * dt * (prev["f"] + f_pred)
-            # M x_dot = r + K v - L x with its end point implicit in L x:
-            # (M + dt/2 L) x_new = M x_old + dt/2 (M (f_old + f_pred) + L x_pred).
-            x_new[ob] = np.linalg.solve(
-                M + 0.5 * dt * L_op,
-                M @ x_new[ob] + 0.5 * dt * (L_op @ x[ob]),
-            )
+            # The observer's M x_dot = b - L x, b linear over the period (exponential trapezoid).
+            b_old = prev["f"][ob] + stiff.A @ prev["x"][ob]
+            b_new = f_pred[ob] + stiff.A @ x[ob]
+            x_new[ob] = stiff.step(prev["x"][ob], b_old, b_new)
             self.state = x_new
             self._keep_physical(t, None, dt)
             self._clip_friction()
         else:
-            M, L_op = self._observer_operator(x, meas)
+            stiff = _StiffPart(*self._observer_operator(x, meas), dt)
         x = self.state
         u, f = self.evaluate(t, x, meas, ref)
         u_law = u
@@ -534,8 +533,9 @@ class _BacksteppingBase(Controller):
             self._held_input(f, x, u, u_law, meas, t)
         ob = self._observer_slice
         x_pred = x + dt * f
-        # The predictor: backward Euler in L x, (M + dt L) x_pred = M (x + dt f) + dt L x.
-        x_pred[ob] = np.linalg.solve(M + dt * L_op, M @ x_pred[ob] + dt * (L_op @ x[ob]))
+        # The predictor: exponential Euler in the observer's stiff part.
+        b = f[ob] + stiff.A @ x[ob]
+        x_pred[ob] = stiff.step(x[ob], b, b)
         self._trapezoid = {
             "t": t,
             "dt": dt,
@@ -915,6 +915,42 @@ class _ProjectionStats:
         }
 
 
+class _StiffPart:
+    """The flow of M x_dot = b(t) - L x over one period dt, b linear in t (exact).
+
+    M is symmetric positive definite and L symmetric positive semi-definite, so L V = M V Lambda
+    with V^T M V = I, and A = M^-1 L = V Lambda V^T M. Then, with z = -Lambda dt,
+
+        x(dt) = e^{-A dt} x(0) + dt phi1(-A dt) M^-1 b(0) + dt phi2(-A dt) M^-1 (b(dt) - b(0)),
+
+    phi1(z) = (e^z - 1) / z and phi2(z) = (e^z - 1 - z) / z^2: every mode, however stiff, decays
+    as it does in continuous time (L-stable), and the step is exact for b linear in t. Here b is
+    written as f + A x, f the state derivative, so that ``b`` is in units of x_dot.
+    """
+
+    def __init__(self, M: np.ndarray, L: np.ndarray, dt: float) -> None:
+        lam, V = scipy.linalg.eigh(L, M)
+        z = -np.maximum(lam, 0.0) * dt
+        small = np.abs(z) < 1e-3
+        safe = np.where(small, 1.0, z)
+        em1 = np.expm1(safe)
+        self._exp = np.exp(z)
+        self._phi1 = np.where(small, 1.0 + z / 2.0 + z * z / 6.0, em1 / safe)
+        self._phi2 = np.where(small, 0.5 + z / 6.0 + z * z / 24.0, (em1 - safe) / (safe * safe))
+        self._V, self._VtM = V, V.T @ M
+        self.A = V @ (lam[:, None] * self._VtM)  # M^-1 L
+        self.dt = dt
+
+    def step(self, x0: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray:
+        """x(dt) from x0, with b0 and b1 the values of M^-1 b at the two ends."""
+        V, VtM, dt = self._V, self._VtM, self.dt
+        return V @ (
+            self._exp * (VtM @ x0)
+            + dt * self._phi1 * (VtM @ b0)
+            + dt * self._phi2 * (VtM @ (b1 - b0))
+        )
+
+
 def _check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
     if value not in allowed:
         raise GainError(f"{name} must be one of {', '.join(map(repr, allowed))}; got {value!r}.")
@@ -954,9 +990,10 @@ class ObserverBacksteppingController(_BacksteppingBase):
         discretization: the digital step (docs/theory.md, section 12). ``"semi-implicit"``
             (the default: one evaluation per period, stable at 1 kHz, its estimates biased by
             O(T)), ``"trapezoidal"`` (two evaluations per period: the trapezoidal rule over
-            each period with the samples at both ends, Crank-Nicolson in the observer's stiff
-            term; its estimates converge near the continuous-time ones) or ``"euler"`` (forward
-            Euler, for comparison: it diverges at 1 kHz on the paper's example).
+            each period with the samples at both ends, the observer's stiff part stepped
+            exactly, the input held extrapolated to the middle of the period; its estimates
+            converge near the continuous-time ones, for identification) or ``"euler"``
+            (forward Euler, for comparison: it diverges at 1 kHz on the paper's example).
         adapt_actuator: adapt the actuator parameters theta_a (D_hat, h_hat) by (21). The
             adaptation needs the torque error tau - tau_hat, so this option reads a torque
             sensor (``needs_torque`` becomes true) and needs ``gains.Gamma2``. Off by default:
