@@ -35,15 +35,20 @@ STUDY = STUDIES / "identify_paper.toml"
 NOISE = {"sensors.q": {"resolution": 2 * np.pi / 2**16}, "sensors.q_dot": {"noise_std": 0.01}}
 
 
-def estimates(values: dict) -> tuple[np.ndarray, float]:
-    """theta_hat / theta_true at the end, and the wall time of the run [s]."""
+def estimates(values: dict, aba=None) -> tuple[np.ndarray, float]:
+    """theta_hat / theta_true at the end, and the run's wall time [s] in pin.aba(panda) calls.
+
+    The unit is timed just before and just after the run (the mean of the two).
+    """
     study = ac.Study.from_toml(STUDY).with_values(values)
     arm, actuator, controller, trajectory, _, kwargs = study.build()
+    before = unit_us(aba) if aba is not None else 1.0
     start = time.perf_counter()
     ac.simulate(arm, actuator, controller, trajectory, **kwargs)
     wall = time.perf_counter() - start
+    unit = 0.5 * (before + unit_us(aba)) if aba is not None else 1.0
     theta = controller.state[controller._layout["theta_hat"]]
-    return theta / controller.theta_nominal[controller.adapted_index], wall
+    return theta / controller.theta_nominal[controller.adapted_index], wall * 1e6 / unit
 
 
 def main() -> None:
@@ -53,6 +58,7 @@ def main() -> None:
     aba = ready()
     unit = unit_us(aba)
     reference, _ = estimates({"mode": "continuous"})
+    duration = ac.Study.from_toml(STUDY).duration
     print(f"\ncontinuous time: theta_hat / theta = {np.round(reference, 4)}")
     print(
         "\n| step | rate [Hz] | m1_hat / m1 | m2_hat / m2 | bias (to continuous) | period [aba] |"
@@ -61,11 +67,11 @@ def main() -> None:
     for step in ("semi-implicit", "trapezoidal"):
         rates, biases = [], []
         for rate in args.rates:
-            ratio, wall = estimates(
-                {"mode": "digital", "rate": rate, "controller.options.discretization": step}
+            ratio, calls = estimates(
+                {"mode": "digital", "rate": rate, "controller.options.discretization": step}, aba
             )
             bias = float(np.max(np.abs(ratio - reference)))
-            cost = wall / (10.0 * rate) * 1e6 / unit
+            cost = calls / (duration * rate)
             print(
                 f"| {step} | {rate:.0f} | {ratio[0]:.4f} | {ratio[1]:.4f} | {bias:.2e} | "
                 f"{cost:.1f} |",

@@ -214,7 +214,7 @@ def test_the_lyapunov_function_still_decreases_with_the_projection_acting() -> N
 def test_controller_a_identifies_the_masses_on_an_exciting_trajectory() -> None:
     """studies/identify_paper.toml, digital at 1 kHz: both masses within 1 % after 20 s.
 
-    From 50 % and 30 % too large; measured 0.77 % and 0.59 % (continuous time: 0.48 % and
+    From 50 % and 30 % too large; measured 0.72 % and 0.54 % (continuous time: 0.48 % and
     0.93 %, the transient both share). The same study with the default semi-implicit step ends
     41 % off, with the paper's K_o2 = 100 the trapezoidal step 6 % off (docs/theory.md,
     section 12). Along the paper's own reference, with the same gains, link 1's mass converges
@@ -235,7 +235,7 @@ def test_controller_a_identifies_five_panda_masses_on_an_exciting_trajectory() -
 
     The loop is the robot's: 1 kHz, the trapezoidal step (docs/theory.md, section 12), exact
     measurements, a model exact but for the five adapted masses (gyroscopic term on, no friction
-    in the plant). Measured at 10 s: 0.55, 0.09, 0.06, 0.16 and 0.03 % (in continuous time 0.34 %
+    in the plant). Measured at 10 s: 0.43, 0.16, 0.11, 0.15 and 0.05 % (in continuous time 0.34 %
     at most). The same run with the semi-implicit step ends 6.6 % off (link 5) and must be at
     least 3 times worse, which is the bias the trapezoidal step removes. It fails on the known
     ways to get this wrong: without the gyroscopic term the estimates settle 3 % off (links 3
