@@ -76,8 +76,8 @@ def lyapunov_terms(
         controller: the controller that ran (its model, gains, adapted subset and friction).
         q_ddot: true joint accelerations (N, n); default from Pinocchio's ABA at the logged
             (q, q_dot, tau) less ``plant_friction``.
-        plant_friction: the plant's joint friction (:attr:`Plant.damping`, ``friction``,
-            ``coulomb_velocity``); default none.
+        plant_friction: the plant's joint friction (a :class:`~adaptive_ctrl.sim.Plant`'s
+            ``damping``, ``friction``, ``coulomb_velocity``); default none.
 
     Returns:
         A dict of (N,) arrays: ``"V"``, each term of V_dot (``"s_Ks_s"``, ``"z1_c1_z1"``,

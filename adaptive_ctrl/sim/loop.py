@@ -165,13 +165,16 @@ class ControlLoop:
         arm: the arm, for the Result's robot name and URDF (so that the replay finds it) and
             for the default limits; default ``controller.model.arm`` when the controller has
             one.
-        q_limit, q_dot_limit, tau_limit, u_limit: the largest |q| [rad], |q_dot| [rad/s], |tau|
-            [N m] and |u| ``step()`` accepts, a positive number or (n,) array (inf: no limit).
-            ``None`` (the default) takes the arm's URDF limits with the margins of the module
-            docstring for q, q_dot and tau, and no limit for u. A reading beyond its limit is a
-            :class:`~adaptive_ctrl.exceptions.SensorError`, an input beyond it a
-            :class:`~adaptive_ctrl.exceptions.SimulationDiverged`; the watchdog of
-            :meth:`safe_step` trips on either. :attr:`limits` holds the windows in use.
+        q_limit: the largest |q| [rad] ``step()`` accepts, a positive number or (n,) array
+            (inf: no limit). ``None`` (the default) takes the arm's URDF limits with the
+            margins of the module docstring, as for ``q_dot_limit`` and ``tau_limit``. A
+            reading beyond its limit is a :class:`~adaptive_ctrl.exceptions.SensorError`, an
+            input beyond it a :class:`~adaptive_ctrl.exceptions.SimulationDiverged`; the
+            watchdog of :meth:`safe_step` trips on either. :attr:`limits` holds the windows in
+            use.
+        q_dot_limit: the largest |q_dot| [rad/s], as ``q_limit``.
+        tau_limit: the largest |tau| [N m], as ``q_limit``.
+        u_limit: the largest |u|, as ``q_limit``; ``None`` (the default): no limit.
 
     Raises:
         SimulationError: a bad rate, max_overrun, max_samples or limit, or a preallocated log

@@ -499,7 +499,7 @@ class SplineTrajectory(Trajectory):
 
     @property
     def duration(self) -> float:
-        """End time times[-1] [s], after which q_d holds the last waypoint."""
+        """End time ``times[-1]`` [s], after which q_d holds the last waypoint."""
         return float(self._times[-1])
 
     def _evaluate(self, t: float, order: int) -> tuple[FloatArray, ...]:
