@@ -122,19 +122,20 @@ def errors_page() -> str:
         if not any(b in ours for b in cls.__bases__):
             visit(cls, 0)
     members = "\n".join(f"        - {cls.__name__}" for cls in order)
-    return (
-        "# Errors\n\n"
+    intro = (
         "Every class of `adaptive_ctrl.exceptions`, under its bases (a builtin base in "
         "parentheses), then each with its docstring. The README's Errors section says when each "
-        "is raised.\n\n"
-        + "\n".join(tree)
-        + "\n\n::: adaptive_ctrl.exceptions\n"
+        "is raised."
+    )
+    rendered = (
+        "::: adaptive_ctrl.exceptions\n"
         "    options:\n"
         "      show_root_heading: false\n"
         "      show_bases: true\n"
         "      members:\n"
         f"{members}\n"
     )
+    return "\n\n".join(["# Errors", intro, "\n".join(tree), rendered])
 
 
 # ---------------------------------------------------------------------------------------------
