@@ -52,7 +52,7 @@ pytest: $(DEV)
 
 # The site, from mkdocs.yml and docs/: warnings are errors.
 docs: $(DOCS)
-	$(BIN)/mkdocs build --strict
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 
 bench: $(DEV)
 	for f in benchmarks/bench_*.py; do $(BIN)/python $$f || exit 1; done

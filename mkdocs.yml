@@ -11,6 +11,8 @@ theme:
   features:
     - navigation.sections
     - content.code.copy
+extra_css:
+  - stylesheets/extra.css
 markdown_extensions:
   - admonition
   - tables
@@ -22,9 +24,11 @@ hooks:
   - docs/hooks/pages.py
 plugins:
   - search
+  - autorefs  # links to headings too (a docstring's "docs/theory.md, section 5")
   - mkdocs-jupyter:
-      include: ["tutorials/*.ipynb"]
-      execute: false
+      include: ["*.ipynb"]  # the notebooks of notebooks/
+      execute: false  # the tests run them (tests/test_notebooks.py)
+      ignore_h1_titles: true  # the titles of the nav below
   - mkdocstrings:
       handlers:
         python:
@@ -47,12 +51,12 @@ nav:
   - Home: index.md
   - Theory: theory.md
   - Tutorials:
-      - The paper's study: tutorials/01_paper_reproduction.ipynb
-      - Tracking on the Panda: tutorials/02_panda_tracking.ipynb
-      - Torque-sensor noise: tutorials/03_noise_sensitivity.ipynb
-      - Any arm: tutorials/04_any_arm.ipynb
-      - Identification: tutorials/05_identification.ipynb
-      - MuJoCo through ControlLoop: tutorials/06_external_loop.ipynb
+      - The paper's study: notebooks/01_paper_reproduction.ipynb
+      - Tracking on the Panda: notebooks/02_panda_tracking.ipynb
+      - Torque-sensor noise: notebooks/03_noise_sensitivity.ipynb
+      - Any arm: notebooks/04_any_arm.ipynb
+      - Identification: notebooks/05_identification.ipynb
+      - MuJoCo through ControlLoop: notebooks/06_external_loop.ipynb
   - API reference:
       - api/index.md
       - api/model.md

@@ -8,7 +8,7 @@ notebook, its file) from the package itself, so that none is a hand-kept copy:
 - ``errors.md``: the exception hierarchy of :mod:`adaptive_ctrl.exceptions`, each class from its
   docstring.
 - ``schema.md``: the study file's JSON Schema (``adaptive-ctrl schema``), section by section.
-- ``tutorials/*.ipynb``: the notebooks of ``notebooks/``, rendered (not run) by mkdocs-jupyter.
+- ``notebooks/*.ipynb``: the notebooks, rendered (not run) by mkdocs-jupyter.
 
 Only :func:`on_files` needs MkDocs; the rest is plain Python, for the tests.
 """
@@ -18,6 +18,7 @@ from __future__ import annotations
 import ast
 import inspect
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -187,8 +188,16 @@ def _type_text(node: dict[str, Any]) -> str:
     return f"{text} {', '.join(limits)}" if limits else text
 
 
+#: A Sphinx role of a docstring (``:class:`~adaptive_ctrl.sim.Result```): its target.
+ROLE = re.compile(r":[a-z]+:`(~?)([^`]+)`")
+
+
 def _markdown(text: str) -> str:
-    """Docstring text for a Markdown table cell: no line breaks, no brackets read as links."""
+    """Docstring text for a Markdown table cell.
+
+    No line breaks, no brackets read as links, a Sphinx role as code (its last name after ``~``).
+    """
+    text = ROLE.sub(lambda m: f"`{m[2].rsplit('.', 1)[-1] if m[1] else m[2]}`", text)
     return " ".join(text.split()).replace("[", "\\[").replace("|", "\\|")
 
 
@@ -251,10 +260,10 @@ def schema_page(text: str | None = None) -> str:
         *_keys_table(schema, {}),
     ]
     for name, node in schema.get("$defs", {}).items():
-        text, keys = _described(node.get("description", ""))
+        about, keys = _described(node.get("description", ""))
         lines += ["", f"## {name}", ""]
-        if text:
-            lines += [_markdown(text), ""]
+        if about:
+            lines += [_markdown(about), ""]
         lines += _keys_table(node, keys) or [f"Value: {_type_text(node)}."]
     lines += [
         "",
@@ -275,8 +284,8 @@ def schema_page(text: str | None = None) -> str:
 
 
 def notebooks() -> dict[str, Path]:
-    """The tutorials: each notebook of ``notebooks/`` by its page in the site."""
-    return {f"tutorials/{p.name}": p for p in sorted((ROOT / "notebooks").glob("*.ipynb"))}
+    """The tutorials: each notebook of ``notebooks/`` by its page in the site (the same path)."""
+    return {f"notebooks/{p.name}": p for p in sorted((ROOT / "notebooks").glob("*.ipynb"))}
 
 
 def generated() -> dict[str, str | Path]:
@@ -294,8 +303,9 @@ def on_files(files: Any, config: Any) -> Any:
     from mkdocs.structure.files import File
 
     for uri, page in generated().items():
-        if isinstance(page, Path):
-            files.append(File.generated(config, uri, abs_src_path=str(page)))
+        if isinstance(page, Path):  # a file of the repository (mkdocs-jupyter reads it as one)
+            root = str(page.parents[uri.count("/")])
+            files.append(File(uri, root, config.site_dir, config.use_directory_urls))
         else:
             files.append(File.generated(config, uri, content=page))
     return files

@@ -5,7 +5,8 @@ The package's docstrings name other objects as Sphinx does (:class:`Result`,
 becomes an autorefs link to the object it names, resolved as Python would from the docstring's
 scope: a link where that object is rendered in the site, plain code where it is not (a private
 helper) or of another library. A role that names nothing the package has is a warning, which
-``mkdocs build --strict`` turns into an error.
+``mkdocs build --strict`` turns into an error. A citation of the theory page
+(``docs/theory.md, section 5``) becomes a link to that section.
 """
 
 from __future__ import annotations
@@ -13,11 +14,16 @@ from __future__ import annotations
 import html
 import logging
 import re
+from pathlib import Path
 from typing import Any
 
 from griffe import Extension, Module, Object
+from markdown.extensions.toc import slugify
 
 ROLE = re.compile(r":(?:py:)?(class|func|meth|mod|attr|data|exc|obj):`(!?)(~?)([^`<>]+)`")
+#: A citation of the theory page (``docs/theory.md, section 5``), as tests/test_docs.py reads it.
+CITATION = re.compile(r"docs/theory\.md,?\s+(?:#\s*)?sections?\s+(\d+)(?:\s+(?:and|to)\s+\d+)?")
+THEORY = Path(__file__).resolve().parents[1] / "theory.md"
 _log = logging.getLogger("mkdocs.plugins.adaptive_ctrl.sphinx_roles")
 
 
@@ -57,10 +63,22 @@ def _external(target: str) -> bool:
     return bool(dot) and first.islower() and first != "adaptive_ctrl"
 
 
-def _rewrite(obj: Object) -> None:
+def _sections() -> dict[str, str]:
+    """The anchor of each numbered section of the theory page, by its number."""
+    headings = re.findall(r"^## ((\d+)\. .*)$", THEORY.read_text(encoding="utf-8"), flags=re.M)
+    return {number: slugify(title, "-") for title, number in headings}
+
+
+def _rewrite(obj: Object, sections: dict[str, str]) -> None:
     docstring = obj.docstring
-    if docstring is None or ":`" not in docstring.value:
+    if docstring is None:
         return
+
+    def cite(match: re.Match[str]) -> str:
+        anchor = sections.get(match.group(1))
+        if anchor is None:  # tests/test_docs.py names it
+            return match.group(0)
+        return f'<autoref identifier="{anchor}">{match.group(0)}</autoref>'
 
     def replace(match: re.Match[str]) -> str:
         role, no_link, short, target = match.groups()
@@ -83,7 +101,7 @@ def _rewrite(obj: Object) -> None:
             return code
         return f'<autoref identifier="{path}" optional>{code}</autoref>'
 
-    docstring.value = ROLE.sub(replace, docstring.value)
+    docstring.value = CITATION.sub(cite, ROLE.sub(replace, docstring.value))
 
 
 class SphinxRoles(Extension):
@@ -91,8 +109,9 @@ class SphinxRoles(Extension):
 
     def on_package(self, *, pkg: Module, **kwargs: Any) -> None:
         """Walk the package's own objects (not the names it imports)."""
+        sections = _sections()
         stack: list[Object] = [pkg]
         while stack:
             obj = stack.pop()
-            _rewrite(obj)
+            _rewrite(obj, sections)
             stack.extend(m for m in obj.members.values() if not m.is_alias)  # type: ignore[misc]
