@@ -40,8 +40,8 @@ demo: $(DEMO)
 test: lint typecheck pytest docs
 
 lint: $(DEV)
-	$(BIN)/ruff check adaptive_ctrl tests benchmarks
-	$(BIN)/ruff format --check adaptive_ctrl tests benchmarks
+	$(BIN)/ruff check adaptive_ctrl tests benchmarks docs/hooks
+	$(BIN)/ruff format --check adaptive_ctrl tests benchmarks docs/hooks
 
 typecheck: $(DEV)
 	$(BIN)/mypy

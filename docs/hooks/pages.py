@@ -50,16 +50,38 @@ def exports(stub: Path) -> list[tuple[str, str]]:
 
 
 def api_layer_page(layer: str) -> str:
-    """The page of one layer: its docstring, then every name its stub exports."""
-    names = [name for _, name in exports(PACKAGE / layer / "__init__.pyi")]
+    """The page of one layer: its docstring, every name its stub exports, its modules' docstrings.
+
+    The modules' docstrings (the layouts, the conventions that the classes' docstrings refer to
+    as "the module docstring") follow the names, without their members.
+    """
+    exported = exports(PACKAGE / layer / "__init__.pyi")
+    names = [name for _, name in exported]
     members = "\n".join(f"        - {name}" for name in names)
-    return (
-        f"# adaptive_ctrl.{layer}\n\n"
-        f"::: adaptive_ctrl.{layer}\n"
+    files = sorted(p.stem for p in (PACKAGE / layer).glob("*.py") if not p.stem.startswith("_"))
+    by_stub = list(dict.fromkeys(module for module, _ in exported))
+    modules = [m for m in by_stub if m in files] + [m for m in files if m not in by_stub]
+    sections = [
+        f"::: adaptive_ctrl.{layer}.{module}\n"
         "    options:\n"
-        "      show_root_heading: false\n"
-        "      members:\n"
-        f"{members}\n"
+        "      show_root_heading: true\n"
+        "      show_root_full_path: true\n"
+        "      heading_level: 3\n"
+        "      members: false\n"
+        for module in modules
+        if module not in names  # a module the layer exports is rendered with its members
+    ]
+    return "\n".join(
+        [
+            f"# adaptive_ctrl.{layer}\n",
+            f"::: adaptive_ctrl.{layer}\n"
+            "    options:\n"
+            "      show_root_heading: false\n"
+            "      members:\n"
+            f"{members}\n",
+            f"## The modules of adaptive_ctrl.{layer}\n",
+            *sections,
+        ]
     )
 
 

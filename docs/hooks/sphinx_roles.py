@@ -6,7 +6,8 @@ becomes an autorefs link to the object it names, resolved as Python would from t
 scope: a link where that object is rendered in the site, plain code where it is not (a private
 helper) or of another library. A role that names nothing the package has is a warning, which
 ``mkdocs build --strict`` turns into an error. A citation of the theory page
-(``docs/theory.md, section 5``) becomes a link to that section.
+(``docs/theory.md, section 5``) becomes a link to that section, and reStructuredText's
+``.. math::`` and ``text::`` markers go (the block after them stays a code block).
 """
 
 from __future__ import annotations
@@ -23,6 +24,10 @@ from markdown.extensions.toc import slugify
 ROLE = re.compile(r":(?:py:)?(class|func|meth|mod|attr|data|exc|obj):`(!?)(~?)([^`<>]+)`")
 #: A citation of the theory page (``docs/theory.md, section 5``), as tests/test_docs.py reads it.
 CITATION = re.compile(r"docs/theory\.md,?\s+(?:#\s*)?sections?\s+(\d+)(?:\s+(?:and|to)\s+\d+)?")
+#: reStructuredText's literal-block markers: ``.. math::`` on its own line, ``text::`` at a line's
+#: end. The indented block after either stays a code block in Markdown.
+MATH_DIRECTIVE = re.compile(r"^[ \t]*\.\. math::[ \t]*\n", flags=re.M)
+LITERAL_MARKER = re.compile(r"(\S)::[ \t]*$", flags=re.M)
 THEORY = Path(__file__).resolve().parents[1] / "theory.md"
 _log = logging.getLogger("mkdocs.plugins.adaptive_ctrl.sphinx_roles")
 
@@ -101,7 +106,8 @@ def _rewrite(obj: Object, sections: dict[str, str]) -> None:
             return code
         return f'<autoref identifier="{path}" optional>{code}</autoref>'
 
-    docstring.value = CITATION.sub(cite, ROLE.sub(replace, docstring.value))
+    text = LITERAL_MARKER.sub(r"\1:", MATH_DIRECTIVE.sub("", docstring.value))
+    docstring.value = CITATION.sub(cite, ROLE.sub(replace, text))
 
 
 class SphinxRoles(Extension):
