@@ -4,6 +4,7 @@ site_name: adaptive_ctrl
 site_description: Adaptive backstepping control of robot arms with actuator dynamics, without joint torque sensors.
 docs_dir: docs
 site_dir: site
+use_directory_urls: false  # site/index.html opened as a file links to files
 exclude_docs: |
   /hooks/
 theme:
