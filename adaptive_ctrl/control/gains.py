@@ -35,6 +35,12 @@ RATE_DEFAULTS = {
 }
 #: The largest coupling frequency times the period that the digital loop carries [rad].
 COUPLING_LIMIT = 0.5
+#: The largest gravity rate of the arm's lightest mode times the period that the digital loop
+#: carries [rad]: the loop diverged from 0.8 rad on (docs/theory.md, section 11).
+GRAVITY_LIMIT = 0.6
+#: The lowest control rate the rule supports on any arm [Hz]: with its rates lowered to
+#: 2 pi / (10 T), arms diverged from 34 to 38 Hz behind a 20 pi torque source.
+LOWEST_RATE = 50.0
 #: A rate lowered by :meth:`BacksteppingGains.for_arm`: (name, default, value used).
 Lowered = tuple[str, float, float]
 
@@ -354,6 +360,10 @@ class BacksteppingGains:
                 raise GainError(f"for_arm: {name} must be a number; got {value!r}.")
             if not (np.isfinite(value) and value > 0.0):
                 raise GainError(f"for_arm: {name} must be positive and finite; got {value!r}.")
+        theta = model.true_parameters() if theta_nominal is None else np.asarray(theta_nominal)
+        theta = model.check_parameters(theta, "theta_nominal")
+        coupling = _Coupling(model, theta)
+        coupling.check_rate(T)
         rates: dict[str, float] = {}
         lowered: list[Lowered] = []
         for name, value in given.items():
@@ -370,8 +380,6 @@ class BacksteppingGains:
                 )
             else:
                 rates[name] = float(value)
-        theta = model.true_parameters() if theta_nominal is None else np.asarray(theta_nominal)
-        theta = model.check_parameters(theta, "theta_nominal")
         M_nom = model.mass_matrix(theta)
         # A rotor row of zero armature (talos_arm's last joint) leaves M_nom singular: a floor of
         # 1e-9 of its largest entry keeps K_s and K_o2 positive definite, and changes nothing
@@ -388,7 +396,7 @@ class BacksteppingGains:
             )
             if value is not None
         ]
-        factor = _Coupling(model, theta).factor(
+        factor = coupling.factor(
             z_weight + rates["torque_observer"] ** 2 * m_q, T, explicit, lowered
         )
         if factor < 1.0:
@@ -539,6 +547,7 @@ class _Coupling:
         hi = np.where(np.isfinite(arm.upper), arm.upper, np.pi)
         poses = [arm.neutral(), 0.5 * (lo + hi)]
         poses += [arm.random_configuration(rng) for _ in range(64)]
+        self.arm, self.model, self.theta, self.poses = arm, model, theta, poses
         self.masses = [model.joint_mass_matrix(q, theta) for q in poses]
         low = min(float(np.linalg.eigvalsh(M)[0]) for M in self.masses)
         if not low > 0.0:
@@ -547,6 +556,52 @@ class _Coupling:
                 f"(smallest eigenvalue {low:.3g}): a joint moves no inertia; give it an "
                 "armature or a link with inertia."
             )
+
+    def gravity(self) -> tuple[float, int]:
+        """omega_g [rad/s], the gravity rate of the arm's lightest mode, and the joint it moves.
+
+        The square root of the largest |generalized eigenvalue| of (d(J^T g)/dq, M_q) over the
+        configurations: the rate at which gravity pulls that mode (back, or over), 0 without
+        gravity. The joint is the one with the largest share of the mode's kinetic energy.
+        """
+        g = self.model.gravity_vector(self.theta)
+        top, joint = 0.0, 0
+        for q, M in zip(self.poses, self.masses, strict=True):
+            stiffness = np.einsum("rjk,r->jk", self.model.jacobian_gradient(q), g)
+            values, vectors = scipy.linalg.eigh(0.5 * (stiffness + stiffness.T), M)
+            k = int(np.argmax(np.abs(values)))
+            if abs(values[k]) > top:
+                top = float(abs(values[k]))
+                joint = int(np.argmax(vectors[:, k] * (M @ vectors[:, k])))
+        return math.sqrt(top), joint
+
+    def check_rate(self, T: float) -> None:
+        """Refuse a period longer than the arm carries: 1 / T >= max(LOWEST_RATE, omega_g / limit).
+
+        Raises:
+            GainError: naming the arm's lowest supported rate and what sets it.
+        """
+        omega, joint = self.gravity()
+        lowest = max(LOWEST_RATE, omega / GRAVITY_LIMIT)
+        if 1.0 / T >= lowest * (1.0 - 1e-12):
+            return
+        asked = f"for_arm: a control rate of {1.0 / T:.4g} Hz (period {T:g} s)"
+        at_least = f"run the loop at >= {math.ceil(lowest - 1e-9):g} Hz"
+        if lowest > LOWEST_RATE:
+            name = self.arm.joint_names[joint]
+            raise GainError(
+                f"{asked} is below the lowest this arm supports, {lowest:.4g} Hz: gravity pulls "
+                f"its lightest mode at omega_g = {omega:.4g} rad/s (joint '{name}' moves most "
+                f"in it), and the digital loop carries at most omega_g T = {GRAVITY_LIMIT:g} rad "
+                f"per period. {at_least[0].upper()}{at_least[1:]}, or lock joint '{name}' "
+                f"(load_arm(..., locked_joints=['{name}']))."
+            )
+        raise GainError(
+            f"{asked} is below the lowest the gain rule supports, {LOWEST_RATE:g} Hz: with its "
+            "rates lowered to 2 pi / (10 T), the actuator's lag over a period grows into the "
+            f"loop (the listed arms diverge from 34 to 38 Hz behind a 20 pi torque source); "
+            f"{at_least}."
+        )
 
     def frequency(self, weight: np.ndarray) -> float:
         """omega_c [rad/s] for Z + P^-1 = diag(weight), the largest over the configurations."""
