@@ -431,6 +431,92 @@ def test_one_kilohertz_gains_are_the_explicit_defaults(kinova):
         assert rule.to_dict()[name] == value, name
 
 
+def _gravity_rate(arm, model, theta):
+    """omega_g by central differences of the joint gravity torque J(q)^T g over the rule's poses.
+
+    The neutral pose, mid-range and 64 draws in the joint ranges (seed 0), as the rule takes them.
+    """
+    rng = np.random.default_rng(0)
+    lo = np.where(np.isfinite(arm.lower), arm.lower, -np.pi)
+    hi = np.where(np.isfinite(arm.upper), arm.upper, np.pi)
+    poses = [arm.neutral(), 0.5 * (lo + hi)] + [arm.random_configuration(rng) for _ in range(64)]
+    g = model.gravity_vector(theta)
+    h = 1e-6
+    top = 0.0
+    for q in poses:
+        K = np.column_stack(
+            [
+                (model.jacobian(q + h * e).T @ g - model.jacobian(q - h * e).T @ g) / (2 * h)
+                for e in np.eye(arm.n)
+            ]
+        )
+        values = scipy.linalg.eigh(0.5 * (K + K.T), model.joint_mass_matrix(q, theta))[0]
+        top = max(top, float(np.abs(values).max()))
+    return math.sqrt(top)
+
+
+def _lowest_rate(name):
+    """The lowest rate the rule supports on `name`, read from its refusal at 10 Hz."""
+    arm = ac.load_arm(name)
+    model = ac.NonMinimalModel(arm)
+    actuator = ac.Actuator.torque_source(arm.n, 20 * math.pi)
+    theta = 1.2 * model.true_parameters()
+    with pytest.raises(GainError, match="is below the lowest") as caught:
+        ac.BacksteppingGains.for_arm(
+            model, actuator, theta_nominal=theta, adapted="all", control_period=0.1
+        )
+    return float(re.search(r"supports, ([\d.]+) Hz", str(caught.value)).group(1))
+
+
+def test_rates_below_what_the_arm_carries_are_refused(kinova):
+    """On kinova at 50 Hz: gravity pulls its wrist mode at 35.65 rad/s: carried to 59.42 Hz.
+
+    Run anyway (the refusal bypassed), (a) diverged at 44 Hz and tracked to 3e-2 at 47 Hz. ur5
+    at 40 Hz: below the rule's 50 Hz floor (it diverged at 36 Hz). docs/theory.md, section 11.
+    """
+    arm, model, actuator = kinova
+    omega = _gravity_rate(arm, model, model.true_parameters())
+    with pytest.raises(GainError) as caught:
+        ac.BacksteppingGains.for_arm(model, actuator, control_period=0.02)
+    message = str(caught.value)
+    lowest = float(re.search(r"lowest this arm supports, ([\d.]+) Hz", message).group(1))
+    assert omega / 0.6 <= lowest <= omega / 0.6 + 0.01 and 55.0 < lowest < 65.0
+    assert f"omega_g = {omega:.4g} rad/s" in message
+    assert "a control rate of 50 Hz (period 0.02 s)" in message
+    assert f"Run the loop at >= {math.ceil(lowest):d} Hz" in message
+    assert "or lock joint 'j2s6s200_joint_4'" in message
+    with pytest.warns(GainWarning, match="lowered the default rates"):
+        ac.BacksteppingGains.for_arm(model, actuator, control_period=1.0 / math.ceil(lowest))
+    # Given explicitly or not, the rates do not matter: the period is refused first.
+    with pytest.raises(GainError, match="lowest this arm supports"):
+        ac.BacksteppingGains.for_arm(model, actuator, control_period=0.02, tracking=5.0)
+    ur5 = ac.load_arm("ur5")
+    with pytest.raises(
+        GainError,
+        match=r"a control rate of 40 Hz \(period 0.025 s\) is below the lowest the gain rule "
+        r"supports, 50 Hz: .*actuator's lag.*; run the loop at >= 50 Hz\.",
+    ):
+        ac.BacksteppingGains.for_arm(
+            ac.NonMinimalModel(ur5), ac.Actuator.torque_source(6, 20 * math.pi),
+            control_period=0.025,
+        )  # fmt: skip
+
+
+@pytest.mark.parametrize(("name", "kind"), [("kinova", "a"), ("kinova", "b"), ("ur5", "a")])
+def test_the_lowest_accepted_rate_tracks(name, kind):
+    """At the lowest rate the rule names (kinova 59.42 Hz, ur5 50 Hz): no divergence in 5 s.
+
+    RMS e_q over [2.5, 5] s <= 5e-2 rad; measured 1.8e-2 (a) and 2.2e-2 (b) on kinova, 5.7e-3 on
+    ur5. 1 % below that rate the rule refuses.
+    """
+    rate = _lowest_rate(name)
+    error, lowered = digital_run(name, kind, rate, duration=5.0)
+    assert error <= 5e-2, f"{name} ({kind}) at {rate} Hz: RMS e_q {error:.3g} rad"
+    assert "coupling" in [entry[0] for entry in lowered]
+    with pytest.raises(GainError, match="is below the lowest"):
+        digital_run(name, kind, 0.99 * rate, duration=5.0)
+
+
 RATE_ARMS = ["paper_2dof", "ur5", "panda", "kinova", "xarm7"]
 
 
@@ -438,10 +524,10 @@ RATE_ARMS = ["paper_2dof", "ur5", "panda", "kinova", "xarm7"]
 @pytest.mark.parametrize("kind", ["a", "b"])
 @pytest.mark.parametrize("name", RATE_ARMS)
 def test_every_listed_arm_tracks_from_100_hz(name, kind):
-    """5 s, no divergence; RMS e_q over [2.5, 5] s <= 5e-3 rad at 250 and 500 Hz, <= 2.5e-2 at 100.
+    """5 s, no divergence; RMS e_q over [2.5, 5] s <= 5e-3 rad from 250 Hz to 4 kHz, 2.5e-2 at 100.
 
     At 100 Hz kinova reaches 8.7e-3 (a) and 5.4e-3 (b), xarm7 1.1e-2 and 2.1e-2 (README).
     """
-    for rate, bar in ((100, 2.5e-2), (250, 5e-3), (500, 5e-3)):
+    for rate, bar in ((100, 2.5e-2), (250, 5e-3), (500, 5e-3), (1000, 5e-3), (4000, 5e-3)):
         error, _ = digital_run(name, kind, rate, duration=5.0)
         assert error <= bar, f"{name} ({kind}) at {rate} Hz: RMS e_q {error:.3g} rad"

@@ -585,19 +585,22 @@ class _Coupling:
         lowest = max(LOWEST_RATE, omega / GRAVITY_LIMIT)
         if 1.0 / T >= lowest * (1.0 - 1e-12):
             return
+        # Shown rounded up (4 digits), so that the rate the message names is one the rule takes.
+        step = 10.0 ** (math.floor(math.log10(lowest)) - 3)
+        shown = f"{math.ceil(lowest / step * (1.0 - 1e-12)) * step:.4g}"
         asked = f"for_arm: a control rate of {1.0 / T:.4g} Hz (period {T:g} s)"
         at_least = f"run the loop at >= {math.ceil(lowest - 1e-9):g} Hz"
         if lowest > LOWEST_RATE:
             name = self.arm.joint_names[joint]
             raise GainError(
-                f"{asked} is below the lowest this arm supports, {lowest:.4g} Hz: gravity pulls "
+                f"{asked} is below the lowest this arm supports, {shown} Hz: gravity pulls "
                 f"its lightest mode at omega_g = {omega:.4g} rad/s (joint '{name}' moves most "
                 f"in it), and the digital loop carries at most omega_g T = {GRAVITY_LIMIT:g} rad "
                 f"per period. {at_least[0].upper()}{at_least[1:]}, or lock joint '{name}' "
                 f"(load_arm(..., locked_joints=['{name}']))."
             )
         raise GainError(
-            f"{asked} is below the lowest the gain rule supports, {LOWEST_RATE:g} Hz: with its "
+            f"{asked} is below the lowest the gain rule supports, {shown} Hz: with its "
             "rates lowered to 2 pi / (10 T), the actuator's lag over a period grows into the "
             f"loop (the listed arms diverge from 34 to 38 Hz behind a 20 pi torque source); "
             f"{at_least}."
