@@ -309,6 +309,15 @@ class BacksteppingGains:
         :attr:`lowered` (``"coupling"`` is omega_c). A value given explicitly is refused
         instead.
 
+        The lowest rate. A period is refused outright when 1 / T is below the larger of
+        LOWEST_RATE = 50 Hz (with the rates lowered to 2 pi / (10 T), the actuator's lag over a
+        period destabilises the loop: the listed arms diverged from 34 to 38 Hz behind a 20 pi
+        torque source) and omega_g / (0.6 rad), omega_g the rate at which gravity pulls the
+        arm's lightest mode (the square root of the largest |generalized eigenvalue| of
+        (d(J^T g)/dq, M_q) over the same poses; kinova's wrist: 35.65 rad/s, so 59.42 Hz; the
+        loop diverged from omega_g T = 0.8). The message names the rate and the joint that moves
+        most in that mode (docs/theory.md, section 11).
+
         Args:
             model: the arm's :class:`~adaptive_ctrl.model.NonMinimalModel`.
             actuator: the actuator (unused by the rule today; P's condition P A + A^T P < 0 is
@@ -316,7 +325,8 @@ class BacksteppingGains:
             theta_nominal: the parameters the controller believes; default the model's.
             adapted: the adapted subset (as for the controllers), which sizes Gamma1.
             control_period: the controller's period T [s]: every rate must be at most
-                2 pi / (10 T) (a tenth of the sampling frequency in rad/s).
+                2 pi / (10 T) (a tenth of the sampling frequency in rad/s), and 1 / T at least
+                the arm's lowest rate (above).
             tracking: rate of e_q once s = 0 [1/s]; ``None``: 150 (lowered where T needs).
             velocity: rate of s [1/s]; ``None``: 10.
             torque: rate of z1 [1/s]; ``None``: 1.
@@ -332,7 +342,8 @@ class BacksteppingGains:
 
         Raises:
             GainError: a rate is not a positive number, a rate given explicitly is faster than
-                the control rate can carry (the coupling included).
+                the control rate can carry (the coupling included), or the control rate is
+                below the lowest the arm supports.
         """
         if not (np.isfinite(control_period) and control_period > 0.0):
             raise GainError(
