@@ -120,7 +120,8 @@ def test_gain_rule_section_sets_the_bandwidths_and_excludes_gains():
 def test_gain_rule_lowers_defaults_at_the_study_rate_and_refuses_explicit_rates():
     """At 100 Hz the rule lowers its defaults with a warning at controller.gain_rule.
 
-    A rate given in [controller.gain_rule] is refused at its key path instead.
+    A rate given in [controller.gain_rule] is refused at its key path instead, and a study rate
+    below kinova's lowest (59.42 Hz) at ``rate``.
     """
     base = Study.from_toml(STUDIES / "any_arm.toml").with_values({"rate": 100.0})  # kinova
     with pytest.warns(GainWarning, match=r"^controller\.gain_rule: for_arm: .*tracking 150"):
@@ -130,6 +131,8 @@ def test_gain_rule_lowers_defaults_at_the_study_rate_and_refuses_explicit_rates(
         base.with_values({"controller.gain_rule": {"tracking": 150.0}}).build()
     with pytest.raises(StudyError, match=r"^controller\.gain_rule: .*torque_observer given"):
         base.with_values({"controller.gain_rule": {"torque_observer": 10.0}}).build()
+    with pytest.raises(StudyError, match=r"^rate: for_arm: a control rate of 50 Hz .*>= 60 Hz"):
+        base.with_values({"rate": 50.0}).build()
     short = base.with_values({"duration": 1.0, "outputs": {"figures": False}})
     with pytest.warns(GainWarning):
         result = short.run()

@@ -837,7 +837,8 @@ class _at:  # noqa: N801  (a context manager used like a function)
 
     With ``gains=True``, a GainError that names a gain ("gain K_s ...") is placed at
     ``<path>.<name>``; with ``rule=True``, one that names a rate of the gain rule
-    ("for_arm: tracking = ...") is placed at ``<path>.<rate>``.
+    ("for_arm: tracking = ...") is placed at ``<path>.<rate>``, and one that refuses the control
+    rate ("for_arm: a control rate of ...") at the study's ``rate``.
     """
 
     def __init__(self, path: str, *, gains: bool = False, rule: bool = False) -> None:
@@ -862,6 +863,8 @@ class _at:  # noqa: N801  (a context manager used like a function)
             path = f"{self.path}.{match.group(1)}"
         elif self.rule and (match := re.match(r"for_arm: (\w+) (?:=|must)", str(exc))):
             path = f"{self.path}.{match.group(1)}"
+        elif self.rule and str(exc).startswith("for_arm: a control rate of"):
+            path = "rate"
         else:
             path = self.path
         raise StudyError(f"{path}: {exc}") from exc
