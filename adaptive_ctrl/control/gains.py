@@ -35,8 +35,8 @@ RATE_DEFAULTS = {
 }
 #: The largest coupling frequency times the period that the digital loop carries [rad].
 COUPLING_LIMIT = 0.5
-#: The largest gravity rate of the arm's lightest mode times the period that the digital loop
-#: carries [rad]: the loop diverged from 0.8 rad on (docs/theory.md, section 11).
+#: The largest rate at which gravity pulls a mode of the arm, times the period, that the
+#: digital loop carries [rad]: the loop diverged from 0.8 rad on (docs/theory.md, section 11).
 GRAVITY_LIMIT = 0.6
 #: The lowest control rate the rule supports on any arm [Hz]: with its rates lowered to
 #: 2 pi / (10 T), arms diverged from 34 to 38 Hz behind a 20 pi torque source.
@@ -312,8 +312,8 @@ class BacksteppingGains:
         The lowest rate. A period is refused outright when 1 / T is below the larger of
         LOWEST_RATE = 50 Hz (with the rates lowered to 2 pi / (10 T), the actuator's lag over a
         period destabilises the loop: the listed arms diverged from 34 to 38 Hz behind a 20 pi
-        torque source) and omega_g / (0.6 rad), omega_g the rate at which gravity pulls the
-        arm's lightest mode (the square root of the largest |generalized eigenvalue| of
+        torque source) and omega_g / (0.6 rad), omega_g the fastest rate at which gravity pulls
+        a mode of the arm (the square root of the largest |generalized eigenvalue| of
         (d(J^T g)/dq, M_q) over the same poses; kinova's wrist: 35.65 rad/s, so 59.42 Hz; the
         loop diverged from omega_g T = 0.8). The message names the rate and the joint that moves
         most in that mode (docs/theory.md, section 11).
@@ -569,10 +569,10 @@ class _Coupling:
             )
 
     def gravity(self) -> tuple[float, int]:
-        """omega_g [rad/s], the gravity rate of the arm's lightest mode, and the joint it moves.
+        """omega_g [rad/s], the fastest rate at which gravity pulls a mode, and its main joint.
 
         The square root of the largest |generalized eigenvalue| of (d(J^T g)/dq, M_q) over the
-        configurations: the rate at which gravity pulls that mode (back, or over), 0 without
+        configurations (the mode pulled back or over fastest relative to its inertia), 0 without
         gravity. The joint is the one with the largest share of the mode's kinetic energy.
         """
         g = self.model.gravity_vector(self.theta)
@@ -605,7 +605,7 @@ class _Coupling:
             name = self.arm.joint_names[joint]
             raise GainError(
                 f"{asked} is below the lowest this arm supports, {shown} Hz: gravity pulls "
-                f"its lightest mode at omega_g = {omega:.4g} rad/s (joint '{name}' moves most "
+                f"one of its modes at omega_g = {omega:.4g} rad/s (joint '{name}' moves most "
                 f"in it), and the digital loop carries at most omega_g T = {GRAVITY_LIMIT:g} rad "
                 f"per period. {at_least[0].upper()}{at_least[1:]}, or lock joint '{name}' "
                 f"(load_arm(..., locked_joints=['{name}']))."
