@@ -35,6 +35,12 @@ RATE_DEFAULTS = {
 }
 #: The largest coupling frequency times the period that the digital loop carries [rad].
 COUPLING_LIMIT = 0.5
+#: The largest rate at which gravity pulls a mode of the arm, times the period, that the
+#: digital loop carries [rad]: the loop diverged from 0.8 rad on (docs/theory.md, section 11).
+GRAVITY_LIMIT = 0.6
+#: The lowest control rate the rule supports on any arm [Hz]: with its rates lowered to
+#: 2 pi / (10 T), arms diverged from 34 to 38 Hz behind a 20 pi torque source.
+LOWEST_RATE = 50.0
 #: A rate lowered by :meth:`BacksteppingGains.for_arm`: (name, default, value used).
 Lowered = tuple[str, float, float]
 
@@ -303,6 +309,15 @@ class BacksteppingGains:
         :attr:`lowered` (``"coupling"`` is omega_c). A value given explicitly is refused
         instead.
 
+        The lowest rate. A period is refused outright when 1 / T is below the larger of
+        LOWEST_RATE = 50 Hz (with the rates lowered to 2 pi / (10 T), the actuator's lag over a
+        period destabilises the loop: the listed arms diverged from 34 to 38 Hz behind a 20 pi
+        torque source) and omega_g / (0.6 rad), omega_g the fastest rate at which gravity pulls
+        a mode of the arm (the square root of the largest |generalized eigenvalue| of
+        (d(J^T g)/dq, M_q) over the same poses; kinova's wrist: 35.65 rad/s, so 59.42 Hz; the
+        loop diverged from omega_g T = 0.8). The message names the rate and the joint that moves
+        most in that mode (docs/theory.md, section 11).
+
         Args:
             model: the arm's :class:`~adaptive_ctrl.model.NonMinimalModel`.
             actuator: the actuator (unused by the rule today; P's condition P A + A^T P < 0 is
@@ -310,7 +325,8 @@ class BacksteppingGains:
             theta_nominal: the parameters the controller believes; default the model's.
             adapted: the adapted subset (as for the controllers), which sizes Gamma1.
             control_period: the controller's period T [s]: every rate must be at most
-                2 pi / (10 T) (a tenth of the sampling frequency in rad/s).
+                2 pi / (10 T) (a tenth of the sampling frequency in rad/s), and 1 / T at least
+                the arm's lowest rate (above).
             tracking: rate of e_q once s = 0 [1/s]; ``None``: 150 (lowered where T needs).
             velocity: rate of s [1/s]; ``None``: 10.
             torque: rate of z1 [1/s]; ``None``: 1.
@@ -326,7 +342,8 @@ class BacksteppingGains:
 
         Raises:
             GainError: a rate is not a positive number, a rate given explicitly is faster than
-                the control rate can carry (the coupling included).
+                the control rate can carry (the coupling included), or the control rate is
+                below the lowest the arm supports.
         """
         if not (np.isfinite(control_period) and control_period > 0.0):
             raise GainError(
@@ -354,6 +371,10 @@ class BacksteppingGains:
                 raise GainError(f"for_arm: {name} must be a number; got {value!r}.")
             if not (np.isfinite(value) and value > 0.0):
                 raise GainError(f"for_arm: {name} must be positive and finite; got {value!r}.")
+        theta = model.true_parameters() if theta_nominal is None else np.asarray(theta_nominal)
+        theta = model.check_parameters(theta, "theta_nominal")
+        coupling = _Coupling(model, theta)
+        coupling.check_rate(T)
         rates: dict[str, float] = {}
         lowered: list[Lowered] = []
         for name, value in given.items():
@@ -370,8 +391,6 @@ class BacksteppingGains:
                 )
             else:
                 rates[name] = float(value)
-        theta = model.true_parameters() if theta_nominal is None else np.asarray(theta_nominal)
-        theta = model.check_parameters(theta, "theta_nominal")
         M_nom = model.mass_matrix(theta)
         # A rotor row of zero armature (talos_arm's last joint) leaves M_nom singular: a floor of
         # 1e-9 of its largest entry keeps K_s and K_o2 positive definite, and changes nothing
@@ -388,7 +407,7 @@ class BacksteppingGains:
             )
             if value is not None
         ]
-        factor = _Coupling(model, theta).factor(
+        factor = coupling.factor(
             z_weight + rates["torque_observer"] ** 2 * m_q, T, explicit, lowered
         )
         if factor < 1.0:
@@ -539,6 +558,7 @@ class _Coupling:
         hi = np.where(np.isfinite(arm.upper), arm.upper, np.pi)
         poses = [arm.neutral(), 0.5 * (lo + hi)]
         poses += [arm.random_configuration(rng) for _ in range(64)]
+        self.arm, self.model, self.theta, self.poses = arm, model, theta, poses
         self.masses = [model.joint_mass_matrix(q, theta) for q in poses]
         low = min(float(np.linalg.eigvalsh(M)[0]) for M in self.masses)
         if not low > 0.0:
@@ -547,6 +567,55 @@ class _Coupling:
                 f"(smallest eigenvalue {low:.3g}): a joint moves no inertia; give it an "
                 "armature or a link with inertia."
             )
+
+    def gravity(self) -> tuple[float, int]:
+        """omega_g [rad/s], the fastest rate at which gravity pulls a mode, and its main joint.
+
+        The square root of the largest |generalized eigenvalue| of (d(J^T g)/dq, M_q) over the
+        configurations (the mode pulled back or over fastest relative to its inertia), 0 without
+        gravity. The joint is the one with the largest share of the mode's kinetic energy.
+        """
+        g = self.model.gravity_vector(self.theta)
+        top, joint = 0.0, 0
+        for q, M in zip(self.poses, self.masses, strict=True):
+            stiffness = np.einsum("rjk,r->jk", self.model.jacobian_gradient(q), g)
+            values, vectors = scipy.linalg.eigh(0.5 * (stiffness + stiffness.T), M)
+            k = int(np.argmax(np.abs(values)))
+            if abs(values[k]) > top:
+                top = float(abs(values[k]))
+                joint = int(np.argmax(vectors[:, k] * (M @ vectors[:, k])))
+        return math.sqrt(top), joint
+
+    def check_rate(self, T: float) -> None:
+        """Refuse a period longer than the arm carries: 1 / T >= max(LOWEST_RATE, omega_g / limit).
+
+        Raises:
+            GainError: naming the arm's lowest supported rate and what sets it.
+        """
+        omega, joint = self.gravity()
+        lowest = max(LOWEST_RATE, omega / GRAVITY_LIMIT)
+        if 1.0 / T >= lowest * (1.0 - 1e-12):
+            return
+        # Shown rounded up (4 digits), so that the rate the message names is one the rule takes.
+        step = 10.0 ** (math.floor(math.log10(lowest)) - 3)
+        shown = f"{math.ceil(lowest / step * (1.0 - 1e-12)) * step:.4g}"
+        asked = f"for_arm: a control rate of {1.0 / T:.4g} Hz (period {T:g} s)"
+        at_least = f"run the loop at >= {math.ceil(lowest - 1e-9):g} Hz"
+        if lowest > LOWEST_RATE:
+            name = self.arm.joint_names[joint]
+            raise GainError(
+                f"{asked} is below the lowest this arm supports, {shown} Hz: gravity pulls "
+                f"one of its modes at omega_g = {omega:.4g} rad/s (joint '{name}' moves most "
+                f"in it), and the digital loop carries at most omega_g T = {GRAVITY_LIMIT:g} rad "
+                f"per period. {at_least[0].upper()}{at_least[1:]}, or lock joint '{name}' "
+                f"(load_arm(..., locked_joints=['{name}']))."
+            )
+        raise GainError(
+            f"{asked} is below the lowest the gain rule supports, {shown} Hz: with its "
+            "rates lowered to 2 pi / (10 T), the actuator's lag over a period grows into the "
+            f"loop (the listed arms diverge from 34 to 38 Hz behind a 20 pi torque source); "
+            f"{at_least}."
+        )
 
     def frequency(self, weight: np.ndarray) -> float:
         """omega_c [rad/s] for Z + P^-1 = diag(weight), the largest over the configurations."""
