@@ -316,3 +316,13 @@ def test_cli_writes_the_margins(tmp_path):
     assert [a["name"] for a in document["axes"]] == [a.name for a in AXES]
     assert document["uncertainty"]["bandwidth"] == [0.5, 1.5]
     assert "bandwidth low" in (out / "margins.md").read_text()
+
+
+def test_linear_estimate_says_it_linearizes_the_predictor_of_a_trapezoidal_step():
+    """The trapezoidal step keeps the last sample besides its state: the estimate says so."""
+    study = paper_study("a", duration=0.05).with_values(
+        {"controller.options.discretization": "trapezoidal"}
+    )
+    with pytest.warns(UserWarning, match="trapezoidal step also carries the last sample"):
+        radii = linear_estimate(study, [ac.Perturbation()], points=1)
+    assert len(radii) == 1 and np.isfinite(radii[0])

@@ -34,6 +34,7 @@ import json
 import math
 import os
 import time
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -264,6 +265,15 @@ def linear_estimate(
 
     built = study.build(perturbation=Perturbation())
     arm, _, controller, trajectory, _, kwargs = built
+    if getattr(controller, "discretization", None) == "trapezoidal":
+        warnings.warn(
+            "linear_estimate: the trapezoidal step also carries the last sample's state and "
+            "derivative, which the one-period map does not perturb: the step restarts at each "
+            "perturbed state, so the estimate is that of its predictor (exponential Euler) "
+            "step, not of the trapezoidal step the simulations run.",
+            UserWarning,
+            stacklevel=2,
+        )
     plant = kwargs["plant"]
     T = study.control_period
     substeps = kwargs["substeps"] or _stable_substeps(plant.actuator, T)
