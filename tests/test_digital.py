@@ -198,3 +198,24 @@ def test_digital_identification_bias_falls_with_the_period():
     assert trap[1000.0] < 0.02, trap
     assert trap[2000.0] < 0.4 * trap[1000.0], trap
     assert semi > 20 * trap[1000.0], (semi, trap)
+
+
+@pytest.mark.slow
+def test_controller_b_identifies_the_masses_digitally_at_1_khz():
+    """identify_paper with (b) and an exact torque sensor, 1 kHz, 20 s: both masses within 1 %.
+
+    Measured (1.0076, 1.0064), against (0.995, 1.009) in continuous time and (1.401, 0.950)
+    with the semi-implicit step.
+    """
+    from pathlib import Path
+
+    import adaptive_ctrl as ac
+
+    path = Path(__file__).resolve().parents[1] / "studies" / "identify_paper.toml"
+    spec = ac.Study.from_toml(path).to_dict()
+    spec["controller"]["kind"] = "torque_sensing_backstepping"
+    spec["sensors"] = {"tau": {}}
+    result = ac.Study.from_dict(spec).run()
+    truth = np.array(list(result.settings["theta_true"].values()))
+    assert result.settings["controller"] == "torque_sensing_backstepping"
+    assert np.max(np.abs(result.signals["theta_hat"][-1] / truth - 1.0)) < 0.01
