@@ -50,6 +50,21 @@ plugins:
             show_symbol_type_toc: true
 nav:
   - Home: index.md
+  - Guide:  # the README's topics, one page each (tests/test_readme.py runs their code blocks)
+      - Installation: guide/install.md
+      - The paper's study: guide/paper.md
+      - Python API: guide/python-api.md
+      - Command line: guide/cli.md
+      - The model: guide/model.md
+      - Any arm: guide/any-arm.md
+      - Choosing gains: guide/gains.md
+      - Robustness: guide/robustness.md
+      - Identification: guide/identification.md
+      - Plants and external loops: guide/plants.md
+      - Errors and exit statuses: guide/errors.md
+      - Security: guide/security.md
+      - Architecture: guide/architecture.md
+      - Performance: guide/performance.md
   - Theory: theory.md
   - Tutorials:
       - The paper's study: notebooks/01_paper_reproduction.ipynb

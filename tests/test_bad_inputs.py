@@ -327,14 +327,13 @@ def test_a_random_spline_of_an_absurd_duration_is_refused(paper_a, duration):
         study.build()
 
 
-def test_the_readme_errors_table_lists_every_package_error() -> None:
+def test_the_guides_errors_table_lists_every_package_error() -> None:
     import re
     from pathlib import Path
 
     import adaptive_ctrl as ac
 
-    text = Path(__file__).resolve().parents[1].joinpath("README.md").read_text()
-    section = text.split("## Errors", 1)[1].split("\n## ", 1)[0]
+    section = Path(__file__).resolve().parents[1].joinpath("docs/guide/errors.md").read_text()
     listed = set(re.findall(r"^\| `(\w+)`", section, flags=re.MULTILINE))
     exported = {
         name

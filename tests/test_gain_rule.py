@@ -526,7 +526,8 @@ RATE_ARMS = ["paper_2dof", "ur5", "panda", "kinova", "xarm7"]
 def test_every_listed_arm_tracks_from_100_hz(name, kind):
     """5 s, no divergence; RMS e_q over [2.5, 5] s <= 5e-3 rad from 250 Hz to 4 kHz, 2.5e-2 at 100.
 
-    At 100 Hz kinova reaches 8.7e-3 (a) and 5.4e-3 (b), xarm7 1.1e-2 and 2.1e-2 (README).
+    At 100 Hz kinova reaches 8.7e-3 (a) and 5.4e-3 (b), xarm7 1.1e-2 and 2.1e-2
+    (docs/guide/gains.md).
     """
     for rate, bar in ((100, 2.5e-2), (250, 5e-3), (500, 5e-3), (1000, 5e-3), (4000, 5e-3)):
         error, _ = digital_run(name, kind, rate, duration=5.0)

@@ -178,10 +178,10 @@ def test_the_package_exports_each_name_from_its_layer():
         assert value is getattr(importlib.import_module(f"adaptive_ctrl.{where[name]}"), name)
 
 
-def test_the_readme_architecture_names_every_module():
-    """The README's architecture section lists each layer folder and every module in it."""
-    readme = (ROOT / "README.md").read_text()
-    section = readme.split("## Architecture", 1)[1].split("\n## ", 1)[0]
+def test_the_guides_architecture_names_every_module():
+    """The guide's architecture section lists each layer folder and every module in it."""
+    page = (ROOT / "docs" / "guide" / "architecture.md").read_text()
+    section = page.split("# Architecture\n", 1)[1].split("\n## ", 1)[0]
     missing = []
     for path in sorted(PACKAGE.rglob("*.py")):
         relative = path.relative_to(PACKAGE).as_posix()

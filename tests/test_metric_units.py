@@ -91,7 +91,7 @@ def test_tracking_errors_are_given_per_unit_on_a_prismatic_arm(tmp_path, capsys)
 
 
 def test_a_divergence_exits_1_from_every_command(monkeypatch, capsys):
-    """A run that diverges is not bad input: status 1 (the README's Errors section), not 2."""
+    """A run that diverges is not bad input: status 1 (docs/guide/errors.md), not 2."""
 
     def diverge(args):
         raise SimulationDiverged("q_dot is not finite at t = 0.1 s", time=0.1, signal="q_dot")

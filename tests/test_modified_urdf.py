@@ -253,11 +253,14 @@ def test_a_plant_urdf_with_other_joints_is_refused(tmp_path):
         study.with_values({"plant.urdf": str(other)}).build()
 
 
-def test_the_readme_example_runs(tmp_path, monkeypatch):
-    """The README block 'A plant that differs from the model' runs after the API example (0.2 s)."""
+def test_the_guides_example_runs(tmp_path, monkeypatch):
+    """The block 'A plant that differs from the model' runs after the API example (0.2 s).
+
+    Both are on the guide's Python API page, the API example first.
+    """
     blocks = re.findall(
         r"```python\n(.*?)```",
-        (Path(__file__).resolve().parents[1] / "README.md").read_text(),
+        (Path(__file__).resolve().parents[1] / "docs" / "guide" / "python-api.md").read_text(),
         flags=re.DOTALL,
     )
     (block,) = [code for code in blocks if "modified_urdf(" in code]
@@ -265,8 +268,10 @@ def test_the_readme_example_runs(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     namespace: dict = {}
     api = blocks[0].replace("duration=10.0", "duration=0.2").replace("(5.0, 10.0)", "(0.1, 0.2)")
-    exec(compile(api, "README.md", "exec"), namespace)
-    exec(compile(block.replace("duration=10.0", "duration=0.2"), "README.md", "exec"), namespace)
+    exec(compile(api, "python-api.md", "exec"), namespace)
+    exec(
+        compile(block.replace("duration=10.0", "duration=0.2"), "python-api.md", "exec"), namespace
+    )
     assert namespace["plant"].arm.model.inertias[1].mass == pytest.approx(1.2)
     assert namespace["arm"].model.inertias[1].mass == pytest.approx(1.0)
     assert abs(namespace["result"].t[-1] - 0.2) < 1e-12

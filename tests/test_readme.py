@@ -1,4 +1,8 @@
-"""The README's Python examples run as written (shortened runs), in the test and as scripts."""
+"""The Python examples of the README and the guide run as written (shortened), here and as scripts.
+
+The guide (docs/guide/*.md) holds what the README held; a block that continues another ("continuing
+the Python API example") follows it on the same page.
+"""
 
 from __future__ import annotations
 
@@ -13,10 +17,21 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
+#: The pages whose code blocks are run: the README, then the guide's pages by name.
+PAGES = [README, *sorted((ROOT / "docs" / "guide").glob("*.md"))]
+
+
+def _page_blocks() -> list[tuple[Path, str]]:
+    """Every Python block of the pages, with its page, in page order and in order on each page."""
+    return [
+        (page, code)
+        for page in PAGES
+        for code in re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.DOTALL)
+    ]
 
 
 def _python_blocks() -> list[str]:
-    return re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.DOTALL)
+    return [code for _, code in _page_blocks()]
 
 
 #: For each Python block (found by a line of it): what it needs first (another block, by such a
@@ -86,9 +101,21 @@ def _script(marker: str) -> str:
 
 
 def test_every_python_block_has_a_script():
-    """Each Python block of the README is one of SCRIPTS, so that each runs as a script below."""
+    """Each Python block of the pages is one of SCRIPTS, so that each runs as a script below."""
     blocks = _python_blocks()
+    assert len(PAGES) > 10 and len(blocks) == len(SCRIPTS) == 9
     assert sorted(blocks) == sorted(_block_with(marker) for marker in SCRIPTS)
+
+
+@pytest.mark.parametrize("marker", [m for m, (first, _, _) in SCRIPTS.items() if first])
+def test_a_continued_block_comes_first_on_the_same_page(marker):
+    """A block that continues another stands after it on one page, as a reader meets them."""
+    first = SCRIPTS[marker][0]
+    assert first is not None
+    blocks = _page_blocks()
+    (i,) = [k for k, (_, code) in enumerate(blocks) if marker in code]
+    (j,) = [k for k, (_, code) in enumerate(blocks) if first in code]
+    assert blocks[j][0] == blocks[i][0] and j < i, (blocks[i][0].name, blocks[j][0].name)
 
 
 @pytest.mark.parametrize("marker", list(SCRIPTS))
@@ -117,14 +144,14 @@ def test_each_python_block_runs_as_a_script(marker, tmp_path):
 
 
 def test_api_example_runs():
-    """The first Python block (the API in ten lines) runs and prints metrics."""
-    code = _python_blocks()[0]
+    """The Python API block (the API in ten lines) runs and prints metrics."""
+    code = _block_with("model = ac.NonMinimalModel(arm)")
     assert "duration=10.0" in code
     code = code.replace("duration=10.0", "duration=0.3").replace(
         "window=(5.0, 10.0)", "window=(0.1, 0.3)"
     )
     namespace: dict = {}
-    exec(compile(code, "README.md", "exec"), namespace)
+    exec(compile(code, "python-api.md", "exec"), namespace)
     assert abs(namespace["result"].t[-1] - 0.3) < 1e-12
 
 
@@ -145,7 +172,7 @@ def _block_with(text: str) -> str:
 
 
 def test_the_mujoco_loop_example_runs():
-    """The MuJoCo block of 'Running on another simulator or a robot' runs (0.5 s) and tracks."""
+    """The MuJoCo block of 'Running on another simulator or a robot' (plants.md) runs and tracks."""
     pytest.importorskip("mujoco")
     code = _block_with("mujoco.MjModel")
     assert "range(5001)" in code and "window=(2.0, 5.0)" in code
@@ -153,7 +180,7 @@ def test_the_mujoco_loop_example_runs():
         "window=(2.0, 5.0)", "window=(0.3, 0.5)"
     )
     namespace: dict = {}
-    exec(compile(code, "README.md", "exec"), namespace)
+    exec(compile(code, "plants.md", "exec"), namespace)
     result = namespace["result"]
     assert len(result) == 501 and result.settings["mode"] == "external"
     assert result.metrics(window=(0.3, 0.5))["max_e_q_norm"] < result.metrics()["max_e_q_norm"]
@@ -184,7 +211,7 @@ def test_the_hardware_loop_sketch_runs_on_a_stand_in_robot():
     import adaptive_ctrl as ac
 
     namespace: dict = {}
-    exec(compile(_block_with("def run(robot, loop, duration)"), "README.md", "exec"), namespace)
+    exec(compile(_block_with("def run(robot, loop, duration)"), "plants.md", "exec"), namespace)
     arm = ac.load_arm("paper_2dof")
     actuator = ac.Actuator.paper()
     controller = ac.PDGravity(ac.NonMinimalModel(arm), actuator, 100.0, 20.0)
@@ -212,7 +239,7 @@ def test_the_mujoco_example_runs():
         "window=(1.0, 2.0)", "window=(0.1, 0.2)"
     )
     namespace: dict = {}
-    exec(compile(code, "README.md", "exec"), namespace)
+    exec(compile(code, "plants.md", "exec"), namespace)
     assert namespace["result"].settings["plant"]["kind"] == "mujoco"
     assert namespace["result"].settings["plant"]["actuation"] == "filter"
     assert namespace["table"].model.geom("table").id >= 0

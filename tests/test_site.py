@@ -123,3 +123,22 @@ def test_the_home_page_gives_the_readmes_quick_start():
 def test_the_readme_points_to_the_site():
     head = (ROOT / "README.md").read_text().split("## Quick start", 1)[0]
     assert "make docs" in head and "site/index.html" in head
+
+
+def test_every_guide_page_is_in_the_nav_and_the_readme_points_to_it():
+    """The guide holds the README's topics: each page is in the nav and linked from the README."""
+    guide = sorted(p.relative_to(DOCS).as_posix() for p in (DOCS / "guide").glob("*.md"))
+    assert len(guide) >= 10
+    assert set(guide) <= set(_nav_paths(CONFIG["nav"]))
+    readme = (ROOT / "README.md").read_text()
+    links = re.findall(r"\]\(([^)#]+)(?:#[^)]*)?\)", readme)
+    assert {f"docs/{p}" for p in guide} <= set(links)
+    missing = [p for p in links if "://" not in p and not (ROOT / p).is_file()]
+    assert missing == [], f"README links to files that are not there: {missing}"
+
+
+def test_the_readme_is_what_a_newcomer_reads_first():
+    """The README is the introduction, the quick start and pointers: the rest is in the guide."""
+    readme = (ROOT / "README.md").read_text()
+    assert len(readme.encode()) < 8 * 1024
+    assert re.findall(r"^## (.+)$", readme, flags=re.M) == ["Quick start", "What is where"]

@@ -179,18 +179,18 @@ def test_a_fixed_base_tree_tracks_whole_or_by_its_tip(tmp_path, robot, joints):
     assert rms < 1.5e-2
 
 
-def test_the_readme_block_on_grippers_and_trees_runs():
-    """The README's block of 'Grippers, trees and vendor inertias' runs and says what it shows."""
+def test_the_guides_block_on_grippers_and_trees_runs():
+    """The guide's block of 'Grippers, trees and vendor inertias' runs and says what it shows."""
     import re
 
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    page = (Path(__file__).resolve().parents[1] / "docs" / "guide" / "model.md").read_text()
     (code,) = [
         block
-        for block in re.findall(r"```python\n(.*?)```", readme, flags=re.DOTALL)
+        for block in re.findall(r"```python\n(.*?)```", page, flags=re.DOTALL)
         if "lock_gripper=True" in block
     ]
     namespace: dict = {}
-    exec(compile(code, "README.md", "exec"), namespace)
+    exec(compile(code, "model.md", "exec"), namespace)
     assert namespace["baxter"].n == 15 and namespace["left"].n == 7
     assert namespace["tiago"].n == 8
     assert len(namespace["hand"].inertia_repairs) == 9

@@ -147,8 +147,8 @@ def errors_page() -> str:
     members = "\n".join(f"        - {cls.__name__}" for cls in order)
     intro = (
         "Every class of `adaptive_ctrl.exceptions`, under its bases (a builtin base in "
-        "parentheses), then each with its docstring. The README's Errors section says when each "
-        "is raised."
+        "parentheses), then each with its docstring. "
+        "[Errors and exit statuses](guide/errors.md) says when each is raised."
     )
     rendered = (
         "::: adaptive_ctrl.exceptions\n"
