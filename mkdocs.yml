@@ -5,6 +5,8 @@ site_description: Adaptive backstepping control of robot arms with actuator dyna
 docs_dir: docs
 site_dir: site
 use_directory_urls: false  # site/index.html opened as a file links to files
+validation:
+  anchors: warn  # a link to a heading that is not there fails the strict build
 exclude_docs: |
   /hooks/
 theme:
