@@ -5,6 +5,8 @@ site_description: Adaptive backstepping control of robot arms with actuator dyna
 docs_dir: docs
 site_dir: site
 use_directory_urls: false  # site/index.html opened as a file links to files
+validation:
+  anchors: warn  # a link to a heading that is not there fails the strict build
 exclude_docs: |
   /hooks/
 theme:
@@ -50,6 +52,21 @@ plugins:
             show_symbol_type_toc: true
 nav:
   - Home: index.md
+  - Guide:  # the README's topics, one page each (tests/test_readme.py runs their code blocks)
+      - Installation: guide/install.md
+      - The paper's study: guide/paper.md
+      - Python API: guide/python-api.md
+      - Command line: guide/cli.md
+      - The model: guide/model.md
+      - Any arm: guide/any-arm.md
+      - Choosing gains: guide/gains.md
+      - Robustness: guide/robustness.md
+      - Identification: guide/identification.md
+      - Plants and external loops: guide/plants.md
+      - Errors and exit statuses: guide/errors.md
+      - Security: guide/security.md
+      - Architecture: guide/architecture.md
+      - Performance: guide/performance.md
   - Theory: theory.md
   - Tutorials:
       - The paper's study: notebooks/01_paper_reproduction.ipynb
