@@ -701,8 +701,8 @@ class _BacksteppingBase(Controller):
         tau_net = tau_obs + g.K_q @ q_t - friction.torque(w)
         if g.Gamma_d is not None:
             # The joint-torque disturbance estimate d_hat: the torque the model misses (friction,
-            # actuator gain and lag, payload, ...), resisting like friction (README, "How robust
-            # is my controller?").
+            # actuator gain and lag, payload, ...), resisting like friction (docs/guide/robustness.md,
+            # "How robust is my controller?").
             d_hat = x_c[L["d_hat"]]
             tau_net = tau_net - d_hat
         slope = friction.slope(w)
@@ -801,7 +801,7 @@ class _BacksteppingBase(Controller):
         extra_dot: dict[str, np.ndarray] = {}
         if self.friction_mode == "adapt":
             # Friction adaptation: s_q^T Y_f(q_dot_r) and (J+ v_t)^T Y_f(J+ v_hat) cancel the
-            # friction-estimate terms of V_dot (README, "friction").
+            # friction-estimate terms of V_dot (docs/guide/any-arm.md, friction).
             assert g.Gamma_f is not None  # checked in __init__
             theta_f_hat_dot = -g.Gamma_f @ (
                 friction.regressor_transpose(q_dot_r, s_q)

@@ -289,7 +289,7 @@ class BacksteppingGains:
         - Gamma_d = disturbance^2 diag(m_ii): the joint-torque disturbance estimate d_hat
           (friction, actuator and payload errors the model misses) settles at about
           ``disturbance`` rad/s on every joint; ``None`` (the default) leaves it out, as the
-          paper's design does (README, "How robust is my controller?").
+          paper's design does (docs/guide/robustness.md).
         - Z = diag(min(1, torque_coupling^2 m_ii)): the weight of z1 in V. The paper's Z = I
           couples z1 and s on joint i at about 1 / sqrt(m_ii) rad/s (4 to 85 rad/s on the
           bundled arms, where Z stays I); on a lighter joint (a gripper's, m_ii < 1e-4 kg m^2)
