@@ -701,8 +701,8 @@ class _BacksteppingBase(Controller):
         tau_net = tau_obs + g.K_q @ q_t - friction.torque(w)
         if g.Gamma_d is not None:
             # The joint-torque disturbance estimate d_hat: the torque the model misses (friction,
-            # actuator gain and lag, payload, ...), resisting like friction (docs/guide/robustness.md,
-            # "How robust is my controller?").
+            # actuator gain and lag, payload, ...), resisting like friction
+            # (docs/guide/robustness.md).
             d_hat = x_c[L["d_hat"]]
             tau_net = tau_net - d_hat
         slope = friction.slope(w)
