@@ -219,3 +219,30 @@ def test_controller_b_identifies_the_masses_digitally_at_1_khz():
     truth = np.array(list(result.settings["theta_true"].values()))
     assert result.settings["controller"] == "torque_sensing_backstepping"
     assert np.max(np.abs(result.signals["theta_hat"][-1] / truth - 1.0)) < 0.01
+
+
+def test_the_trapezoidal_step_goes_on_through_a_jittering_clock():
+    """Samples 3 % early or late are still the next sample: the corrector runs at each one.
+
+    Counted by the evaluations: two per step when it does, one after a restart. A sample two
+    periods after the last one (a lost sample) restarts it.
+    """
+    rng = np.random.default_rng(11)
+    arm, c = _controller(ObserverBacksteppingController, "paper_2dof", discretization="trapezoidal")
+    samples = _samples(arm, rng, 8)
+    calls = []
+    evaluate = c.evaluate
+
+    def counted(*args):
+        calls.append(args[0])
+        return evaluate(*args)
+
+    c.evaluate = counted
+    c.reset(0.0, *samples[0])
+    times = [k * 1e-3 + 3e-5 * (-1) ** k for k in range(7)] + [9e-3]
+    per_step = []
+    for t, (meas, ref) in zip(times, samples, strict=True):
+        before = len(calls)
+        c.step(t, meas, ref, 1e-3)
+        per_step.append(len(calls) - before)
+    assert per_step == [1, 2, 2, 2, 2, 2, 2, 1]

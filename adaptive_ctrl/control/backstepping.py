@@ -501,7 +501,7 @@ class _BacksteppingBase(Controller):
         corrected = (
             prev is not None
             and prev["dt"] == dt
-            and abs(t - prev["t"] - dt) <= 1e-9 * dt
+            and abs(t - prev["t"] - dt) <= 0.5 * dt  # the next sample, on a clock that jitters
             and np.array_equal(x, prev["x_pred"])
         )
         if corrected:
