@@ -246,3 +246,15 @@ def test_the_trapezoidal_step_goes_on_through_a_jittering_clock():
         c.step(t, meas, ref, 1e-3)
         per_step.append(len(calls) - before)
     assert per_step == [1, 2, 2, 2, 2, 2, 2, 1]
+
+
+def test_a_run_records_the_digital_step_it_used():
+    """The run's settings name the controller's options, the digital step among them."""
+    from adaptive_ctrl.sim.simulator import simulate
+    from adaptive_ctrl.sim.trajectories import PaperTrajectory
+
+    arm, c = _controller(ObserverBacksteppingController, "paper_2dof", discretization="trapezoidal")
+    result = simulate(arm, c.actuator, c, PaperTrajectory(), duration=0.01, progress=False)
+    text = result.settings["controller_repr"]
+    assert "discretization='trapezoidal'" in text and "observer='range'" in text, text
+    assert text.startswith("ObserverBacksteppingController(arm='paper_2dof', adapted=[")

@@ -285,6 +285,18 @@ class _BacksteppingBase(Controller):
         self._gradient: np.ndarray | None = None
         self.projection_stats = _ProjectionStats()
 
+    def __repr__(self) -> str:
+        """The options that define the controller (recorded in a run's settings)."""
+        adapted = self.adapted_names
+        shown = ", ".join(adapted) if len(adapted) <= 4 else f"{len(adapted)} parameters"
+        return (
+            f"{type(self).__name__}(arm={self.model.arm.name!r}, adapted=[{shown}], "
+            f"observer={self.observer!r}, friction={self.friction_mode!r}, "
+            f"rho_velocity={self.rho_velocity!r}, gyroscopic={self.gyroscopic}, "
+            f"adaptation={self.adaptation!r}, discretization={self.discretization!r}, "
+            f"kernel={self.kernel!r})"
+        )
+
     def adaptation_summary(self) -> dict[str, Any]:
         """The adaptation law, and how often and how far the projection acted (JSON values).
 
