@@ -505,8 +505,8 @@ class _BacksteppingBase(Controller):
         at the predictor with the measurement taken at t and the input that was held. The
         observer's stiff part (K_o2 and the friction's slope) is stepped exactly, its forcing
         linear over the period (:class:`_StiffPart`); the predictor is the exponential Euler
-        step. u is then computed at the corrected state, and the input
-        returned (held over the next period) is it extrapolated to the middle of that period.
+        step. The law (23) is then evaluated at the corrected state; the input returned, held
+        over the next period, is the law's extrapolated to the middle of that period.
         """
         prev = self._trapezoid
         x = self.state
