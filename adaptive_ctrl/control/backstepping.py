@@ -484,9 +484,7 @@ class _BacksteppingBase(Controller):
         u, x_dot = self._evaluate(t, self.state, meas, ref, dt)
         self.state = self.state + dt * x_dot
         self._keep_physical(t, theta_before, dt)
-        if self.friction_mode == "adapt":
-            friction = self.state[self._layout["theta_f_hat"]]
-            np.maximum(friction, 0.0, out=friction)  # the projection of the friction estimates
+        self._clip_friction()
         return u
 
     def _evaluate(
@@ -593,7 +591,7 @@ class _BacksteppingBase(Controller):
         friction = self.friction_nominal
         if self.friction_mode == "adapt":
             friction = friction.with_parameters(x_c[lay["theta_f_hat"]])
-        J = model.kinematics(meas.q, meas.q_dot)[0]
+        J = model.jacobian(meas.q)
         M_hat = model.inertia(theta)
         K_o2 = self.g.K_o2
         if self.observer == "range":
